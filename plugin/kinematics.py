@@ -1,0 +1,156 @@
+"""Kinematics of the cell: the (z, θ) grid, table rotation, beam source, travel time.
+
+Conventions (MODEL.md): p_cell = c + R(θ)(p_table − c), with R(θ) the right-handed
+rotation by θ degrees about the table axis (through c). The beam source is
+λ(z) = track origin + z · track direction + sensor offset, in the cell frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cell import Cell, FloatArray, IntArray, Turntable
+
+
+@dataclass
+class Configurations:
+    """Sampled configurations (stations candidates): flat arrays of z (mm) and θ (degrees).
+
+    The grid is z-major: index i = iz * n_theta + it.
+    """
+
+    z_mm: FloatArray
+    theta_deg: FloatArray
+    n_z: int
+    n_theta: int
+
+    def __len__(self) -> int:
+        return int(self.z_mm.shape[0])
+
+    def subset(self, index: IntArray) -> Configurations:
+        return Configurations(self.z_mm[index], self.theta_deg[index], 0, 0)
+
+
+def axis_samples(lo: float, hi: float, step: float | None, count: int | None, periodic: bool) -> FloatArray:
+    """Uniform samples of [lo, hi]; on a full periodic circle the end point is left out."""
+    span = hi - lo
+    if count is not None:
+        if count == 1:
+            return np.array([0.5 * (lo + hi)])
+        return lo + span * np.arange(count) / (count if periodic else count - 1)
+    assert step is not None
+    n = int(np.floor(span / step + 1e-9))
+    values = lo + step * np.arange(n + 1)
+    if periodic and values.size > 1 and np.isclose(values[-1], hi):
+        values = values[:-1]
+    return values
+
+
+def grid(cell: Cell, *, n_z: int | None = None, n_theta: int | None = None,
+         z_step_mm: float | None = None, theta_step_deg: float | None = None) -> Configurations:
+    """The N_z × N_θ uniform grid of the cell (arguments override the cell's sampling)."""
+    s = cell.sampling
+    tt, tr = cell.turntable, cell.track
+    nz = n_z if n_z is not None else (s.n_z if z_step_mm is None else None)
+    nt = n_theta if n_theta is not None else (s.n_theta if theta_step_deg is None else None)
+    full_circle = tt.theta_max_deg - tt.theta_min_deg >= 360.0 - 1e-9
+    zs = axis_samples(tr.z_min_mm, tr.z_max_mm, z_step_mm or s.z_step_mm, nz, periodic=False)
+    ts = axis_samples(tt.theta_min_deg, tt.theta_max_deg, theta_step_deg or s.theta_step_deg, nt,
+                      periodic=full_circle)
+    z, t = np.meshgrid(zs, ts, indexing="ij")
+    return Configurations(z.ravel().astype(np.float64), t.ravel().astype(np.float64), len(zs), len(ts))
+
+
+def rotation_matrices(theta_deg: FloatArray, axis: FloatArray) -> FloatArray:
+    """Right-handed rotations by θ (degrees) about a unit axis: (N, 3, 3)."""
+    th = np.radians(np.atleast_1d(np.asarray(theta_deg, dtype=np.float64)))
+    a = np.asarray(axis, dtype=np.float64) / np.linalg.norm(axis)
+    k = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+    s, c = np.sin(th)[:, None, None], np.cos(th)[:, None, None]
+    return np.eye(3)[None] + s * k[None] + (1.0 - c) * (k @ k)[None]
+
+
+def table_to_cell(points_table: FloatArray, theta_deg: FloatArray, table: Turntable) -> FloatArray:
+    """Table-frame points (P,3) at each θ (N,) into the cell frame: (N, P, 3)."""
+    r = rotation_matrices(theta_deg, table.axis_direction)
+    c = table.axis_point_mm
+    return c + np.einsum("nij,pj->npi", r, np.asarray(points_table) - c)
+
+
+def cell_to_table(points_cell: FloatArray, theta_deg: FloatArray, table: Turntable) -> FloatArray:
+    """Cell-frame points (N,3), one per configuration θ (N,), into the table frame: (N, 3)."""
+    r = rotation_matrices(theta_deg, table.axis_direction)
+    c = table.axis_point_mm
+    return c + np.einsum("nji,nj->ni", r, np.asarray(points_cell) - c)
+
+
+def beam_sources(cell: Cell, z_mm: FloatArray) -> FloatArray:
+    """λ(z) in the cell frame: (N, 3)."""
+    tr = cell.track
+    z = np.atleast_1d(np.asarray(z_mm, dtype=np.float64))
+    return tr.origin_mm + z[:, None] * tr.direction + cell.sensor.offset_mm
+
+
+def beam_angles(cell: Cell, source: FloatArray, target: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Azimuth, elevation (degrees) and range (mm) of beams source→target (cell frame, broadcast)."""
+    d = np.asarray(target, dtype=np.float64) - np.asarray(source, dtype=np.float64)
+    if cell.sensor.frame is not None:
+        d = d @ cell.sensor.frame.T
+    rng = np.linalg.norm(d, axis=-1)
+    az = np.degrees(np.arctan2(d[..., 1], d[..., 0]))
+    el = np.degrees(np.arcsin(np.clip(d[..., 2] / np.maximum(rng, 1e-300), -1.0, 1.0)))
+    return az, el, rng
+
+
+def theta_distance_deg(theta_a: FloatArray, theta_b: FloatArray, continuous: bool) -> FloatArray:
+    """|Δθ| in degrees, the shorter way round on a continuous table."""
+    d = np.abs(np.asarray(theta_a, dtype=np.float64) - np.asarray(theta_b, dtype=np.float64))
+    if continuous:
+        d = np.mod(d, 360.0)
+        d = np.minimum(d, 360.0 - d)
+    return d
+
+
+def travel_times(cell: Cell, z_a: FloatArray, theta_a: FloatArray,
+                 z_b: FloatArray, theta_b: FloatArray) -> FloatArray:
+    """d(i, k) = max(|Δθ|/ω, |Δz|/v) in seconds, for all pairs: (len(a), len(b))."""
+    dt = theta_distance_deg(np.asarray(theta_a)[:, None], np.asarray(theta_b)[None, :],
+                            cell.turntable.continuous)
+    dz = np.abs(np.asarray(z_a, dtype=np.float64)[:, None] - np.asarray(z_b, dtype=np.float64)[None, :])
+    return np.maximum(dt / cell.turntable.speed_deg_s, dz / cell.track.speed_mm_s)
+
+
+@dataclass
+class Motion:
+    """What sequencing needs of the cell, without geometry: positions, speeds, times.
+
+    ``z_mm``/``theta_deg`` are those of all candidate configurations (indexable by the
+    configuration index the coverage matrices use).
+    """
+
+    z_mm: FloatArray
+    theta_deg: FloatArray
+    home_z_mm: float = 0.0
+    home_theta_deg: float = 0.0
+    speed_mm_s: float = 100.0
+    speed_deg_s: float = 10.0
+    continuous: bool = False
+    time_per_sphere_s: float = 0.0
+    time_per_point_s: float = 0.0
+
+    @classmethod
+    def of(cls, cell: Cell, conf: Configurations) -> Motion:
+        return cls(conf.z_mm, conf.theta_deg, cell.home_z_mm, cell.home_theta_deg,
+                   cell.track.speed_mm_s, cell.turntable.speed_deg_s, cell.turntable.continuous,
+                   cell.sensor.time_per_sphere_s, cell.sensor.time_per_point_s)
+
+    def travel(self, index: IntArray) -> FloatArray:
+        """Travel times (s) among configurations ``index``, home prepended as node 0."""
+        idx = np.asarray(index, dtype=np.int64)
+        z = np.concatenate([[self.home_z_mm], self.z_mm[idx]])
+        t = np.concatenate([[self.home_theta_deg], self.theta_deg[idx]])
+        dt = theta_distance_deg(t[:, None], t[None, :], self.continuous)
+        dz = np.abs(z[:, None] - z[None, :])
+        return np.maximum(dt / self.speed_deg_s, dz / self.speed_mm_s)
