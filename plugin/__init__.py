@@ -13,6 +13,15 @@ from .cell import Cell, Feature, MeshPart, Sensor, ToolingSphere, Track, Turntab
 from .errors import CellError, FormatError, LrplanError
 from .program import Program, Station
 
+
+def __getattr__(name: str) -> object:
+    # The pipeline pulls in the solver and ray engines: load it on first use only.
+    if name in ("load", "plan", "run", "export", "plan_stage"):
+        from . import pipeline
+
+        return getattr(pipeline, name)
+    raise AttributeError(f"module 'lrplan' has no attribute {name!r}")
+
 __version__ = "0.1.0"
 
 logging.getLogger(__name__).addHandler(logging.NullHandler())
@@ -35,4 +44,5 @@ _register_usd_schema()
 __all__ = [
     "Cell", "Feature", "MeshPart", "Sensor", "ToolingSphere", "Track", "Turntable",
     "CellError", "FormatError", "LrplanError", "Program", "Station", "__version__",
+    "load", "plan", "run", "export", "plan_stage",
 ]

@@ -10,6 +10,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from .cell import Cell, feature_points
+from .kinematics import Motion, beam_angles, beam_sources, rotation_matrices, table_to_cell
+from .solve import Solution
+from .visibility import Visibility
+
 Vec3 = tuple[float, float, float]
 
 
@@ -39,7 +46,8 @@ class Beam:
 
     target_mm: the aimed point in the cell frame at this station; azimuth/elevation in
     the sensor frame (degrees); range_mm the source-target distance; incidence_deg the
-    angle between the surface normal and the reversed beam (NaN for spheres' centres).
+    angle between the surface normal and the reversed beam (0 for a tooling sphere: the
+    beam aimed at the centre meets the sphere's surface at normal incidence).
     """
 
     target_mm: Vec3
@@ -161,3 +169,165 @@ class Program:
     def station_gap(self) -> float:
         n = self.n_stations
         return 0.0 if n == 0 else max(0.0, (n - self.station_lower_bound) / n)
+
+
+# ---------------------------------------------------------------------------
+# Assembly: Cell + Visibility + Solution → Program
+
+
+def _vec(v: object) -> Vec3:
+    a = [float(x) for x in v]  # type: ignore[attr-defined]
+    return (a[0], a[1], a[2])
+
+
+def _vecs(a: object) -> tuple[Vec3, ...]:
+    return tuple(_vec(row) for row in a)  # type: ignore[attr-defined]
+
+
+def quality_of(incidence_deg: float) -> float:
+    """Measurement quality of a beam from its incidence angle: cos δ (1 = head-on)."""
+    import math
+
+    return math.cos(math.radians(incidence_deg))
+
+
+def cell_info(cell: Cell) -> CellInfo:
+    tt, tr, se = cell.turntable, cell.track, cell.sensor
+    return CellInfo(
+        name=cell.name, source=cell.source, n_s=int(cell.n_s),
+        home_z_mm=float(cell.home_z_mm), home_theta_deg=float(cell.home_theta_deg),
+        table_axis_point_mm=_vec(tt.axis_point_mm), table_axis_direction=_vec(tt.axis_direction),
+        table_theta_range_deg=(float(tt.theta_min_deg), float(tt.theta_max_deg)),
+        table_continuous=bool(tt.continuous), table_speed_deg_s=float(tt.speed_deg_s),
+        track_origin_mm=_vec(tr.origin_mm), track_direction=_vec(tr.direction),
+        track_z_range_mm=(float(tr.z_min_mm), float(tr.z_max_mm)), track_speed_mm_s=float(tr.speed_mm_s),
+        sensor_offset_mm=_vec(se.offset_mm), sensor_range_mm=(float(se.range_min_mm), float(se.range_max_mm)),
+        sensor_azimuth_range_deg=(float(se.azimuth_min_deg), float(se.azimuth_max_deg)),
+        sensor_elevation_range_deg=(float(se.elevation_min_deg), float(se.elevation_max_deg)),
+        time_per_sphere_s=float(se.time_per_sphere_s), time_per_point_s=float(se.time_per_point_s),
+    )
+
+
+def assemble(cell: Cell, visibility: Visibility, solution: Solution) -> Program:
+    """Build the Program from the solver's ordered stations.
+
+    At each station all seen spheres are measured (the ones measured before are marked
+    common); each covered feature is measured at the chosen station that sees it at the
+    smallest (worst-point) incidence angle.
+    """
+    conf = visibility.configurations
+    order = np.asarray(solution.stations, dtype=np.int64)
+    m = len(order)
+    motion = Motion.of(cell, conf)
+    travel = motion.travel(order)  # home = node 0
+    legs = travel[np.arange(m), np.arange(1, m + 1)]  # leg into each station, from home or the previous one
+    back = float(travel[m, 0]) if m else 0.0
+
+    # Feature assignment: the chosen station with the smallest incidence among those covering it.
+    if m:
+        inc = np.where(visibility.coverage[order], visibility.incidence_deg[order].astype(np.float64), np.inf)
+        best = np.argmin(inc, axis=0)
+        covered = np.isfinite(inc[best, np.arange(inc.shape[1])])
+    else:
+        best = np.zeros(len(cell.features), dtype=np.int64)
+        covered = np.zeros(len(cell.features), dtype=bool)
+
+    pts, nrm, owner, _ = feature_points(cell)
+    sphere_centres = np.array([s.center_mm for s in cell.spheres]).reshape(-1, 3)
+    stations: list[Station] = []
+    seen_before = np.zeros(len(cell.spheres), dtype=bool)
+    for t, c in enumerate(order):
+        z, th = float(conf.z_mm[c]), float(conf.theta_deg[c])
+        src = beam_sources(cell, np.array([z]))[0]
+        measured = np.flatnonzero(visibility.spheres[c])
+        centres = table_to_cell(sphere_centres[measured], np.array([th]), cell.turntable)[0]
+        az, el, rg = beam_angles(cell, src, centres)
+        spheres = tuple(
+            SphereMeasurement(cell.spheres[j].name, bool(seen_before[j]),
+                              Beam(_vec(centres[q]), float(az[q]), float(el[q]), float(rg[q]), 0.0))
+            for q, j in enumerate(measured)
+        )
+        seen_before[measured] = True
+        feats = np.flatnonzero(covered & (best == t))
+        sel = np.isin(owner, feats)
+        p_cell = table_to_cell(pts[sel], np.array([th]), cell.turntable)[0]
+        n_cell = (rotation_matrices(np.array([th]), cell.turntable.axis_direction)[0] @ nrm[sel].T).T
+        faz, fel, frg = beam_angles(cell, src, p_cell)
+        to_src = (src - p_cell) / np.maximum(frg, 1e-300)[:, None]
+        pinc = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n_cell, to_src), -1.0, 1.0)))
+        sel_owner = owner[sel]
+        measurements = []
+        for k in feats:
+            rows = np.flatnonzero(sel_owner == k)
+            beams = tuple(Beam(_vec(p_cell[r]), float(faz[r]), float(fel[r]), float(frg[r]), float(pinc[r]))
+                          for r in rows)
+            worst = float(pinc[rows].max())
+            measurements.append(FeatureMeasurement(cell.features[k].name, worst, quality_of(worst), beams))
+        n_points = int(sel.sum())
+        stations.append(Station(
+            index=t + 1, configuration=int(c), z_mm=z, theta_deg=th, source_mm=_vec(src),
+            spheres=spheres, features=tuple(measurements), travel_s=float(legs[t]),
+            calibration_s=float(len(measured) * cell.sensor.time_per_sphere_s),
+            measuring_s=float(n_points * cell.sensor.time_per_point_s),
+        ))
+
+    unreached = [Unreached(cell.features[k].name, "feature", reason)
+                 for k, reason in sorted(solution.unreachable.items())]
+    unreached += [Unreached(cell.spheres[j].name, "sphere", reason)
+                  for j, reason in sorted(visibility.unseen_spheres().items())]
+    travel_s = float(legs.sum()) + back
+    calibration_s = float(sum(s.calibration_s for s in stations))
+    measuring_s = float(sum(s.measuring_s for s in stations))
+    stats = tuple(sorted((str(k), str(v)) for k, v in {**visibility.stats, **solution.stats}.items()))
+    return Program(
+        cell=cell_info(cell),
+        features=tuple(NominalFeature(f.name, f.kind, _vecs(f.points_mm), _vecs(f.normals),
+                                      float(f.max_incidence_deg)) for f in cell.features),
+        spheres=tuple(NominalSphere(s.name, _vec(s.center_mm), float(s.radius_mm)) for s in cell.spheres),
+        stations=tuple(stations),
+        unreached=tuple(unreached),
+        status=solution.status,
+        method=solution.method,
+        station_lower_bound=int(solution.station_lower_bound),
+        stations_proven=bool(solution.stations_proven),
+        sequence_proven=bool(solution.sequence_proven),
+        travel_s=travel_s,
+        travel_lower_bound_s=float(solution.travel_lower_bound_s),
+        calibration_s=calibration_s,
+        measuring_s=measuring_s,
+        cycle_s=travel_s + calibration_s + measuring_s,
+        quality=float(sum(fm.quality for s in stations for fm in s.features)),
+        stats=stats,
+    )
+
+
+def check_program(program: Program) -> list[str]:
+    """Independent checks of a program's invariants; returns the problems found (empty = ok).
+
+    The N_s rule with the union of all spheres measured so far, every feature measured
+    at most once, and the totals adding up.
+    """
+    problems: list[str] = []
+    n_s = program.cell.n_s
+    so_far: set[str] = set()
+    measured: set[str] = set()
+    for st in program.stations:
+        names = {s.sphere for s in st.spheres}
+        common = names & so_far
+        need = n_s if st.index > 1 else 0
+        if st.index == 1 and len(names) < n_s:
+            problems.append(f"station 1 measures {len(names)} spheres, fewer than N_s = {n_s}")
+        if st.index > 1 and len(common) < need:
+            problems.append(f"station {st.index} shares {len(common)} spheres with the earlier ones, "
+                            f"fewer than N_s = {n_s}")
+        if {s.sphere for s in st.spheres if s.common} != common:
+            problems.append(f"station {st.index}: common spheres marked wrongly")
+        so_far |= names
+        for fm in st.features:
+            if fm.feature in measured:
+                problems.append(f"feature {fm.feature!r} measured twice")
+            measured.add(fm.feature)
+    total = program.travel_s + program.calibration_s + program.measuring_s
+    if abs(total - program.cycle_s) > 1e-6 * max(1.0, total):
+        problems.append("cycle time is not travel + calibration + measuring")
+    return problems

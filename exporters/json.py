@@ -1,0 +1,251 @@
+"""The lossless JSON program (``.json``): every field of :class:`~lrplan.program.Program`.
+
+Layout: ``{"format": "lrplan-program", "version": 1, "units": …, "cell": …, "features": …,
+"spheres": …, "stations": …, "unreached": …, <totals and proof>, "stats": [[k, v], …]}``,
+field names as in lrplan.program; units mm, degrees, s. Floats are written with
+``repr`` (exact round trip). JSON has no NaN/∞: NaN (a sphere beam's incidence) is
+written as ``null`` and read back as :data:`math.nan` — the same object each time, so
+``read(write(p)) == p`` holds whenever ``p`` used :data:`math.nan` too (dataclass
+equality compares tuples, which short-cut on identity); :func:`programs_equal`
+compares NaN-aware in every case. ±∞ are written as the strings ``"Infinity"`` /
+``"-Infinity"``. The JSON Schema is ``lrplan/schemas/program.schema.json`` (draft 2020-12).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json as _json
+import logging
+import math
+import os
+import types
+import typing
+from functools import cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from lrplan.errors import FormatError
+from lrplan.io import write_text_atomic
+from lrplan.program import (
+    Beam,
+    CellInfo,
+    FeatureMeasurement,
+    NominalFeature,
+    NominalSphere,
+    Program,
+    SphereMeasurement,
+    Station,
+    Unreached,
+)
+
+from . import Format, register_format
+
+log = logging.getLogger(__name__)
+
+FORMAT_NAME = "lrplan-program"
+FORMAT_VERSION = 1
+UNITS = {"length": "mm", "angle": "deg", "time": "s"}
+_HEADER_KEYS = ("format", "version", "units")
+_DATACLASSES = (Program, CellInfo, NominalFeature, NominalSphere, Station, SphereMeasurement,
+                FeatureMeasurement, Beam, Unreached)
+
+
+def encode_float(x: float) -> float | str | None:
+    """A float as JSON can hold it: NaN → None, ±∞ → "Infinity"/"-Infinity"."""
+    x = float(x)
+    if math.isnan(x):
+        return None
+    if math.isinf(x):
+        return "Infinity" if x > 0 else "-Infinity"
+    return x
+
+
+def decode_float(v: object, where: str) -> float:
+    """Inverse of :func:`encode_float` (ints accepted); NaN is always :data:`math.nan`."""
+    if v is None:
+        return math.nan
+    if v == "Infinity":
+        return math.inf
+    if v == "-Infinity":
+        return -math.inf
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise FormatError(f"expected a number, got {v!r}", where=where)
+    f = float(v)
+    return math.nan if math.isnan(f) else f
+
+
+@cache
+def _hints(cls: type) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _encode(value: Any, tp: Any) -> Any:
+    if dataclasses.is_dataclass(tp):
+        hints = _hints(tp)  # type: ignore[arg-type]
+        return {f.name: _encode(getattr(value, f.name), hints[f.name]) for f in dataclasses.fields(tp)}
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return [_encode(v, args[0]) for v in value]
+        if len(value) != len(args):
+            raise FormatError(f"expected {len(args)} values, got {len(value)}", where="program")
+        return [_encode(v, a) for v, a in zip(value, args, strict=True)]
+    if tp is float:
+        return encode_float(value)
+    if tp is bool:
+        return bool(value)
+    if tp is int:
+        return int(value)
+    if tp is str:
+        return str(value)
+    raise TypeError(f"cannot encode type {tp!r}")  # a contract change not handled here: a bug
+
+
+def _decode(value: Any, tp: Any, where: str) -> Any:
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise FormatError("expected an object", where=where)
+        hints = _hints(tp)  # type: ignore[arg-type]
+        kwargs = {}
+        for f in dataclasses.fields(tp):
+            if f.name in value:
+                kwargs[f.name] = _decode(value[f.name], hints[f.name], f"{where}.{f.name}")
+            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise FormatError(f"missing key {f.name!r}", where=where)
+        return tp(**kwargs)
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise FormatError("expected a list", where=where)
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_decode(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise FormatError(f"expected {len(args)} values, got {len(value)}", where=where)
+        return tuple(_decode(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
+    if tp is float:
+        return decode_float(value, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise FormatError(f"expected true/false, got {value!r}", where=where)
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise FormatError(f"expected an integer, got {value!r}", where=where)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise FormatError(f"expected a string, got {value!r}", where=where)
+        return value
+    if isinstance(tp, types.UnionType):  # not used by the contract today
+        raise TypeError(f"cannot decode union {tp!r}")
+    raise TypeError(f"cannot decode type {tp!r}")
+
+
+def to_dict(program: Program) -> dict[str, Any]:
+    """The program as plain JSON values (see the module docstring for NaN and ∞)."""
+    body = _encode(program, Program)
+    return {"format": FORMAT_NAME, "version": FORMAT_VERSION, "units": dict(UNITS), **body}
+
+
+def check_references(program: Program, where: str) -> None:
+    """Every station's sphere/feature and every unreached item names a defined one."""
+    features = {f.name for f in program.features}
+    spheres = {s.name for s in program.spheres}
+    for st in program.stations:
+        for sm in st.spheres:
+            if sm.sphere not in spheres:
+                raise FormatError(f"station {st.index} measures undefined sphere {sm.sphere!r}", where=where,
+                                  hint="define it in 'spheres'")
+        for fm in st.features:
+            if fm.feature not in features:
+                raise FormatError(f"station {st.index} measures undefined feature {fm.feature!r}",
+                                  where=where, hint="define it in 'features'")
+    for u in program.unreached:
+        known = features if u.what == "feature" else spheres if u.what == "sphere" else None
+        if known is None:
+            raise FormatError(f"unreached item {u.name!r} has kind {u.what!r}", where=where,
+                              hint="use 'feature' or 'sphere'")
+        if u.name not in known:
+            raise FormatError(f"unreached {u.what} {u.name!r} is not defined", where=where)
+
+
+def from_dict(d: dict[str, Any], where: str = "program") -> Program:
+    """Inverse of :func:`to_dict`; raises FormatError naming the key that is wrong."""
+    if not isinstance(d, dict):
+        raise FormatError("expected a JSON object", where=where)
+    if d.get("format") != FORMAT_NAME:
+        raise FormatError(f"not an lrplan program (format is {d.get('format')!r})", where=where,
+                          hint=f"expected \"format\": \"{FORMAT_NAME}\"")
+    if d.get("version") != FORMAT_VERSION:
+        raise FormatError(f"unsupported program version {d.get('version')!r}", where=where,
+                          hint=f"this lrplan reads version {FORMAT_VERSION}")
+    body = {k: v for k, v in d.items() if k not in _HEADER_KEYS}
+    known = {f.name for f in dataclasses.fields(Program)}
+    unknown = sorted(set(body) - known)
+    if unknown:
+        raise FormatError(f"unknown keys {unknown}", where=where)
+    program: Program = _decode(body, Program, where)
+    check_references(program, where)
+    return program
+
+
+@cache
+def schema() -> dict[str, Any]:
+    """The program JSON Schema (draft 2020-12)."""
+    text = resources.files("lrplan.schemas").joinpath("program.schema.json").read_text(encoding="utf-8")
+    result: dict[str, Any] = _json.loads(text)
+    return result
+
+
+def validate(d: dict[str, Any], where: str = "program") -> None:
+    """Validate against the JSON Schema; FormatError names the JSON path that fails."""
+    import jsonschema
+
+    validator = jsonschema.Draft202012Validator(schema())
+    errors = sorted(validator.iter_errors(d), key=lambda e: list(e.absolute_path))
+    if errors:
+        e = errors[0]
+        path = "/".join(str(p) for p in e.absolute_path) or "(root)"
+        raise FormatError(f"{path}: {e.message}", where=where,
+                          hint=f"{len(errors)} schema error(s); see lrplan/schemas/program.schema.json")
+
+
+def dumps(program: Program, indent: int | None = 1) -> str:
+    return _json.dumps(to_dict(program), indent=indent, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def write(program: Program, path: str | os.PathLike[str], *, indent: int | None = 1, **_: Any) -> None:
+    """Write the program as JSON, atomically; never over the program's input."""
+    text = dumps(program, indent)
+    write_text_atomic(path, text, inputs=(program.cell.source,))
+    log.info("wrote %s (%d stations)", path, program.n_stations)
+
+
+def read(path: str | os.PathLike[str]) -> Program:
+    """Read a program written by :func:`write` (validated against the JSON Schema)."""
+    where = str(path)
+    try:
+        d = _json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FormatError("file not found", where=where) from None
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"not UTF-8 text ({exc.reason})", where=where) from None
+    except _json.JSONDecodeError as exc:
+        raise FormatError(f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}",
+                          where=where) from None
+    if not isinstance(d, dict) or d.get("format") != FORMAT_NAME:
+        raise FormatError("not an lrplan program", where=where,
+                          hint=f"expected a JSON object with \"format\": \"{FORMAT_NAME}\"")
+    validate(d, where)
+    return from_dict(d, where)
+
+
+def programs_equal(a: Program, b: Program) -> bool:
+    """Field-by-field equality with NaN equal to NaN (and exact floats otherwise)."""
+    return to_dict(a) == to_dict(b)
+
+
+register_format(Format("json", (".json",), write, read, "lrplan program, lossless JSON"))

@@ -1,0 +1,368 @@
+"""The ``lrplan`` command.
+
+Exit codes: 0 ok, 1 user error (bad input, explained, no traceback), 2 infeasible
+(a partial program was written), 3 time limit or Ctrl-C (the best program was written
+with its gap).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import LrplanError
+
+log = logging.getLogger("lrplan")
+
+EXIT_OK, EXIT_USER, EXIT_PARTIAL, EXIT_LIMIT = 0, 1, 2, 3
+DEMO_OUTPUTS = ("program.lrp.xml", "program.json", "program.qif", "program.dmi", "report.png")
+
+
+def _console(stderr: bool = False) -> Any:
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False)
+
+
+class _Progress:
+    """Rich progress bars on stderr, one task per pipeline phase."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.bar: Any = None
+        self.tasks: dict[str, Any] = {}
+
+    def __enter__(self) -> _Progress:
+        if self.enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.bar = Progress(TextColumn("{task.description:<10}"), BarColumn(),
+                                TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                                console=_console(stderr=True), transient=False)
+            self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+
+    def __call__(self, phase: str, done: int, total: int) -> None:
+        if self.bar is None:
+            return
+        if phase not in self.tasks:
+            self.tasks[phase] = self.bar.add_task(phase, total=max(total, 1))
+        self.bar.update(self.tasks[phase], completed=done, total=max(total, 1))
+
+
+def _summary(program: Any, timings: dict[str, float]) -> dict[str, Any]:
+    def num(x: float) -> float | None:
+        return None if not math.isfinite(x) else round(float(x), 6)
+
+    return {
+        "cell": program.cell.name,
+        "status": program.status,
+        "partial": program.partial,
+        "method": program.method,
+        "stations": program.n_stations,
+        "bound": program.station_lower_bound,
+        "gap": num(program.station_gap),
+        "stations_proven": program.stations_proven,
+        "sequence_proven": program.sequence_proven,
+        "cycle_time_s": num(program.cycle_s),
+        "travel_s": num(program.travel_s),
+        "calibration_s": num(program.calibration_s),
+        "measuring_s": num(program.measuring_s),
+        "quality": num(program.quality),
+        "features": len(program.features),
+        "unreached": [{"name": u.name, "what": u.what, "reason": u.reason} for u in program.unreached],
+        "timings": {k: round(v, 3) for k, v in timings.items()},
+    }
+
+
+def _print_table(program: Any, timings: dict[str, float]) -> None:
+    from rich.table import Table
+
+    con = _console()
+    t = Table(title=f"lrplan: {program.cell.name}", title_justify="left")
+    for col in ("#", "z mm", "θ °", "spheres", "common", "features", "travel s", "station s"):
+        t.add_column(col, justify="right")
+    for s in program.stations:
+        t.add_row(str(s.index), f"{s.z_mm:.0f}", f"{s.theta_deg:.0f}", str(len(s.spheres)),
+                  ",".join(s.common_spheres) or "—", str(len(s.features)), f"{s.travel_s:.1f}",
+                  f"{s.calibration_s + s.measuring_s:.1f}")
+    con.print(t)
+    proof = "proven optimal" if program.stations_proven else (
+        f"bound {program.station_lower_bound}, gap {100 * program.station_gap:.0f}%")
+    con.print(f"{program.n_stations} stations ({proof}); cycle {program.cycle_s:.0f} s "
+              f"(travel {program.travel_s:.0f}, calibration {program.calibration_s:.0f}, "
+              f"measuring {program.measuring_s:.0f}); status {program.status}; "
+              f"time {timings.get('total_s', 0):.1f} s")
+    for u in program.unreached:
+        con.print(f"[yellow]unreached {u.what} {u.name!r}: {u.reason}[/yellow]")
+
+
+def _exit_code(program: Any) -> int:
+    if program.status in ("time_limit", "interrupted"):
+        return EXIT_LIMIT
+    if program.partial:
+        return EXIT_PARTIAL
+    return EXIT_OK
+
+
+def _plan_options(args: argparse.Namespace) -> dict[str, Any]:
+    opts: dict[str, Any] = {"time_limit_s": args.time_limit, "engine": args.engine}
+    if args.method:
+        opts["method"] = args.method
+    if args.samples:
+        opts["n_z"] = opts["n_theta"] = args.samples
+    if args.z_step:
+        opts["z_step_mm"] = args.z_step
+    if args.theta_step:
+        opts["theta_step_deg"] = args.theta_step
+    return opts
+
+
+def _write_all(planned: Any, outputs: Sequence[str]) -> list[str]:
+    from . import exporters
+
+    written = []
+    for out in outputs:
+        fmt = exporters.format_for(out)
+        options: dict[str, Any] = {}
+        if fmt.name == "png":
+            options["visibility"] = planned.visibility
+        if fmt.name == "usd" and planned.cell.source.lower().endswith((".usd", ".usda", ".usdc", ".usdz")):
+            options["stage_path"] = planned.cell.source
+        fmt.write(planned.program, out, **options)
+        written.append(out)
+    return written
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from .pipeline import load, run
+
+    cell = load(args.cell)
+    with _Progress(not args.json and not args.quiet) as progress:
+        planned = run(cell, progress=progress, **_plan_options(args))
+    written = _write_all(planned, args.output or [])
+    return _report(planned, written, args)
+
+
+def _report(planned: Any, written: list[str], args: argparse.Namespace) -> int:
+    summary = _summary(planned.program, planned.timings)
+    summary["outputs"] = written
+    if args.json:
+        print(json.dumps(summary))
+    elif not args.quiet:
+        _print_table(planned.program, planned.timings)
+        for w in written:
+            _console().print(f"wrote {w}")
+    return _exit_code(planned.program)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from .example import example_cell
+    from .importers import usd as usd_import
+    from .pipeline import run
+
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    cell = example_cell()
+    with _Progress(not args.json and not args.quiet) as progress:
+        planned = run(cell, progress=progress, time_limit_s=args.time_limit, engine=args.engine)
+    written = _write_all(planned, [str(out / name) for name in DEMO_OUTPUTS])
+    stage = out / "cell.usda"
+    usd_import.write_cell(cell, stage)
+    from .exporters import usd as usd_export
+
+    usd_export.write(planned.program, out / "cell_plan.usda", stage_path=str(stage))
+    written += [str(stage), str(out / "cell_plan.usda")]
+    return _report(planned, written, args)
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from .feasibility import reachable_configurations
+    from .kinematics import grid
+    from .pipeline import load
+    from .visibility import compute_visibility
+
+    cell = load(args.cell)
+    summary: dict[str, Any] = dict(cell.summary())
+    if not args.no_visibility:
+        conf = grid(cell)
+        vis = compute_visibility(cell, conf, engine=args.engine)
+        reach = reachable_configurations(vis.spheres, cell.n_s)
+        reachable_cov = vis.coverage[reach].any(axis=0)
+        unseen = vis.unseen_features()
+        unreachable = {cell.features[k].name: r for k, r in unseen.items()}
+        for k in range(len(cell.features)):
+            if k not in unseen and not reachable_cov[k]:
+                unreachable[cell.features[k].name] = ("seen only from configurations that no sphere chain "
+                                                      "can reach")
+        summary.update({
+            "configurations": len(conf),
+            "covered_by_some_configuration": int(vis.coverage.any(axis=0).sum()),
+            "unreachable_features": unreachable,
+            "unseen_spheres": {cell.spheres[j].name: r for j, r in vis.unseen_spheres().items()},
+            "visibility_s": vis.stats.get("seconds"),
+        })
+    if args.json:
+        print(json.dumps(summary, default=str))
+    else:
+        con = _console()
+        con.print(f"[bold]{cell.name}[/bold] ({args.cell}): valid cell")
+        for k, v in summary.items():
+            if k in ("unreachable_features", "unseen_spheres") and v:
+                con.print(f"  {k}:")
+                for name, reason in v.items():
+                    con.print(f"    [yellow]{name}[/yellow]: {reason}")
+            else:
+                con.print(f"  {k}: {v}")
+    return EXIT_OK
+
+
+def cmd_import_step(args: argparse.Namespace) -> int:
+    from .importers.step import import_step
+
+    out = import_step(args.step, args.features, args.cell, args.output, tol_linear_mm=args.tolerance)
+    if not args.quiet:
+        _console().print(f"wrote {out}")
+    return EXIT_OK
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .pipeline import load
+    from .sweep import sweep
+
+    cell = load(args.cell)
+    rows = sweep(cell, deltas_deg=args.delta or [None], samples_per_axis=args.samples or [None],
+                 time_limit_s=args.time_limit, method=args.method, engine=args.engine)
+    if args.output:
+        from .exporters.figures import plot_tradeoff
+
+        plot_tradeoff(rows, args.output)
+    if args.json:
+        print(json.dumps({"rows": rows, "plot": args.output}))
+    else:
+        from rich.table import Table
+
+        t = Table(title="trade-off")
+        cols = ("delta_deg", "samples_per_axis", "configurations", "stations", "bound", "proven",
+                "cycle_s", "visibility_s", "solve_s")
+        for c in cols:
+            t.add_column(c, justify="right")
+        for r in rows:
+            t.add_row(*[f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in cols])
+        _console().print(t)
+        if args.output:
+            _console().print(f"wrote {args.output}")
+    return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    root = Path(__file__).resolve().parents[1] / "benchmarks"
+    if not root.is_dir():
+        raise LrplanError("the benchmarks are not installed with the package",
+                          hint="run `lrplan bench` from a clone of the repository")
+    names = args.names or sorted(p.stem for p in root.glob("*.py") if not p.stem.startswith("_"))
+    code = EXIT_OK
+    for name in names:
+        script = root / f"{name}.py"
+        if not script.exists():
+            raise LrplanError(f"no benchmark named {name!r}",
+                              hint=f"choose from {', '.join(p.stem for p in root.glob('*.py'))}")
+        cmd = [sys.executable, str(script)] + (["--quick"] if args.quick else []) + (
+            ["--json"] if args.json else [])
+        code = max(code, subprocess.call(cmd))
+    return code
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    p = argparse.ArgumentParser(prog="lrplan", description="Optimal station planning for laser-radar "
+                                "inspection cells (turntable + vertical track).")
+    p.add_argument("--version", action="version", version=f"lrplan {__version__}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    common.add_argument("-q", "--quiet", action="store_true", help="only errors")
+    common.add_argument("--json", action="store_true", help="print one JSON object on stdout, nothing else")
+    common.add_argument("--engine", default="auto", choices=("auto", "embree", "numpy"),
+                        help="ray engine (default: Embree when installed)")
+    solver = argparse.ArgumentParser(add_help=False)
+    solver.add_argument("--time-limit", type=float, default=300.0, metavar="S",
+                        help="solver time limit in seconds (default 300)")
+    solver.add_argument("--method", default=None, help="exact method: chains (default), active_after, active_once")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    d = sub.add_parser("demo", parents=[common, solver], help="plan the packaged example cell, write every export")
+    d.add_argument("-o", "--output", default="lrplan-demo", metavar="DIR", help="output folder (default lrplan-demo)")
+    d.set_defaults(func=cmd_demo)
+
+    c = sub.add_parser("check", parents=[common], help="validate a cell and summarize it")
+    c.add_argument("cell", help="cell file: .yaml or USD (.usda/.usdc/.usdz)")
+    c.add_argument("--no-visibility", action="store_true", help="skip the visibility pass")
+    c.set_defaults(func=cmd_check)
+
+    pl = sub.add_parser("plan", parents=[common, solver], help="plan a cell and write the program")
+    pl.add_argument("cell", help="cell file: .yaml or USD (.usda/.usdc/.usdz)")
+    pl.add_argument("-o", "--output", action="append", metavar="OUT",
+                    help="output file, format by extension (.lrp.xml .json .qif .dmi .usda .png); repeatable")
+    pl.add_argument("--samples", type=int, help="samples per axis (overrides the cell's steps)")
+    pl.add_argument("--z-step", type=float, help="z sampling step, mm")
+    pl.add_argument("--theta-step", type=float, help="θ sampling step, degrees")
+    pl.set_defaults(func=cmd_plan)
+
+    st = sub.add_parser("import-step", parents=[common], help="STEP part + features + cell file → USD stage")
+    st.add_argument("step", help="STEP part or assembly (.step/.stp)")
+    st.add_argument("--features", required=True, help="features: .csv, .yaml or QIF 3 (.qif)")
+    st.add_argument("--cell", required=True, help="cell file (.yaml): kinematics, sensor, spheres, fixture")
+    st.add_argument("-o", "--output", required=True, help="output USD stage (.usda/.usdc)")
+    st.add_argument("--tolerance", type=float, default=None, metavar="MM", help="tessellation chord tolerance, mm")
+    st.set_defaults(func=cmd_import_step)
+
+    sw = sub.add_parser("sweep", parents=[common, solver], help="trade-off: Δ and sampling vs stations and time")
+    sw.add_argument("cell")
+    sw.add_argument("--delta", type=float, nargs="+", help="Δ values to try, degrees (e.g. 30 35 40 45)")
+    sw.add_argument("--samples", type=int, nargs="+", help="samples per axis to try (e.g. 10 20 30 40)")
+    sw.add_argument("-o", "--output", help="plot file (.png), like the paper's Figures 7 and 8")
+    sw.set_defaults(func=cmd_sweep)
+
+    b = sub.add_parser("bench", parents=[common], help="run the benchmarks (from a clone)")
+    b.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    b.add_argument("--quick", action="store_true", help="short versions")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.ERROR if args.quiet or args.json else (
+        logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args))
+    except LrplanError as exc:
+        print(f"lrplan: error: {exc}", file=sys.stderr)
+        return EXIT_USER
+    except KeyboardInterrupt:
+        print("lrplan: interrupted", file=sys.stderr)
+        return EXIT_LIMIT
+    except OSError as exc:  # unwritable folder, disk full, …: the user's to fix
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"lrplan: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USER
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
