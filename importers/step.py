@@ -1,0 +1,137 @@
+"""STEP parts and assemblies tessellated to triangle meshes (mm).
+
+Tessellation goes through **cascadio**, OpenCASCADE's mesher packaged as pip wheels for
+all major platforms and maintained with trimesh, which loads its GLB output. The
+alternative binding, pythonocc-core, is distributed through conda only, so a plain
+``pip install lrplan`` could not depend on it.
+
+The GLB that cascadio writes is in metres whatever the STEP unit; lrplan scales it to
+mm. ``tol_linear_mm`` is OCCT's chord deflection in mm (default 0.01 mm, measured:
+the worst chord of CTC-01's cylinders deviates 0.005 mm): well below the 0.1 mm
+tolerance the visibility tests allow at a target, so features on curved faces stay
+on the mesh. PMI graphics and supplemental geometry (Path3D/PointCloud nodes, and
+the small "SHELL"/"COMPOUND" meshes of the NIST parts) are dropped unless asked.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lrplan.cell import Cell, MeshPart
+from lrplan.errors import FormatError
+
+from . import Format, register_format
+
+log = logging.getLogger(__name__)
+
+SUPPLEMENTAL_PREFIXES = ("SHELL", "COMPOUND")
+
+
+def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = None,
+                tol_angular_deg: float = 28.6, keep_supplemental: bool = False,
+                rotating: bool = True) -> list[MeshPart]:
+    """Tessellate a STEP file: one MeshPart per solid/shell mesh node, in mm."""
+    import cascadio
+    import trimesh
+
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise FormatError(f"cannot read the file ({exc.strerror})", where=str(p)) from None
+    if b"ISO-10303-21" not in data[:200]:
+        raise FormatError("not a STEP file (no ISO-10303-21 header)", where=str(p),
+                          hint="export the part as STEP AP203/AP214/AP242")
+    tol = 0.01 if tol_linear_mm is None else float(tol_linear_mm)
+    if not (tol > 0 and np.isfinite(tol)):
+        raise FormatError(f"tessellation tolerance must be a positive number of mm, got {tol_linear_mm!r}")
+    glb = cascadio.load(data, file_type="step", tol_linear=tol, tol_angular=float(np.radians(tol_angular_deg)))
+    if not glb:
+        raise FormatError("OpenCASCADE could not read or tessellate this STEP file", where=str(p))
+    scene = trimesh.load(io.BytesIO(glb), file_type="glb", force="scene")
+    scale = 1000.0 if (scene.units or "meters").lower().startswith("met") else 1.0
+    parts: list[MeshPart] = []
+    for node in scene.graph.nodes_geometry:
+        transform, geom_name = scene.graph[node]
+        geom = scene.geometry[geom_name]
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        parts.append(_part(geom, transform, scale, f"{p.stem}/{geom_name}", rotating))
+    supplemental = [m for m in parts if m.name.rsplit("/", 1)[-1].upper().startswith(SUPPLEMENTAL_PREFIXES)]
+    if not keep_supplemental and len(supplemental) < len(parts):
+        for m in supplemental:
+            log.info("%s: dropped supplemental mesh %s (%d triangles)", p, m.name, m.n_triangles)
+        parts = [m for m in parts if m not in supplemental]
+    if not parts:
+        raise FormatError("the STEP file has no solids or shells to tessellate", where=str(p))
+    return parts
+
+
+def _part(geom: Any, transform: Any, scale: float, name: str, rotating: bool) -> MeshPart:
+    v = np.asarray(geom.vertices, dtype=np.float64) @ np.asarray(transform)[:3, :3].T + np.asarray(transform)[:3, 3]
+    return MeshPart(name, v * scale, np.asarray(geom.faces, dtype=np.int64), rotating)
+
+
+def _placement_matrix(translate_mm: Any = None, rotate_deg: float = 0.0) -> np.ndarray:
+    """A 4×4 rigid placement: a rotation about +z (table axis) by ``rotate_deg``, then a translation."""
+    c, s = np.cos(np.radians(rotate_deg)), np.sin(np.radians(rotate_deg))
+    m = np.eye(4)
+    m[:2, :2] = [[c, -s], [s, c]]
+    if translate_mm is not None:
+        m[:3, 3] = np.asarray(translate_mm, dtype=np.float64).reshape(3)
+    return m
+
+
+def import_step(step_path: str | os.PathLike[str], features_path: str | os.PathLike[str],
+                cell_path: str | os.PathLike[str], out_path: str | os.PathLike[str], *,
+                tol_linear_mm: float | None = None, translate_mm: Any = None,
+                rotate_deg: float = 0.0) -> Path:
+    """STEP part + features (CSV/YAML/QIF) + cell file (YAML) → a USD stage with the inspection schema.
+
+    The cell file gives the kinematics, the sensor, the tooling spheres and any fixture
+    meshes; the part is tessellated, placed on the table (rotation about +z, then
+    translation, mm), and the features get the same placement.
+    """
+    from lrplan import importers
+    from lrplan.cell import validate_cell
+    from lrplan.importers import usd
+    from lrplan.io import check_not_input
+
+    check_not_input(out_path, [str(step_path), str(features_path), str(cell_path)])
+    cell: Cell = importers.read_cell(cell_path, validate=False)
+    m = _placement_matrix(translate_mm, rotate_deg)
+    part = read_meshes(step_path, tol_linear_mm=tol_linear_mm)
+    for mesh in part:
+        mesh.vertices_mm = mesh.vertices_mm @ m[:3, :3].T + m[:3, 3]
+    if str(features_path).lower().endswith(".qif"):
+        import trimesh
+
+        from lrplan.importers import qif
+
+        offsets = np.cumsum([0] + [len(x.vertices_mm) for x in part[:-1]])
+        surface = trimesh.Trimesh(np.concatenate([x.vertices_mm for x in part]),
+                                  np.concatenate([x.faces + o for x, o in zip(part, offsets, strict=True)]),
+                                  process=False)
+        # QIF nominals are in the part frame: check them against the part before placement.
+        inverse = np.linalg.inv(m)
+        surface.apply_transform(inverse)
+        features = qif.read_report(features_path, surface=surface).features
+    else:
+        features = importers.read_features(features_path)
+    for f in features:
+        f.points_mm = np.asarray(f.points_mm) @ m[:3, :3].T + m[:3, 3]
+        f.normals = np.asarray(f.normals) @ m[:3, :3].T
+    cell.meshes = list(cell.meshes) + part
+    cell.features = list(cell.features) + features
+    cell.source = str(step_path)
+    validate_cell(cell)
+    return Path(usd.write_cell(cell, out_path))
+
+
+register_format(Format("step", (".step", ".stp"), read_meshes=read_meshes))

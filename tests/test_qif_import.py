@@ -1,0 +1,132 @@
+"""Features from the NIST QIF 3 files, checked against the tessellated STEP parts."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+import trimesh
+from conftest import shared_path
+
+from lrplan.errors import FormatError
+from lrplan.importers import read_features
+from lrplan.importers.qif import on_surface, read_report
+from lrplan.importers.step import read_meshes
+
+CASES = {  # qif → (step, expected feature kinds, skipped nominal types)
+    "nist_ctc_01_asme1_ap242.qif": ("nist_ctc_01_asme1_ap242-e1.stp", {"hole": 7, "plane": 2}),
+    "nist_ctc_05_asme1_ap242.qif": ("nist_ctc_05_asme1_ap242-e1.stp", {"plane": 4, "cylinder": 5, "hole": 1}),
+    "nist_ftc_06_asme1_ap242.qif": ("nist_ftc_06_asme1_ap242-e2.stp",
+                                    {"plane": 27, "hole": 26, "cylinder": 18, "sphere": 2}),
+}
+
+
+def _surface(step: str) -> trimesh.Trimesh:
+    part = read_meshes(shared_path("data", "cad", step))[0]
+    return trimesh.Trimesh(part.vertices_mm, part.faces, process=False)
+
+
+@pytest.mark.parametrize("qif", sorted(CASES))
+def test_counts_per_kind(qif: str) -> None:
+    feats = read_features(shared_path("data", "cad", qif))
+    assert dict(Counter(f.kind for f in feats)) == CASES[qif][1]
+    assert len({f.name for f in feats}) == len(feats)
+    for f in feats:
+        assert np.allclose(np.linalg.norm(f.normals, axis=1), 1.0)
+
+
+def test_ctc01_cylinders_are_holes_on_the_part_surface() -> None:
+    """README: every QIF cylinder of CTC-01 matches a B-rep cylinder: its rim lies on the part."""
+    surface = _surface("nist_ctc_01_asme1_ap242-e1.stp")
+    report = read_report(shared_path("data", "cad", "nist_ctc_01_asme1_ap242.qif"), surface=surface)
+    holes = [f for f in report.features if f.kind == "hole"]
+    assert len(holes) == 7 and not report.off_surface
+    for h in holes:
+        assert on_surface(surface, h.points_mm, h.normals).all(), h.name
+        # rim points are on a circle about the hole axis: equal distance from their centroid
+        r = np.linalg.norm(h.points_mm - h.points_mm.mean(axis=0), axis=1)
+        assert np.ptp(r) < 1e-9
+    diam = sorted(round(2 * (np.linalg.norm(h.points_mm[0] - h.points_mm.mean(axis=0)) - 1.0), 3) for h in holes)
+    assert 35.0 in diam  # CylinderFeatureDefinition Diameter 35 mm (rim offset 1 mm removed)
+
+
+def test_ctc05_inch_file_is_converted_to_mm() -> None:
+    report = read_report(shared_path("data", "cad", "nist_ctc_05_asme1_ap242.qif"))
+    assert report.unit == "inch" and report.scale_to_mm == pytest.approx(25.4)
+    surface = _surface("nist_ctc_05_asme1_ap242-e1.stp")  # the STEP comes out in mm too
+    cyl = np.concatenate([f.points_mm for f in report.features if f.kind == "cylinder"])
+    nrm = np.concatenate([f.normals for f in report.features if f.kind == "cylinder"])
+    assert on_surface(surface, cyl, nrm).all()
+    lo, hi = surface.bounds
+    assert np.all(cyl >= lo - 1) and np.all(cyl <= hi + 1)
+
+
+def test_surface_check_moves_points_onto_the_part() -> None:
+    surface = _surface("nist_ftc_06_asme1_ap242-e2.stp")
+    plain = read_report(shared_path("data", "cad", "nist_ftc_06_asme1_ap242.qif"))
+    checked = read_report(shared_path("data", "cad", "nist_ftc_06_asme1_ap242.qif"), surface=surface)
+
+    def on_fraction(feats: list) -> float:  # type: ignore[type-arg]
+        pts = np.concatenate([f.points_mm for f in feats])
+        nrm = np.concatenate([f.normals for f in feats])
+        return float(on_surface(surface, pts, nrm).mean())
+
+    assert on_fraction(checked.features) > on_fraction(plain.features)
+    # 4 circle/counterbore features stay off the tessellated surface: reported by name, not dropped
+    assert on_fraction(checked.features) > 0.9
+    assert 0 < len(checked.off_surface) <= 4
+    assert len(checked.features) == len(plain.features)
+
+
+def _write(tmp_path, text: str, name: str = "x.qif"):  # type: ignore[no-untyped-def]
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+QIF_HEAD = '<QIFDocument xmlns="http://qifstandards.org/xsd/qif3" versionQIF="3.0.0" idMax="9">'
+
+
+def test_not_xml(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(FormatError, match="x.qif.*not a well-formed XML"):
+        read_features(_write(tmp_path, "this is not xml"))
+
+
+def test_not_qif(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(FormatError, match="not a QIF 3 document"):
+        read_features(_write(tmp_path, "<html/>"))
+
+
+def test_entity_expansion_is_refused(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    bomb = ('<?xml version="1.0"?><!DOCTYPE QIFDocument [<!ENTITY a "aaaaaaaaaa">'
+            '<!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">]>' + QIF_HEAD + "<QPId>&b;</QPId></QIFDocument>")
+    with pytest.raises(FormatError, match="entities"):
+        read_features(_write(tmp_path, bomb))
+
+
+def test_missing_location_names_the_nominal(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    doc = (QIF_HEAD + "<Features><FeatureNominals n='1'><PointFeatureNominal id='5'>"
+           "<FeatureDefinitionId>4</FeatureDefinitionId><Normal>0 0 1</Normal></PointFeatureNominal>"
+           "</FeatureNominals></Features></QIFDocument>")
+    with pytest.raises(FormatError, match="PointFeatureNominal id=5.*missing Location"):
+        read_features(_write(tmp_path, doc))
+
+
+def test_bad_numbers_name_the_element(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    doc = (QIF_HEAD + "<Features><FeatureNominals n='1'><PointFeatureNominal id='5'>"
+           "<FeatureDefinitionId>4</FeatureDefinitionId><Location>1 2</Location><Normal>0 0 1</Normal>"
+           "</PointFeatureNominal></FeatureNominals></Features></QIFDocument>")
+    with pytest.raises(FormatError, match="id=5 Location.*expected 3"):
+        read_features(_write(tmp_path, doc))
+
+
+def test_point_nominal_in_inches(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    doc = (QIF_HEAD + "<FileUnits><PrimaryUnits><LinearUnit><SIUnitName>meter</SIUnitName>"
+           "<UnitName>inch</UnitName><UnitConversion><Factor>0.0254</Factor></UnitConversion></LinearUnit>"
+           "</PrimaryUnits></FileUnits><Features><FeatureNominals n='1'><PointFeatureNominal id='5'>"
+           "<Name>P &amp; Q</Name><FeatureDefinitionId>4</FeatureDefinitionId><Location>1 2 3</Location>"
+           "<Normal>0 0 2</Normal></PointFeatureNominal></FeatureNominals></Features></QIFDocument>")
+    (f,) = read_features(_write(tmp_path, doc), max_incidence_deg=30.0)
+    assert f.name == "P & Q" and f.kind == "surface_point" and f.max_incidence_deg == 30.0
+    assert np.allclose(f.points_mm, [[25.4, 50.8, 76.2]]) and np.allclose(f.normals, [[0, 0, 1]])
