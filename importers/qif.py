@@ -32,7 +32,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
 from lrplan.cell import Feature, FloatArray
 from lrplan.errors import FormatError
 
@@ -219,7 +218,11 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
 
         internal = (d.findtext("q:InternalExternal", namespaces=_NS) if d is not None else None) != "EXTERNAL"
         if kind_tag == "PointFeatureNominal":
-            pts, nrm, kind = vec("q:Location")[None] * scale, vec("q:Normal")[None], "surface_point"  # type: ignore[index]
+            n = vec("q:Normal")
+            assert n is not None
+            if np.linalg.norm(n) < 1e-12:
+                raise FormatError("zero Normal", where=where)
+            pts, nrm, kind = vec("q:Location")[None] * scale, (n / np.linalg.norm(n))[None], "surface_point"  # type: ignore[index]
         elif kind_tag in ("CylinderFeatureNominal", "CylindricalSegmentFeatureNominal"):
             p0 = vec("q:Axis/q:AxisPoint") * scale  # type: ignore[operator]
             axis = vec("q:Axis/q:Direction")
@@ -257,7 +260,8 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
             ang = 2 * np.pi * np.arange(rim_points) / rim_points
             pts, _ = _ring(c, n, 0.5 * dim("Diameter") + rim_offset_mm, ang)
             nrm, kind = np.tile(n, (rim_points, 1)), "hole"
-            if surface is not None and not on_surface(surface, pts, nrm).all() and on_surface(surface, pts, -nrm).all():
+            if (surface is not None and not on_surface(surface, pts, nrm).all()
+                    and on_surface(surface, pts, -nrm).all()):
                 nrm = -nrm  # a circle's Normal has no outward sense: take the face's
         elif kind_tag == "PlaneFeatureNominal":
             loc = vec("q:Location") * scale  # type: ignore[operator]
@@ -280,7 +284,8 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
         else:
             report.skipped[kind_tag] = report.skipped.get(kind_tag, 0) + 1
             continue
-        base = (nom.findtext("q:Name", namespaces=_NS) or "").strip() or f"{kind_tag.replace('FeatureNominal', '')}_{nid}"
+        base = ((nom.findtext("q:Name", namespaces=_NS) or "").strip()
+                or f"{kind_tag.replace('FeatureNominal', '')}_{nid}")
         used[base] = used.get(base, 0) + 1
         name = base if used[base] == 1 else f"{base}_{used[base]}"
         feature = Feature(name, kind, np.asarray(pts, dtype=np.float64), np.asarray(nrm, dtype=np.float64),

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from lrplan.cell import Cell, MeshPart
 from lrplan.errors import FormatError
 
@@ -51,7 +50,8 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
     tol = 0.01 if tol_linear_mm is None else float(tol_linear_mm)
     if not (tol > 0 and np.isfinite(tol)):
         raise FormatError(f"tessellation tolerance must be a positive number of mm, got {tol_linear_mm!r}")
-    glb = cascadio.load(data, file_type="step", tol_linear=tol, tol_angular=float(np.radians(tol_angular_deg)))
+    glb = cascadio.load(data, file_type="step", tol_linear=tol,
+                        tol_angular=float(np.radians(tol_angular_deg)))
     if not glb:
         raise FormatError("OpenCASCADE could not read or tessellate this STEP file", where=str(p))
     scene = trimesh.load(io.BytesIO(glb), file_type="glb", force="scene")
@@ -74,7 +74,8 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
 
 
 def _part(geom: Any, transform: Any, scale: float, name: str, rotating: bool) -> MeshPart:
-    v = np.asarray(geom.vertices, dtype=np.float64) @ np.asarray(transform)[:3, :3].T + np.asarray(transform)[:3, 3]
+    m = np.asarray(transform, dtype=np.float64)
+    v = np.asarray(geom.vertices, dtype=np.float64) @ m[:3, :3].T + m[:3, 3]
     return MeshPart(name, v * scale, np.asarray(geom.faces, dtype=np.int64), rotating)
 
 
@@ -111,7 +112,6 @@ def import_step(step_path: str | os.PathLike[str], features_path: str | os.PathL
         mesh.vertices_mm = mesh.vertices_mm @ m[:3, :3].T + m[:3, 3]
     if str(features_path).lower().endswith(".qif"):
         import trimesh
-
         from lrplan.importers import qif
 
         offsets = np.cumsum([0] + [len(x.vertices_mm) for x in part[:-1]])

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import shared_path
-
 from lrplan.errors import FormatError
 from lrplan.importers import read_features
 from lrplan.importers.qif import on_surface, read_report
@@ -47,7 +46,8 @@ def test_ctc01_cylinders_are_holes_on_the_part_surface() -> None:
         # rim points are on a circle about the hole axis: equal distance from their centroid
         r = np.linalg.norm(h.points_mm - h.points_mm.mean(axis=0), axis=1)
         assert np.ptp(r) < 1e-9
-    diam = sorted(round(2 * (np.linalg.norm(h.points_mm[0] - h.points_mm.mean(axis=0)) - 1.0), 3) for h in holes)
+    diam = sorted(round(2 * (np.linalg.norm(h.points_mm[0] - h.points_mm.mean(axis=0)) - 1.0), 3)
+                  for h in holes)
     assert 35.0 in diam  # CylinderFeatureDefinition Diameter 35 mm (rim offset 1 mm removed)
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import shared_path
-
 from lrplan.errors import FormatError
 from lrplan.importers import read_meshes
 
