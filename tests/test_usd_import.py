@@ -1,0 +1,514 @@
+"""USD importer, cell writer and the lrInspect schema, on real stages through usd-core."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from lrplan import usdschema
+from lrplan.cell import (
+    Cell,
+    Feature,
+    MeshPart,
+    Sampling,
+    Sensor,
+    ToolingSphere,
+    Track,
+    Turntable,
+    VisibilityOptions,
+    validate_cell,
+)
+from lrplan.errors import LrplanError
+from lrplan.importers import FORMATS
+from lrplan.importers import read_cell as read_any
+from lrplan.importers.usd import read_cell, read_features, read_meshes, triangulate, write_cell
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdValidation, Vt
+
+DATA = Path(__file__).parent / "data" / "usd"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fixture(name: str) -> str:
+    return str(DATA / name)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def assert_same(a: object, b: object, path: str = "cell") -> None:
+    """Exact, field-by-field equality of cells (arrays bitwise equal, float64)."""
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        assert type(a) is type(b), path
+        for f in dataclasses.fields(a):
+            if f.name == "source":
+                continue
+            assert_same(getattr(a, f.name), getattr(b, f.name), f"{path}.{f.name}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_same(x, y, f"{path}[{i}]")
+    elif isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray), path
+        assert a.shape == b.shape, f"{path}: {a.shape} != {b.shape}"
+        assert np.array_equal(a, b), f"{path}: max diff {np.max(np.abs(a - b))}"
+        if a.dtype.kind == "f":
+            assert b.dtype == np.float64, path
+    else:
+        assert a == b and type(a) is type(b), f"{path}: {a!r} != {b!r}"
+
+
+def random_cell(seed: int) -> Cell:
+    rng = np.random.default_rng(seed)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.linalg.det(q))
+    kinds = ["surface_point", "hole", "plane", "slot"]
+    features = [Feature(f"F-{i} ü", kinds[i % 4], rng.normal(size=(1 + i % 3, 3)) * 300,
+                        rng.normal(size=(1 + i % 3, 3)), float(rng.uniform(20, 60)))
+                for i in range(7)]
+    spheres = [ToolingSphere(f"TS{i}", rng.normal(size=3) * 400, float(rng.uniform(5, 30)))
+               for i in range(4)]
+    meshes = [MeshPart("workpiece/body", rng.normal(size=(30, 3)) * 200, rng.integers(0, 30, (40, 3))),
+              MeshPart("workpiece/body", rng.normal(size=(6, 3)) * 50, rng.integers(0, 6, (4, 3))),
+              MeshPart("column", rng.normal(size=(8, 3)) * 1000 + 2500, rng.integers(0, 8, (10, 3)),
+                       rotating=False)]
+    cell = Cell(
+        name="random cell",
+        turntable=Turntable(axis_point_mm=rng.normal(size=3), axis_direction=np.array([0.01, 0.0, 1.0]),
+                            theta_min_deg=-170.0, theta_max_deg=175.5, continuous=True, speed_deg_s=7.5),
+        track=Track(origin_mm=np.array([2800.5, -10.25, 3.0]), direction=np.array([0.0, 0.01, 1.0]),
+                    z_min_mm=-5.0, z_max_mm=2222.2, speed_mm_s=123.4),
+        sensor=Sensor(offset_mm=rng.normal(size=3), range_min_mm=321.0, range_max_mm=12345.6,
+                      azimuth_min_deg=-170.0, azimuth_max_deg=160.0, elevation_min_deg=-30.0,
+                      elevation_max_deg=50.0, time_per_sphere_s=8.5, time_per_point_s=0.7, frame=q),
+        features=features, spheres=spheres, meshes=meshes, n_s=3, home_z_mm=100.5,
+        home_theta_deg=-20.25, sampling=Sampling(z_step_mm=12.5, theta_step_deg=7.5, n_z=11),
+        visibility=VisibilityOptions(target_tolerance_mm=0.05, sphere_rays=8, sphere_ray_angle_deg=30.0,
+                                     robust=True, robust_rays=5, robust_radius_mm=0.75),
+    )
+    return validate_cell(cell)
+
+
+def stage_errors(path: Path) -> list[str]:
+    ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    errs = ctx.Validate(Usd.Stage.Open(str(path)))
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errs
+            if e.GetType() == UsdValidation.ValidationErrorType.Error]
+
+
+# --------------------------------------------------------------------------- triangulation
+
+
+def test_triangulate_matches_per_face_fan_reference() -> None:
+    rng = np.random.default_rng(3)
+    counts = rng.integers(0, 9, 300)
+    indices = rng.integers(0, 1000, int(counts.sum()))
+    holes = rng.choice(300, 20, replace=False)
+    expected = []
+    start = 0
+    for f, c in enumerate(counts):  # reference: one face at a time
+        face = indices[start:start + c]
+        start += c
+        if f in holes:
+            continue
+        for k in range(1, c - 1):
+            expected.append((face[0], face[k + 1], face[k]))
+    got = triangulate(counts, indices, holes=holes, left_handed=True)
+    assert np.array_equal(got, np.array(expected).reshape(-1, 3))
+    right = triangulate(counts, indices, holes=holes)
+    assert np.array_equal(right, got[:, [0, 2, 1]])
+    assert triangulate([], []).shape == (0, 3)
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+def test_base_cell_reads_everything() -> None:
+    cell = read_cell(fixture("base_cell.usda"))
+    assert cell.name == "base"
+    assert cell.sphere_names == ["TS1", "sphere two", "TS3"]
+    assert cell.feature_names == ["top point", "H1"]
+    h1 = cell.features[1]
+    assert h1.kind == "hole" and h1.max_incidence_deg == 30.0 and h1.points_mm.shape == (2, 3)
+    assert cell.features[0].max_incidence_deg == 45.0
+    assert np.array_equal(cell.spheres[1].center_mm, [0.0, 300.0, 50.0])
+    assert cell.spheres[0].radius_mm == 19.05
+    assert np.array_equal(cell.track.origin_mm, [2500.0, 0.0, 0.0]) and cell.track.z_max_mm == 2000.0
+    box, guard = cell.meshes
+    assert box.rotating and box.n_triangles == 12 and not guard.rotating and guard.n_triangles == 1
+    # closed box, fan-triangulated quads: every edge used exactly twice, once each way (outward winding)
+    edges = np.concatenate([box.faces[:, [0, 1]], box.faces[:, [1, 2]], box.faces[:, [2, 0]]])
+    assert len({tuple(e) for e in edges.tolist()}) == 36
+    assert {tuple(e) for e in edges.tolist()} == {tuple(e[::-1]) for e in edges.tolist()}
+    assert cell.source.endswith("base_cell.usda")
+    assert FORMATS["usd"].read_cell is read_cell
+    assert_same(read_any(fixture("base_cell.usda")), cell)
+
+
+def test_open_stage_in_cell_out() -> None:
+    stage = Usd.Stage.Open(fixture("base_cell.usda"))
+    assert_same(read_cell(stage), read_cell(fixture("base_cell.usda")))
+    # an in-memory stage edited through the API
+    stage.GetPrimAtPath("/Cell").CreateAttribute("inspection:registrationSphereCount",
+                                                 Sdf.ValueTypeNames.Int).Set(2)
+    assert read_cell(stage).n_s == 2
+
+
+def test_nested_transforms_ngons_holes_left_handed() -> None:
+    cell = read_cell(fixture("nested_mm.usda"))
+    quad, polys = cell.meshes
+    # Table +100 z; Fixture: rotate 90° about z, then translate (1000, 0, 0)
+    assert np.allclose(quad.vertices_mm, [[1000, 0, 100], [1000, 10, 100], [990, 10, 100], [990, 0, 100]],
+                       atol=1e-9)
+    assert np.array_equal(quad.faces, [[0, 1, 2], [0, 2, 3]]) and quad.rotating
+    assert not polys.rotating
+    assert np.array_equal(polys.faces, [[0, 2, 1], [0, 3, 2], [0, 4, 3],
+                                        [5, 7, 6], [5, 8, 7], [5, 9, 8], [5, 10, 9]])
+    (ball,) = cell.spheres
+    assert np.allclose(ball.center_mm, [1000, 5, 100], atol=1e-9) and ball.radius_mm == pytest.approx(20.0)
+    (edge,) = cell.features
+    assert edge.name == "Edge" and edge.kind == "edge_point"
+    assert np.allclose(edge.points_mm, [[1000, 1, 100]], atol=1e-9)
+    assert np.allclose(edge.normals, [[0, 1, 0]], atol=1e-12)
+    assert np.array_equal(cell.turntable.axis_point_mm, [10.0, 20.0, 0.0])
+    assert cell.sensor.range_min_mm == 250.0 and cell.home_z_mm == 100.0 and cell.n_s == 1
+    assert cell.sampling.n_theta == 36 and cell.sampling.n_z is None
+
+
+def test_metres_and_y_up_are_converted() -> None:
+    cell = read_cell(fixture("meters_yup.usda"))
+    (tri,) = cell.meshes
+    assert np.allclose(tri.vertices_mm, [[0, 0, 0], [1000, 0, 0], [0, 0, 1000]])
+    assert np.allclose(cell.spheres[0].center_mm, [1000, -3000, 2000]) and cell.spheres[0].radius_mm == 20.0
+    assert np.allclose(cell.features[0].points_mm, [[100, -300, 200]])
+    assert np.allclose(cell.features[0].normals, [[0, 0, 1]])
+    assert np.allclose(cell.turntable.axis_direction, [0, 0, 1])
+    assert np.allclose(cell.track.direction, [0, 0, 1]) and np.allclose(cell.track.origin_mm, [3000, 0, 0])
+    assert cell.track.z_max_mm == 2500.0 and cell.track.speed_mm_s == 200.0
+    assert np.allclose(cell.sensor.offset_mm, [0, 200, 100])
+    assert cell.visibility.target_tolerance_mm == pytest.approx(0.2)
+
+
+def test_unauthored_units_are_centimetres_with_a_warning(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="lrplan.importers.usd"):
+        cell = read_cell(fixture("no_units.usda"))
+    assert "metersPerUnit is not authored" in caplog.text
+    assert cell.spheres[0].radius_mm == 20.0
+    assert np.allclose(cell.features[0].points_mm, [[10, 20, 30]])
+    assert all(m.rotating for m in cell.meshes)  # the turntable relationship targets the root
+
+
+def test_attributes_without_api_schemas_still_import() -> None:
+    stage = Usd.Stage.Open(fixture("no_api_schemas.usda"))
+    assert not stage.GetPrimAtPath("/Cell/Table/F").HasAPI("LrInspectionFeatureAPI")
+    cell = read_cell(stage)
+    assert cell.sphere_names == ["ball"] and cell.spheres[0].radius_mm == 12.7
+    assert cell.feature_names == ["F1"] and np.array_equal(cell.features[0].normals, [[0.0, 0.0, 1.0]])
+    assert cell.turntable.speed_deg_s == 5.0 and cell.n_s == 1
+    assert [m.n_triangles for m in cell.meshes] == [1]
+
+
+def test_instanced_meshes_are_traversed() -> None:
+    cell = read_cell(fixture("instanced.usda"))
+    assert len(cell.meshes) == 2 and all(m.n_triangles == 2 for m in cell.meshes)
+    mins = sorted(tuple(m.vertices_mm.min(axis=0)) for m in cell.meshes)
+    assert mins == [(0.0, 200.0, 0.0), (100.0, 0.0, 0.0)]
+    assert cell.meshes[0].faces is cell.meshes[1].faces  # prototype triangulated once
+
+
+def test_invisible_and_guides_are_excluded_unless_asked() -> None:
+    path = fixture("visibility_purpose.usda")
+    assert read_cell(path).n_triangles == 13
+    assert read_cell(path, include_invisible=True).n_triangles == 14
+    assert read_cell(path, include_purposes=("default", "render", "guide", "proxy")).n_triangles == 16
+    names = {m.name for m in read_meshes(path, include_invisible=True,
+                                         include_purposes=("default", "guide"))}
+    assert names == {"/Cell/Table/Box", "/Cell/Static/Guard", "/Cell/Table/Hidden",
+                     "/Cell/Table/Guides/GuideMesh"}
+    assert [f.name for f in read_features(path)] == ["top point", "H1"]
+
+
+@pytest.mark.parametrize(("name", "expected"), [
+    ("missing_points.usda", "/Cell/Table/Features/NoPoints.inspection:points: is missing"),
+    ("missing_turntable.usda", "/Cell.inspection:turntable: has no target"),
+    ("wrong_type.usda", "H1.inspection:maxIncidenceDeg: must be a double, got string 'thirty'"),
+    ("wrong_type_points.usda", "P1.inspection:points: must be point3d[], got double[]"),
+    ("nan_values.usda", "P1.inspection:points: contains NaN"),
+    ("nan_cell.usda", "/Cell.inspection:turntable:speedDegPerS: is not a finite number"),
+    ("bad_topology.usda", "/Cell/Table/Box.faceVertexIndices: invalid mesh topology"),
+    ("empty.usda", "the USD stage is empty"),
+    ("not_usd.usda", "cannot be opened as a USD stage"),
+])
+def test_bad_files_give_clear_errors(name: str, expected: str) -> None:
+    with pytest.raises(LrplanError) as info:
+        read_cell(fixture(name))
+    assert name in str(info.value) and expected in str(info.value)
+
+
+def test_more_errors(tmp_path: Path) -> None:
+    with pytest.raises(LrplanError, match="file not found"):
+        read_cell(tmp_path / "absent.usda")
+    (tmp_path / "cell.txt").write_text("#usda 1.0\n")
+    with pytest.raises(LrplanError, match="not a USD file name"):
+        read_cell(tmp_path / "cell.txt")
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.Xform.Define(stage, "/Geo")
+    with pytest.raises(LrplanError, match="no prim carries LrInspectionCellAPI"):
+        read_cell(stage)
+
+
+def _base_stage() -> Usd.Stage:
+    layer = Sdf.Layer.CreateAnonymous(".usda")
+    layer.TransferContent(Sdf.Layer.FindOrOpen(fixture("base_cell.usda")))
+    return Usd.Stage.Open(layer)
+
+
+def test_sphere_scale_and_feature_normals_follow_the_transform() -> None:
+    stage = _base_stage()
+    ts1 = UsdGeom.Xformable(stage.GetPrimAtPath("/Cell/Table/TS1"))
+    ts1.AddScaleOp().Set(Gf.Vec3f(1, 2, 1))
+    with pytest.raises(LrplanError, match=r"/Cell/Table/TS1: tooling sphere has a non-uniform scale"):
+        read_cell(stage)
+    ts1.GetPrim().GetAttribute("xformOp:scale").Set(Gf.Vec3f(3, 3, 3))
+    features = UsdGeom.Xform.Define(stage, "/Cell/Table/Features")  # Scope → Xform with a scale
+    features.AddScaleOp().Set(Gf.Vec3f(2, 1, 1))
+    p1 = stage.GetPrimAtPath("/Cell/Table/Features/P1")
+    p1.GetAttribute("inspection:points").Set(Vt.Vec3dArray([Gf.Vec3d(1, 1, 0)]))
+    p1.GetAttribute("inspection:normals").Set(Vt.Vec3dArray([Gf.Vec3d(1, 1, 0)]))
+    box = UsdGeom.Xformable(stage.GetPrimAtPath("/Cell/Table/Box"))
+    box.AddScaleOp().Set(Gf.Vec3f(-1, 1, 1))  # a mirror keeps the outward winding
+    cell = read_cell(stage)
+    v, f = cell.meshes[0].vertices_mm, cell.meshes[0].faces
+    outward = np.einsum("ij,ij->i", np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]),
+                        v[f].mean(axis=1) - [0, 0, 100])
+    assert np.all(outward > 0)
+    assert cell.spheres[0].radius_mm == pytest.approx(3 * 19.05)
+    assert np.allclose(cell.features[0].points_mm, [[2, 1, 0]])
+    expected = np.array([0.5, 1.0, 0.0]) / np.linalg.norm([0.5, 1.0, 0.0])  # inverse transpose
+    assert np.allclose(cell.features[0].normals, [expected], atol=1e-12)
+
+
+# --------------------------------------------------------------------------- schema
+
+
+def test_schema_registered_and_applied() -> None:
+    assert usdschema.register() is True and usdschema.register() is True  # idempotent
+    assert usdschema.schema_available()
+    stage = Usd.Stage.Open(fixture("base_cell.usda"))
+    assert stage.GetPrimAtPath("/Cell").HasAPI("LrInspectionCellAPI")
+    assert stage.GetPrimAtPath("/Cell/Table/TS1").HasAPI("LrToolingSphereAPI")
+    p1 = stage.GetPrimAtPath("/Cell/Table/Features/P1")
+    assert p1.HasAPI("LrInspectionFeatureAPI")
+    assert p1.GetAttribute("inspection:maxIncidenceDeg").Get() == 45.0  # schema fallback
+    tokens = Usd.SchemaRegistry().FindAppliedAPIPrimDefinition("LrInspectionFeatureAPI") \
+        .GetPropertyDefinition("inspection:type").GetMetadata("allowedTokens")
+    from lrplan.cell import FEATURE_KINDS
+
+    assert list(tokens) == list(FEATURE_KINDS)
+    mesh = stage.GetPrimAtPath("/Cell/Table/Box")
+    assert not mesh.CanApplyAPI("LrToolingSphereAPI")  # spheres only
+
+
+_SUBPROCESS = textwrap.dedent("""
+    import json, sys
+    from pxr import Usd
+    Usd.Stage.Open(sys.argv[1])            # the host opens a stage before importing lrplan
+    import lrplan
+    from lrplan import usdschema
+    from lrplan.importers.usd import read_cell, write_cell
+    cell = read_cell(sys.argv[1])
+    out = write_cell(cell, sys.argv[2])
+    back = read_cell(out)
+    written = Usd.Stage.Open(str(out))
+    prim = written.GetPrimAtPath("/Cell")
+    print(json.dumps({"available": usdschema.schema_available(), "registered": usdschema.register(),
+                      "features": back.feature_names, "spheres": back.sphere_names,
+                      "triangles": back.n_triangles,
+                      "applied": list(prim.GetPrimTypeInfo().GetAppliedAPISchemas()),
+                      "hasapi": prim.HasAPI("LrInspectionCellAPI")}))
+""")
+
+
+@pytest.mark.parametrize("plugin_path", [False, True])
+def test_host_that_opened_a_stage_first(tmp_path: Path, plugin_path: bool) -> None:
+    """Late registration: no schema, yet reading and writing work; PXR_PLUGINPATH_NAME fixes it."""
+    env = dict(os.environ)
+    env.pop("PXR_PLUGINPATH_NAME", None)
+    if plugin_path:
+        env["PXR_PLUGINPATH_NAME"] = str(usdschema.schema_dir())
+    res = subprocess.run([sys.executable, "-c", _SUBPROCESS, fixture("base_cell.usda"),
+                          str(tmp_path / "out.usda")], capture_output=True, text=True, env=env,
+                         timeout=120, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    assert out["available"] is plugin_path and out["registered"] is plugin_path
+    assert out["hasapi"] is plugin_path
+    assert out["applied"] == ["LrInspectionCellAPI"]  # written even without the plugin
+    assert out["features"] == ["top point", "H1"] and out["spheres"] == ["TS1", "sphere two", "TS3"]
+    assert out["triangles"] == 13
+
+
+# --------------------------------------------------------------------------- writer
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".usdc"])
+def test_round_trip_is_exact(tmp_path: Path, suffix: str) -> None:
+    cell = random_cell(7)
+    out = write_cell(cell, tmp_path / f"cell{suffix}")
+    assert out == tmp_path / f"cell{suffix}" and sorted(p.name for p in tmp_path.iterdir()) == [out.name]
+    back = read_cell(out)
+    assert_same(cell, back)
+    assert back.source == str(out)
+    assert stage_errors(out) == []
+    stage = Usd.Stage.Open(str(out))
+    assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 0.001
+    assert stage.GetDefaultPrim().GetPath() == "/Cell"
+    assert stage.GetPrimAtPath("/Cell").HasAPI("LrInspectionCellAPI")
+    assert stage.GetPrimAtPath("/Cell/Static").GetChildren()[0].GetDisplayName() == "column"
+    # writing again from the re-read cell gives the same cell again
+    assert_same(read_cell(write_cell(back, tmp_path / f"again{suffix}")), cell)
+
+
+def test_usd_and_usdz_packages(tmp_path: Path) -> None:
+    from pxr import UsdUtils
+
+    cell = random_cell(5)
+    crate = write_cell(cell, tmp_path / "cell.usd")
+    assert crate.read_bytes()[:8] == b"PXR-USDC"  # .usd is written as a crate file
+    usdz = tmp_path / "cell.usdz"
+    assert UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(crate)), str(usdz))
+    assert_same(read_cell(usdz), cell)
+
+
+def test_plain_geometry_stage_gives_rotating_meshes(caplog: pytest.LogCaptureFixture) -> None:
+    stage = Usd.Stage.CreateInMemory()
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    mesh = UsdGeom.Mesh.Define(stage, "/Part/Body")
+    mesh.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    with caplog.at_level(logging.WARNING, logger="lrplan.importers.usd"):
+        (part,) = read_meshes(stage)
+    assert "upAxis is not authored; assuming USD's fallback Y" in caplog.text
+    assert part.rotating and part.name == "/Part/Body" and part.n_triangles == 2
+    assert np.allclose(part.vertices_mm[2], [10, 0, 10])  # cm, Y-up → Z-up
+    assert read_features(stage) == []
+
+
+def test_round_trip_in_metres_is_close(tmp_path: Path) -> None:
+    cell = random_cell(8)
+    back = read_cell(write_cell(cell, tmp_path / "m.usda", meters_per_unit=1.0))
+    assert np.allclose(back.meshes[0].vertices_mm, cell.meshes[0].vertices_mm, rtol=1e-12)
+    assert np.allclose(back.spheres[2].center_mm, cell.spheres[2].center_mm, rtol=1e-12)
+    assert back.track.z_max_mm == pytest.approx(cell.track.z_max_mm, rel=1e-12)
+    assert back.sensor.range_min_mm == pytest.approx(cell.sensor.range_min_mm, rel=1e-12)
+
+
+def test_edited_mesh_points_win_over_the_double_copy(tmp_path: Path) -> None:
+    cell = random_cell(9)
+    stage = Usd.Stage.Open(str(write_cell(cell, tmp_path / "c.usda")))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Cell/Static").GetChildren()[0])
+    pts = np.asarray(mesh.GetPointsAttr().Get()) + np.float32(5.0)
+    mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))  # a DCC edit: the float copy is stale
+    back = read_cell(stage)
+    assert np.array_equal(back.meshes[-1].vertices_mm, pts.astype(np.float64))
+
+
+def test_example_cell_round_trip(tmp_path: Path) -> None:
+    example = pytest.importorskip("lrplan.example")
+    cell = example.generate_cell(0, "small")
+    validate_cell(cell)
+    out = write_cell(cell, tmp_path / "example.usdc")
+    assert_same(read_cell(out), cell)
+    assert stage_errors(out) == []
+
+
+def test_writer_refuses_bad_targets(tmp_path: Path) -> None:
+    cell = random_cell(1)
+    src = write_cell(cell, tmp_path / "in.usda")
+    back = read_cell(src)
+    before = src.read_bytes()
+    with pytest.raises(LrplanError, match="refusing to overwrite an input"):
+        write_cell(back, src)
+    assert src.read_bytes() == before
+    with pytest.raises(LrplanError, match="output folder does not exist"):
+        write_cell(cell, tmp_path / "nope" / "x.usda")
+    with pytest.raises(LrplanError, match=r"\.usda, \.usdc or \.usd"):
+        write_cell(cell, tmp_path / "x.usdz")
+    bad = random_cell(1)
+    bad.features[0].max_incidence_deg = 95.0
+    with pytest.raises(LrplanError, match="maximum incidence"):
+        write_cell(bad, tmp_path / "bad.usda")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.usda"]
+
+
+# --------------------------------------------------------------------------- fuzz
+
+_PRIMS = ["/Cell", "/Cell/Table", "/Cell/Table/Box", "/Cell/Table/TS1", "/Cell/Table/Features/P1",
+          "/Cell/Table/Features/H1", "/Cell/Static/Guard"]
+_NAMES = ["inspection:points", "inspection:normals", "inspection:maxIncidenceDeg", "inspection:type",
+          "inspection:name", "inspection:sphereName", "radius", "points", "faceVertexCounts",
+          "faceVertexIndices", "holeIndices", "orientation", "xformOp:translate", "visibility",
+          "inspection:turntable:axisDirection", "inspection:track:zMin", "inspection:track:zMax",
+          "inspection:sensor:frame", "inspection:registrationSphereCount", "inspection:sampling:zCount",
+          "inspection:sensor:rangeMin", "inspection:turntable:continuous", "inspection:cellName",
+          "inspection:turntable"]
+_floats = st.floats(allow_nan=True, allow_infinity=True, width=64) | st.sampled_from([0.0, -1.0, 1e308])
+_ints = st.integers(-5, 40) | st.sampled_from([-(2**31), 2**31 - 1])
+_VALUES = [
+    (Sdf.ValueTypeNames.Double, _floats),
+    (Sdf.ValueTypeNames.Int, _ints),
+    (Sdf.ValueTypeNames.Bool, st.booleans()),
+    (Sdf.ValueTypeNames.String, st.text(max_size=8)),
+    (Sdf.ValueTypeNames.Token, st.sampled_from(["hole", "leftHanded", "bogus", "invisible", ""])),
+    (Sdf.ValueTypeNames.Point3d, st.tuples(_floats, _floats, _floats).map(lambda t: Gf.Vec3d(*t))),
+    (Sdf.ValueTypeNames.Point3dArray,
+     st.lists(st.tuples(_floats, _floats, _floats), max_size=4).map(lambda v: Vt.Vec3dArray(v))),
+    (Sdf.ValueTypeNames.Point3fArray, st.lists(st.tuples(*[st.floats(-1e3, 1e3, width=32)] * 3),
+                                               max_size=9).map(lambda v: Vt.Vec3fArray(v))),
+    (Sdf.ValueTypeNames.IntArray, st.lists(_ints, max_size=12).map(lambda v: Vt.IntArray(v))),
+    (Sdf.ValueTypeNames.DoubleArray, st.lists(_floats, max_size=4).map(lambda v: Vt.DoubleArray(v))),
+    (Sdf.ValueTypeNames.StringArray, st.lists(st.text(max_size=3), max_size=3)
+     .map(lambda v: Vt.StringArray(v))),
+    (Sdf.ValueTypeNames.Matrix3d, st.lists(_floats, min_size=9, max_size=9)
+     .map(lambda v: Gf.Matrix3d(*v))),
+]
+_edit = st.tuples(st.sampled_from(_PRIMS), st.sampled_from(_NAMES),
+                  st.integers(0, len(_VALUES)), st.data())
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(edits=st.lists(_edit, min_size=1, max_size=4))
+def test_fuzz_malformed_stages_give_error_or_cell(edits: list) -> None:
+    stage = _base_stage()
+    for prim_path, name, which, data in edits:
+        prim = stage.GetPrimAtPath(prim_path)
+        if which == len(_VALUES):  # remove the property
+            prim.RemoveProperty(name)
+            continue
+        tname, strategy = _VALUES[which]
+        value = data.draw(strategy)
+        if prim.HasProperty(name) and prim.GetRelationship(name):
+            prim.RemoveProperty(name)
+        attr = prim.GetAttribute(name)
+        if attr and attr.GetTypeName() != tname:
+            prim.RemoveProperty(name)
+        try:
+            prim.CreateAttribute(name, tname).Set(value)
+        except Exception:  # noqa: BLE001 - USD refused the edit itself: nothing to read
+            continue
+    try:
+        cell = read_cell(stage)
+    except LrplanError as exc:
+        assert str(exc)
+    else:
+        assert isinstance(cell, Cell) and cell.n_triangles > 0
