@@ -1,0 +1,291 @@
+"""Station ordering: Held-Karp (Algorithm 1) against TSPLIB optima and brute force,
+constrained local search against Held-Karp."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import shared_path
+from lrplan.errors import LrplanError
+from lrplan.sequence import (
+    HELD_KARP,
+    LOCAL_SEARCH,
+    TRIVIAL,
+    Tour,
+    _feasible,
+    _moves,
+    assignment_bound,
+    held_karp_bytes,
+    local_search,
+    one_tree_bound,
+    order_stations,
+    orders_feasible,
+    sphere_masks,
+    tour_costs,
+)
+
+# --------------------------------------------------------------------------- TSPLIB reader
+
+
+def _geo_radians(x: float) -> float:
+    deg = math.trunc(x)  # TSPLIB: degrees truncated, PI = 3.141592
+    return 3.141592 * (deg + 5.0 * (x - deg) / 3.0) / 180.0
+
+
+def read_tsplib(path: Path) -> np.ndarray:
+    """Distance matrix of a TSPLIB file (GEO, or EXPLICIT LOWER_DIAG_ROW / FULL_MATRIX)."""
+    header: dict[str, str] = {}
+    lines = path.read_text().splitlines()
+    body_at = next(i for i, line in enumerate(lines)
+                   if line.strip() in ("NODE_COORD_SECTION", "EDGE_WEIGHT_SECTION"))
+    for line in lines[:body_at]:
+        key, _, value = line.partition(":")
+        header[key.strip()] = value.strip()
+    n = int(header["DIMENSION"])
+    words = " ".join(ln for ln in lines[body_at + 1:] if ln.strip() not in ("EOF", "")).split()
+    kind = header["EDGE_WEIGHT_TYPE"]
+    if kind == "GEO":
+        xy = np.array(words[: 3 * n], dtype=float).reshape(n, 3)[:, 1:]
+        lat = np.array([_geo_radians(v) for v in xy[:, 0]])
+        lon = np.array([_geo_radians(v) for v in xy[:, 1]])
+        q1 = np.cos(lon[:, None] - lon[None, :])
+        q2 = np.cos(lat[:, None] - lat[None, :])
+        q3 = np.cos(lat[:, None] + lat[None, :])
+        d = np.floor(6378.388 * np.arccos(0.5 * ((1 + q1) * q2 - (1 - q1) * q3)) + 1.0)
+        np.fill_diagonal(d, 0.0)
+        return d
+    values = np.array(words, dtype=float)
+    fmt = header["EDGE_WEIGHT_FORMAT"]
+    if fmt == "FULL_MATRIX":
+        return values[: n * n].reshape(n, n)
+    assert fmt == "LOWER_DIAG_ROW"
+    d = np.zeros((n, n))
+    d[np.tril_indices(n)] = values[: n * (n + 1) // 2]
+    return d + np.tril(d, -1).T
+
+
+def read_tour(path: Path) -> np.ndarray:
+    """0-based city order of a TSPLIB .opt.tour file."""
+    lines = path.read_text().splitlines()
+    start = lines.index("TOUR_SECTION") + 1
+    cities = []
+    for word in " ".join(lines[start:]).split():
+        if word == "-1":
+            break
+        cities.append(int(word) - 1)
+    return np.array(cities)
+
+
+def cycle_length(d: np.ndarray, cities: np.ndarray) -> float:
+    return float(d[cities, np.roll(cities, -1)].sum())
+
+
+def tsp_as_stations(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """City 1 is home (node 0), the others are stations without spheres."""
+    return np.zeros((d.shape[0] - 1, 0), dtype=bool), d
+
+
+@pytest.mark.parametrize("name, optimum", [
+    ("burma14.tsp", 3323), ("ulysses16.tsp", 6859), ("gr17.tsp", 2085), ("br17.atsp", 39),
+    ("gr21.tsp", 2707),
+])
+def test_held_karp_reproduces_tsplib_optima(name: str, optimum: int) -> None:
+    d = read_tsplib(shared_path("data", "tsplib", name))
+    spheres, travel = tsp_as_stations(d)
+    tour = order_stations(spheres, travel, 0, time_limit_s=60.0)
+    assert tour is not None and tour.method == HELD_KARP and tour.proven
+    assert tour.travel_s == optimum
+    assert tour.lower_bound_s == optimum
+    # the returned order really has that length, and visits every station once
+    assert sorted(tour.order.tolist()) == list(range(d.shape[0] - 1))
+    assert cycle_length(d, np.concatenate([[0], tour.order + 1])) == optimum
+
+
+@pytest.mark.parametrize("name, optimum", [("ulysses16", 6859), ("ulysses22", 7013)])
+def test_tsplib_opt_tours_have_the_published_length(name: str, optimum: int) -> None:
+    d = read_tsplib(shared_path("data", "tsplib", f"{name}.tsp"))
+    cities = read_tour(shared_path("data", "tsplib", f"{name}.opt.tour"))
+    assert sorted(cities.tolist()) == list(range(d.shape[0]))
+    assert cycle_length(d, cities) == optimum
+
+
+def test_local_search_on_ulysses22_is_close_and_bounded() -> None:
+    d = read_tsplib(shared_path("data", "tsplib", "ulysses22.tsp"))
+    spheres, travel = tsp_as_stations(d)  # 21 stations > max_exact = 20
+    tour = order_stations(spheres, travel, 0, time_limit_s=5.0)
+    assert tour is not None and tour.method == LOCAL_SEARCH
+    assert 7013 <= tour.travel_s <= 7013 * 1.02
+    assert tour.lower_bound_s <= 7013
+    assert tour.lower_bound_s >= 0.9 * 7013  # the 1-tree bound is strong on symmetric TSPs
+    assert cycle_length(d, np.concatenate([[0], tour.order + 1])) == tour.travel_s
+
+
+# --------------------------------------------------------------------------- brute force
+
+
+def brute_force(spheres: np.ndarray, travel: np.ndarray, n_s: int) -> float | None:
+    """Shortest feasible travel over all permutations (bool sets, no bitmasks), or None."""
+    n = spheres.shape[0]
+    perms = np.array(list(itertools.permutations(range(n))))
+    seen = spheres[perms]                                        # (P, n, S)
+    before = np.logical_or.accumulate(seen, axis=1)[:, :-1]
+    ok = (seen[:, 0].sum(-1) >= n_s) & ((seen[:, 1:] & before).sum(-1) >= n_s).all(axis=1)
+    nodes = np.concatenate([np.zeros((len(perms), 1), int), perms + 1, np.zeros((len(perms), 1), int)], 1)
+    cost = travel[nodes[:, :-1], nodes[:, 1:]].sum(axis=1)
+    return float(cost[ok].min()) if ok.any() else None
+
+
+def random_instance(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, int]:
+    n_spheres = int(rng.choice([4, 6, 8, 70]))  # 70: more than one 64-bit word
+    density = rng.uniform(0.45, 0.85) if n_spheres <= 8 else rng.uniform(0.04, 0.2)
+    spheres = rng.random((n, n_spheres)) < density
+    if rng.random() < 0.5:  # asymmetric travel
+        travel = rng.uniform(1.0, 20.0, (n + 1, n + 1))
+    else:  # cell-like: max(|Δz|/v, |Δθ|/ω)
+        z, th = rng.uniform(0, 1500, n + 1), rng.uniform(-180, 180, n + 1)
+        travel = np.maximum(np.abs(z[:, None] - z) / 100.0, np.abs(th[:, None] - th) / 10.0)
+    return spheres, travel, int(rng.integers(2, 4))
+
+
+def test_held_karp_matches_brute_force_with_the_sphere_rule() -> None:
+    rng = np.random.default_rng(7)
+    feasible = infeasible = 0
+    for _ in range(120):
+        n = int(rng.integers(2, 9))
+        spheres, travel, n_s = random_instance(rng, n)
+        expect = brute_force(spheres, travel, n_s)
+        tour = order_stations(spheres, travel, n_s)
+        assert _feasible(sphere_masks(spheres), n_s) == (expect is not None)
+        if expect is None:
+            assert tour is None
+            infeasible += 1
+            continue
+        feasible += 1
+        assert tour is not None and tour.proven
+        assert tour.method == (TRIVIAL if n == 1 else HELD_KARP)
+        assert tour.travel_s == pytest.approx(expect, rel=1e-12)
+        assert orders_feasible(tour.order[None], sphere_masks(spheres), n_s)[0]
+        assert tour_costs(tour.order[None], travel)[0] == pytest.approx(tour.travel_s, rel=1e-12)
+    assert feasible >= 30 and infeasible >= 20  # both cases really exercised
+
+
+def test_sphere_rule_counts_the_union_of_all_earlier_spheres() -> None:
+    # station 2 shares only 2 spheres with station 0 and 2 with station 1, but 3 with their union
+    spheres = np.zeros((3, 6), dtype=bool)
+    spheres[0, [0, 1, 2, 3]] = True
+    spheres[1, [0, 1, 2, 4]] = True
+    spheres[2, [2, 3, 4, 5]] = True
+    travel = np.ones((4, 4))
+    travel[0, 3] = travel[3, 1] = 0.1  # home → 2 → 0 would be cheapest, but 2 must come last
+    tour = order_stations(spheres, travel, 3)
+    assert tour is not None and tour.order[-1] == 2
+    assert tour.travel_s == pytest.approx(4.0)
+    free = order_stations(spheres, travel, 0)  # without the rule: home → 2 → 0 → 1 → home
+    assert free is not None and free.order.tolist() == [2, 0, 1] and free.travel_s == pytest.approx(2.2)
+    # N_s = 4: stations 0 and 1 share only 3 spheres, station 2 shares ≤ 3 with any union
+    assert order_stations(spheres, travel, 4) is None
+
+
+def test_trivial_cases() -> None:
+    empty = order_stations(np.zeros((0, 4), bool), np.zeros((1, 1)), 3)
+    assert empty is not None and empty.method == TRIVIAL and empty.travel_s == 0.0 and empty.order.size == 0
+    one = order_stations(np.ones((1, 4), bool), np.array([[0.0, 2.0], [3.0, 0.0]]), 3)
+    assert one is not None and one.travel_s == 5.0 and one.order.tolist() == [0]
+    assert order_stations(np.array([[True, True, False]]), np.zeros((2, 2)), 3) is None
+
+
+def test_bad_input_is_a_clear_error() -> None:
+    with pytest.raises(LrplanError, match="travel must be"):
+        order_stations(np.ones((3, 4), bool), np.zeros((3, 3)), 3)
+    with pytest.raises(LrplanError, match="finite"):
+        t = np.ones((3, 3))
+        t[0, 1] = np.nan
+        order_stations(np.ones((2, 4), bool), t, 3)
+
+
+# --------------------------------------------------------------------------- local search
+
+
+def test_moves_are_permutations_and_cover_the_neighbourhood() -> None:
+    n = 9
+    perms = _moves(n)
+    assert (np.sort(perms, axis=1) == np.arange(n)).all()
+    assert len({tuple(p) for p in perms}) == len(perms)
+    as_set = {tuple(p) for p in perms}
+    # a 2-opt reversal, a swap, a relocate and a reversed or-opt are all in
+    assert (0, 1, 5, 4, 3, 2, 6, 7, 8) in as_set
+    assert (0, 7, 2, 3, 4, 5, 6, 1, 8) in as_set
+    assert (0, 2, 3, 4, 1, 5, 6, 7, 8) in as_set
+    assert (0, 4, 5, 1, 2, 3, 6, 7, 8) in as_set
+    assert (0, 4, 5, 3, 2, 1, 6, 7, 8) in as_set
+
+
+def test_local_search_is_feasible_and_close_to_held_karp() -> None:
+    rng = np.random.default_rng(11)
+    ratios = []
+    for _ in range(25):
+        n = int(rng.integers(6, 13))
+        spheres, travel, n_s = random_instance(rng, n)
+        masks = sphere_masks(spheres)
+        exact = order_stations(spheres, travel, n_s)
+        found = local_search(masks, travel, n_s, time_limit_s=2.0)
+        if exact is None:
+            assert found is None
+            continue
+        assert found is not None
+        order, cost = found
+        assert sorted(order.tolist()) == list(range(n))
+        assert orders_feasible(order[None], masks, n_s)[0]
+        assert cost == pytest.approx(tour_costs(order[None], travel)[0])
+        assert cost >= exact.travel_s - 1e-9
+        assert assignment_bound(travel) <= exact.travel_s + 1e-9
+        ratios.append(cost / exact.travel_s)
+    assert len(ratios) >= 10
+    assert np.mean(ratios) < 1.02 and max(ratios) < 1.15
+
+
+def test_beyond_max_exact_uses_local_search_with_a_valid_bound() -> None:
+    rng = np.random.default_rng(3)
+    n = 14
+    z, th = rng.uniform(0, 1500, n + 1), rng.uniform(-180, 180, n + 1)
+    travel = np.maximum(np.abs(z[:, None] - z) / 100.0, np.abs(th[:, None] - th) / 10.0)
+    spheres = np.abs(((th[1:, None] - np.arange(0, 360, 45)[None, :]) + 180) % 360 - 180) < 100
+    exact = order_stations(spheres, travel, 3)
+    assert exact is not None and exact.method == HELD_KARP
+    approx = order_stations(spheres, travel, 3, max_exact=10, time_limit_s=3.0)
+    assert approx is not None and approx.method == LOCAL_SEARCH
+    assert exact.travel_s - 1e-9 <= approx.travel_s <= 1.1 * exact.travel_s
+    assert approx.lower_bound_s <= exact.travel_s + 1e-9
+    assert approx.proven == (approx.lower_bound_s >= approx.travel_s - 1e-9)
+    # too little memory for the exact DP also falls back to local search
+    small = order_stations(spheres, travel, 3, memory_limit_bytes=held_karp_bytes(n) - 1)
+    assert small is not None and small.method == LOCAL_SEARCH
+
+
+def test_one_tree_bound_is_below_the_optimum_and_tight_on_tsplib() -> None:
+    d = read_tsplib(shared_path("data", "tsplib", "gr17.tsp"))
+    bound = one_tree_bound(d, 2085.0)
+    assert 0.95 * 2085 <= bound <= 2085 + 1e-9
+
+
+def test_tour_dataclass_fields() -> None:
+    t = Tour(np.arange(2), 1.0, 1.0, True, HELD_KARP)
+    assert t.order.dtype == np.int64 and t.proven
+
+
+def test_held_karp_past_the_time_limit_falls_back_to_local_search() -> None:
+    rng = np.random.default_rng(5)
+    n = 18
+    z, th = rng.uniform(0, 1500, n + 1), rng.uniform(-180, 180, n + 1)
+    travel = np.maximum(np.abs(z[:, None] - z) / 100.0, np.abs(th[:, None] - th) / 10.0)
+    spheres = np.ones((n, 5), dtype=bool)
+    tour = order_stations(spheres, travel, 3, time_limit_s=1e-6)
+    assert tour is not None and tour.method == LOCAL_SEARCH
+    assert sorted(tour.order.tolist()) == list(range(n))
+    exact = order_stations(spheres, travel, 3)
+    assert exact is not None and exact.method == HELD_KARP
+    assert tour.travel_s >= exact.travel_s - 1e-9 >= tour.lower_bound_s - 2e-9
