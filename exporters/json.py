@@ -114,7 +114,7 @@ def _decode(value: Any, tp: Any, where: str) -> Any:
                 kwargs[f.name] = _decode(value[f.name], hints[f.name], f"{where}.{f.name}")
             elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise FormatError(f"missing key {f.name!r}", where=where)
-        return tp(**kwargs)
+        return tp(**kwargs)  # type: ignore[operator]
     origin = typing.get_origin(tp)
     if origin is tuple:
         if not isinstance(value, list):
@@ -200,11 +200,18 @@ def schema() -> dict[str, Any]:
     return result
 
 
-def validate(d: dict[str, Any], where: str = "program") -> None:
-    """Validate against the JSON Schema; FormatError names the JSON path that fails."""
+@cache
+def _validator() -> Any:
     import jsonschema
 
-    validator = jsonschema.Draft202012Validator(schema())
+    return jsonschema.Draft202012Validator(schema())
+
+
+def validate(d: dict[str, Any], where: str = "program") -> None:
+    """Validate against the JSON Schema; FormatError names the JSON path that fails."""
+    validator = _validator()
+    if validator.is_valid(d):
+        return
     errors = sorted(validator.iter_errors(d), key=lambda e: list(e.absolute_path))
     if errors:
         e = errors[0]
@@ -220,6 +227,11 @@ def dumps(program: Program, indent: int | None = 1) -> str:
 def write(program: Program, path: str | os.PathLike[str], *, indent: int | None = 1, **_: Any) -> None:
     """Write the program as JSON, atomically; never over the program's input."""
     text = dumps(program, indent)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as exc:
+        raise FormatError(f"a name is not valid Unicode ({exc.reason} at {text[exc.start:exc.end]!r})",
+                          where=str(path), hint="names must be valid Unicode text") from None
     write_text_atomic(path, text, inputs=(program.cell.source,))
     log.info("wrote %s (%d stations)", path, program.n_stations)
 

@@ -52,7 +52,7 @@ def _find(path: str | os.PathLike[str], kind: str, fmt: str | None) -> Callable[
     for c in candidates:
         reader = getattr(c, kind)
         if reader is not None:
-            return reader  # type: ignore[no-any-return]
+            return reader
     known = sorted(e for e, fs in _BY_EXTENSION.items() if any(getattr(f, kind) for f in fs))
     raise FormatError(f"no {kind.replace('read_', '')} reader for files like this",
                       where=str(path), hint=f"supported extensions: {', '.join(known)}")
@@ -66,19 +66,19 @@ def _exists(path: str | os.PathLike[str]) -> None:
 def read_cell(path: str | os.PathLike[str], fmt: str | None = None, **options: Any) -> Cell:
     """Read a cell (YAML cell file, USD stage, …) chosen by extension or ``fmt``."""
     _exists(path)
-    return _find(path, "read_cell", fmt)(path, **options)  # type: ignore[no-any-return]
+    return _find(path, "read_cell", fmt)(path, **options)
 
 
 def read_meshes(path: str | os.PathLike[str], fmt: str | None = None, **options: Any) -> list[MeshPart]:
     """Read triangle meshes (STL, OBJ, PLY, GLB, STEP, …) in mm."""
     _exists(path)
-    return _find(path, "read_meshes", fmt)(path, **options)  # type: ignore[no-any-return]
+    return _find(path, "read_meshes", fmt)(path, **options)
 
 
 def read_features(path: str | os.PathLike[str], fmt: str | None = None, **options: Any) -> list[Feature]:
     """Read a feature list (CSV, YAML, QIF 3) in mm, table frame."""
     _exists(path)
-    return _find(path, "read_features", fmt)(path, **options)  # type: ignore[no-any-return]
+    return _find(path, "read_features", fmt)(path, **options)
 
 
 def _load_builtin() -> None:

@@ -200,7 +200,7 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
         nid = nom.get("id", "?")
         where = f"{path}: {kind_tag} id={nid}"
 
-        def vec(xpath: str, required: bool = True, _nom: Any = nom, _where: str = where) -> FloatArray | None:
+        def vec(xpath: str, required: bool = True, _nom: Any = nom, _where: str = where) -> Any:
             el = _nom.find(xpath, _NS)
             if el is None:
                 if required:
@@ -222,9 +222,9 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
             assert n is not None
             if np.linalg.norm(n) < 1e-12:
                 raise FormatError("zero Normal", where=where)
-            pts, nrm, kind = vec("q:Location")[None] * scale, (n / np.linalg.norm(n))[None], "surface_point"  # type: ignore[index]
+            pts, nrm, kind = vec("q:Location")[None] * scale, (n / np.linalg.norm(n))[None], "surface_point"
         elif kind_tag in ("CylinderFeatureNominal", "CylindricalSegmentFeatureNominal"):
-            p0 = vec("q:Axis/q:AxisPoint") * scale  # type: ignore[operator]
+            p0 = vec("q:Axis/q:AxisPoint") * scale
             axis = vec("q:Axis/q:Direction")
             assert axis is not None
             axis = axis / np.linalg.norm(axis)
@@ -253,7 +253,7 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
                 pts, radial = _ring(mid, axis, r, ang, start)
                 nrm, kind = (-radial if internal else radial), "cylinder"
         elif kind_tag == "CircleFeatureNominal":
-            c = vec("q:Location") * scale  # type: ignore[operator]
+            c = vec("q:Location") * scale
             n = vec("q:Normal")
             assert n is not None
             n = n / np.linalg.norm(n)
@@ -264,7 +264,7 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
                     and on_surface(surface, pts, -nrm).all()):
                 nrm = -nrm  # a circle's Normal has no outward sense: take the face's
         elif kind_tag == "PlaneFeatureNominal":
-            loc = vec("q:Location") * scale  # type: ignore[operator]
+            loc = vec("q:Location") * scale
             n = vec("q:Normal")
             assert n is not None
             n = n / np.linalg.norm(n)
@@ -277,7 +277,7 @@ def read_report(path: str | os.PathLike[str], *, max_incidence_deg: float = 45.0
                 pts = loc + 5.0 * np.array([u + v, u - v, -u - v, -u + v])[:plane_points]
             nrm, kind = np.tile(n, (len(pts), 1)), "plane"
         elif kind_tag == "SphereFeatureNominal":
-            c = vec("q:Location") * scale  # type: ignore[operator]
+            c = vec("q:Location") * scale
             pole = vec("q:LatitudeLongitudeSweep/q:DirNorthPole", required=False)
             pole = np.array([0.0, 0.0, 1.0]) if pole is None else pole / np.linalg.norm(pole)
             pts, nrm, kind = (c + 0.5 * dim("Diameter") * pole)[None], pole[None], "sphere"

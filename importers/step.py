@@ -54,7 +54,7 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
                         tol_angular=float(np.radians(tol_angular_deg)))
     if not glb:
         raise FormatError("OpenCASCADE could not read or tessellate this STEP file", where=str(p))
-    scene = trimesh.load(io.BytesIO(glb), file_type="glb", force="scene")
+    scene: Any = trimesh.load(io.BytesIO(glb), file_type="glb", force="scene")
     scale = 1000.0 if (scene.units or "meters").lower().startswith("met") else 1.0
     parts: list[MeshPart] = []
     for node in scene.graph.nodes_geometry:

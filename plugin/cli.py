@@ -188,6 +188,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from .feasibility import reachable_configurations
     from .kinematics import grid
     from .pipeline import load
@@ -199,9 +201,9 @@ def cmd_check(args: argparse.Namespace) -> int:
         conf = grid(cell)
         vis = compute_visibility(cell, conf, engine=args.engine)
         reach = reachable_configurations(vis.spheres, cell.n_s)
-        reachable_cov = vis.coverage[reach].any(axis=0)
+        reachable_cov = np.asarray(vis.coverage[np.asarray(reach, dtype=bool)].any(axis=0))
         unseen = vis.unseen_features()
-        unreachable = {cell.features[k].name: r for k, r in unseen.items()}
+        unreachable: dict[str, str] = {cell.features[k].name: r for k, r in unseen.items()}
         for k in range(len(cell.features)):
             if k not in unseen and not reachable_cov[k]:
                 unreachable[cell.features[k].name] = ("seen only from configurations that no sphere chain "
@@ -218,13 +220,13 @@ def cmd_check(args: argparse.Namespace) -> int:
     else:
         con = _console()
         con.print(f"[bold]{cell.name}[/bold] ({args.cell}): valid cell")
-        for k, v in summary.items():
-            if k in ("unreachable_features", "unseen_spheres") and v:
-                con.print(f"  {k}:")
-                for name, reason in v.items():
+        for key, value in summary.items():
+            if key in ("unreachable_features", "unseen_spheres") and value:
+                con.print(f"  {key}:")
+                for name, reason in value.items():
                     con.print(f"    [yellow]{name}[/yellow]: {reason}")
             else:
-                con.print(f"  {k}: {v}")
+                con.print(f"  {key}: {value}")
     return EXIT_OK
 
 

@@ -39,7 +39,8 @@ def axis_samples(lo: float, hi: float, step: float | None, count: int | None, pe
     if count is not None:
         if count == 1:
             return np.array([0.5 * (lo + hi)])
-        return lo + span * np.arange(count) / (count if periodic else count - 1)
+        values = lo + span * np.arange(count, dtype=np.float64) / (count if periodic else count - 1)
+        return np.asarray(values, dtype=np.float64)
     assert step is not None
     n = int(np.floor(span / step + 1e-9))
     values = lo + step * np.arange(n + 1)

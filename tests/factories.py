@@ -216,3 +216,36 @@ def sample_program(n_stations: int = 3, n_features: int = 6, *, unicode_names: b
         stats=(("n_configurations", "400"), ("solver", "HiGHS"), ("mip_gap", "0.0"),
                ("wall_s", "1.25")),
     )
+
+
+# the program variants every exporter test runs over: name → sample_program keyword arguments
+VARIANTS: dict[str, dict[str, bool]] = {
+    "plain": {},
+    "partial": {"partial": True},
+    "empty": {"empty": True},
+    "unicode": {"unicode_names": True},
+    "special_chars": {"special_chars": True},
+    "unicode_partial": {"unicode_names": True, "partial": True},
+}
+
+
+def renamed(program: Program, feature_names: list[str] | None = None,
+            sphere_names: list[str] | None = None) -> Program:
+    """The same program with its features/spheres renamed (every reference follows)."""
+    import dataclasses
+
+    fmap = {f.name: n for f, n in zip(program.features, feature_names or [], strict=False)}
+    smap = {s.name: n for s, n in zip(program.spheres, sphere_names or [], strict=False)}
+    features = tuple(dataclasses.replace(f, name=fmap.get(f.name, f.name)) for f in program.features)
+    spheres = tuple(dataclasses.replace(s, name=smap.get(s.name, s.name)) for s in program.spheres)
+    stations = tuple(dataclasses.replace(
+        st,
+        spheres=tuple(dataclasses.replace(sm, sphere=smap.get(sm.sphere, sm.sphere)) for sm in st.spheres),
+        features=tuple(dataclasses.replace(fm, feature=fmap.get(fm.feature, fm.feature))
+                       for fm in st.features))
+        for st in program.stations)
+    unreached = tuple(
+        dataclasses.replace(u, name=(fmap if u.what == "feature" else smap).get(u.name, u.name))
+        for u in program.unreached)
+    return dataclasses.replace(program, features=features, spheres=spheres, stations=stations,
+                               unreached=unreached)
