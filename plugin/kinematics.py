@@ -39,11 +39,10 @@ def axis_samples(lo: float, hi: float, step: float | None, count: int | None, pe
     if count is not None:
         if count == 1:
             return np.array([0.5 * (lo + hi)])
-        values = lo + span * np.arange(count, dtype=np.float64) / (count if periodic else count - 1)
-        return np.asarray(values, dtype=np.float64)
+        return np.asarray(lo + span * np.arange(count) / (count if periodic else count - 1), dtype=np.float64)
     assert step is not None
     n = int(np.floor(span / step + 1e-9))
-    values = lo + step * np.arange(n + 1)
+    values: FloatArray = np.asarray(lo + step * np.arange(n + 1), dtype=np.float64)
     if periodic and values.size > 1 and np.isclose(values[-1], hi):
         values = values[:-1]
     return values

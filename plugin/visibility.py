@@ -8,12 +8,19 @@ configurations × features and configurations × spheres, and what failed where.
 
 from __future__ import annotations
 
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .kinematics import Configurations
+from .cell import Cell, MeshPart, feature_points, validate_cell
+from .kinematics import Configurations, beam_sources, rotation_matrices
+from .raycast import Caster, make_caster
 
 # Status codes in Visibility.feature_status / sphere_status (the first failing test wins,
 # tested in this order: range, head limit, angle, occlusion).
@@ -59,3 +66,486 @@ class Visibility:
     def unseen_spheres(self) -> dict[int, str]:
         never = np.flatnonzero(~self.spheres.any(axis=0))
         return {int(j): self.unseen_reason(self.sphere_status[:, j]) for j in never}
+
+
+# ---------------------------------------------------------------------------------------
+# Computation
+# ---------------------------------------------------------------------------------------
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[int, int], None]
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+F32 = np.float32
+
+# Pairs (configurations × points) evaluated at once: bounds the temporaries.
+PAIR_CHUNK = 1_500_000
+# Rays collected before a cast: casts run in the background while the next θ are tested.
+RAY_CHUNK = 1_000_000
+
+
+def compute_visibility(cell: Cell, conf: Configurations, *, engine: str = "auto",
+                       progress: Progress | None = None,
+                       ray_log: list[tuple[Caster, Any, Any, Any]] | None = None) -> Visibility:
+    """Visibility of every feature and tooling sphere from every configuration (MODEL.md).
+
+    ``engine``: "auto" (Embree when installed), "embree" or "numpy". ``progress(done,
+    total)`` is called with the number of configurations done. ``ray_log``, when given,
+    receives (caster, origins, directions, max_distance) of every ray batch cast, float32
+    in the caster's own frame (benchmarks replay them with ``caster.occluded_raw``).
+
+    Feature status: per point, the first failing test (range, head limit, angle,
+    occlusion); per feature, the first test that any of its points fails (a feature is
+    occluded only when all its points pass the other tests). Rays are cast only for
+    features that pass range, head and angle at all their points.
+    """
+    validate_cell(cell)
+    t_start = time.perf_counter()
+    return _VisibilityRun(cell, conf, engine, progress, ray_log, t_start).run()
+
+
+def _perpendicular_basis(u: FloatArray, ref: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Unit e1 ⟂ u towards ``ref`` (another axis when ref ∥ u), e2 = u × e1; rows (R,3)."""
+    e1 = ref[None, :] - (u @ ref)[:, None] * u
+    n = np.linalg.norm(e1, axis=1)
+    bad = n < 1e-9
+    if np.any(bad):
+        alt = np.array([1.0, 0.0, 0.0]) if abs(ref[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        ub = u[bad]
+        e1[bad] = alt[None, :] - (ub @ alt)[:, None] * ub
+        n[bad] = np.linalg.norm(e1[bad], axis=1)
+    e1 /= n[:, None]
+    return e1, np.cross(u, e1)
+
+
+def _ray_sphere_block(o: FloatArray, d: FloatArray, length: FloatArray,
+                      centre: FloatArray, radius: float) -> NDArray[np.bool_]:
+    """Segments o + t·d, 0 < t < length (mm), that meet the solid ball (centre, radius)."""
+    o, d = o.astype(np.float64), d.astype(np.float64)  # float32 would cancel in b² − c
+    m = centre[None, :] - o
+    b = np.einsum("ij,ij->i", m, d)
+    c = np.einsum("ij,ij->i", m, m) - radius * radius
+    disc = b * b - c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    # Origin inside the ball (c ≤ 0) is blocked; else the entry point must be in (0, length).
+    return np.asarray((c <= 0.0) | ((disc >= 0.0) & (b > 0.0) & (b - root < length)))
+
+
+def _rotate_rows(x: NDArray[Any], rot: FloatArray) -> NDArray[Any]:
+    """Rows x (R,3) rotated by rot (3,3): x @ rot.T, by columns (matmul is slow for K = 3)."""
+    r = rot.astype(x.dtype)
+    out = x[:, :1] * r[:, 0]
+    out += x[:, 1:2] * r[:, 1]
+    out += x[:, 2:3] * r[:, 2]
+    return out
+
+
+@dataclass
+class _Scene:
+    """A caster and its frame: 'table' (rotating meshes) or 'cell' (static meshes)."""
+
+    caster: Caster
+    centre: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+
+    @classmethod
+    def of(cls, meshes: list[MeshPart], engine: str) -> _Scene | None:
+        meshes = [m for m in meshes if m.n_triangles]
+        if not meshes:
+            return None
+        offsets = np.cumsum([0] + [len(m.vertices_mm) for m in meshes[:-1]])
+        v = np.concatenate([m.vertices_mm for m in meshes])
+        f = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
+        caster = make_caster(v, f, engine)
+        pad = 20.0 * caster.edge_margin_mm + 1e-3
+        return cls(caster, caster.centre, v.min(axis=0) - pad, v.max(axis=0) + pad)
+
+    def may_hit(self, lo: FloatArray, hi: FloatArray) -> bool:
+        """Can a segment inside the box [lo, hi] (scene frame, mm) meet the scene at all?"""
+        return bool(np.all(lo <= self.hi) and np.all(hi >= self.lo))
+
+
+class _VisibilityRun:
+    """One visibility computation: cheap tests per θ group, rays batched across groups."""
+
+    def __init__(self, cell: Cell, conf: Configurations, engine: str, progress: Progress | None,
+                 ray_log: list[tuple[Caster, Any, Any, Any]] | None, t_start: float) -> None:
+        self.cell, self.conf, self.progress, self.t_start = cell, conf, progress, t_start
+        self.ray_log = ray_log
+        self.opt = cell.visibility
+        self.pts, self.nrm, self.owner, delta = feature_points(cell)
+        self.cos_delta = np.cos(np.radians(delta)).astype(F32)
+        self.n_points = len(self.pts)
+        self.n_feat = len(cell.features)
+        counts = [len(f.points_mm) for f in cell.features]
+        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if counts else \
+            np.zeros(0, np.int64)
+        self.single_point = self.n_points == self.n_feat
+        self.sph_c = (np.array([s.center_mm for s in cell.spheres], dtype=np.float64)
+                      if cell.spheres else np.zeros((0, 3)))
+        self.sph_r = np.array([s.radius_mm for s in cell.spheres], dtype=np.float64)
+        self.axis = cell.turntable.axis_direction
+        self.centre = cell.turntable.axis_point_mm
+        self.frame = np.eye(3) if cell.sensor.frame is None else np.asarray(cell.sensor.frame)
+
+        t0 = time.perf_counter()
+        self.rot = _Scene.of([m for m in cell.meshes if m.rotating], engine)
+        self.sta = _Scene.of([m for m in cell.meshes if not m.rotating], engine)
+        self.build_s = time.perf_counter() - t0
+        self.engine = self.rot.caster.engine if self.rot else (self.sta.caster.engine if self.sta else engine)
+        # Points relative to the rotating scene's centre, float32 (Embree's precision).
+        self.rot_centre = self.rot.centre if self.rot else np.zeros(3)
+        self.pts_local = (self.pts - self.rot_centre).astype(F32)
+
+        n, f, s = len(conf), self.n_feat, len(cell.spheres)
+        self.feat_status = np.zeros((n, f), dtype=np.uint8)
+        self.sph_status = np.zeros((n, s), dtype=np.uint8)
+        self.incidence = np.full((n, f), np.nan, dtype=np.float32)
+        self.feat_blocked = np.zeros((n, f), dtype=bool)
+        self.sph_blocked = np.zeros((n, s), dtype=bool)
+        self.pending: list[dict[str, NDArray[Any]]] = []
+        self.pending_rays = 0
+        self.counts = {"pairs": 0, "rays": 0, "rays_rotating": 0, "rays_static": 0,
+                       "rays_sphere_blocked": 0}
+        self.cast_s = 0.0
+        se = cell.sensor
+        self.limit_el = se.elevation_min_deg > -90.0 or se.elevation_max_deg < 90.0
+        self.limit_az = se.azimuth_min_deg > -180.0 or se.azimuth_max_deg < 180.0
+        self.sin_el = (F32(np.sin(np.radians(max(se.elevation_min_deg, -90.0)))),
+                       F32(np.sin(np.radians(min(se.elevation_max_deg, 90.0)))))
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lrplan-cast")
+        self._inflight: Future[tuple[NDArray[Any], NDArray[Any], NDArray[Any]]] | None = None
+
+    # -- driver -------------------------------------------------------------------------
+    def run(self) -> Visibility:
+        conf, cell = self.conf, self.cell
+        n = len(conf)
+        theta_values, inverse = np.unique(conf.theta_deg, return_inverse=True)
+        order = np.argsort(inverse, kind="stable")
+        bounds = np.searchsorted(inverse[order], np.arange(len(theta_values) + 1))
+        per_chunk = max(1, PAIR_CHUNK // max(1, self.n_points + 8 * len(cell.spheres)))
+        done = 0
+        try:
+            for g, theta in enumerate(theta_values):
+                members = order[bounds[g]:bounds[g + 1]]
+                for a in range(0, len(members), per_chunk):
+                    idx = members[a:a + per_chunk]
+                    self._group(float(theta), idx)
+                    done += len(idx)
+                    if self.pending_rays >= RAY_CHUNK:
+                        self._submit()
+                    if self.progress and done < n:
+                        self.progress(done, n)
+            self._submit()
+            self._collect()
+        finally:
+            self._pool.shutdown(wait=True)
+        self.feat_status[self.feat_blocked & (self.feat_status == VISIBLE)] = OCCLUDED
+        self.sph_status[self.sph_blocked & (self.sph_status == VISIBLE)] = OCCLUDED
+        if self.progress:
+            self.progress(n, n)
+        seconds = time.perf_counter() - self.t_start
+        stats: dict[str, float | int | str] = {
+            "engine": self.engine, "seconds": seconds, "seconds_cast": self.cast_s,
+            "seconds_build": self.build_s, "configurations": n, "features": self.n_feat,
+            "points": self.n_points, "spheres": len(cell.spheres),
+            "triangles": cell.n_triangles,
+            "triangles_rotating": self.rot.caster.n_triangles if self.rot else 0,
+            "triangles_static": self.sta.caster.n_triangles if self.sta else 0,
+            **self.counts,
+        }
+        stats["rays_per_second"] = self.counts["rays"] / seconds if seconds > 0 else 0.0
+        log.info("visibility: %d configurations × %d features, %d rays in %.2f s (%s)",
+                 n, self.n_feat, self.counts["rays"], seconds, self.engine)
+        return Visibility(conf, self.feat_status == VISIBLE, self.sph_status == VISIBLE,
+                          self.incidence, self.feat_status, self.sph_status, stats)
+
+    # -- one θ, several z -------------------------------------------------------------
+    def _group(self, theta: float, idx: IntArray) -> None:
+        cell = self.cell
+        z = self.conf.z_mm[idx]
+        rot = rotation_matrices(np.array([theta]), self.axis)[0]
+        # Beam source in the table frame: λ_t(z) = e + z·w (affine in z).
+        src0 = beam_sources(cell, np.zeros(1))[0]
+        e = self.centre + rot.T @ (src0 - self.centre)
+        w = rot.T @ cell.track.direction
+        lam_t = e[None, :] + z[:, None] * w[None, :]
+        lam_c = beam_sources(cell, z)
+        head = self.frame @ rot  # table-frame beam direction → sensor frame
+        if self.n_points:
+            self._features(z, idx, rot, e, w, lam_t, lam_c, head)
+        if len(cell.spheres):
+            self._spheres(idx, rot, lam_t, lam_c, head)
+
+    def _limits(self, d_head_z: NDArray[Any], r: NDArray[Any],
+                d_head_xy: tuple[NDArray[Any], NDArray[Any]] | None) -> NDArray[np.bool_] | None:
+        """Head limits on beams (sensor-frame components); None when unlimited."""
+        se = self.cell.sensor
+        ok: NDArray[np.bool_] | None = None
+        if self.limit_el:
+            ok = (d_head_z >= r * self.sin_el[0]) & (d_head_z <= r * self.sin_el[1])
+        if self.limit_az and d_head_xy is not None:
+            az = np.degrees(np.arctan2(d_head_xy[1], d_head_xy[0]))
+            inside = np.zeros(az.shape, dtype=bool)
+            for shift in (-360.0, 0.0, 360.0):  # limits may be given beyond ±180°
+                inside |= (az + shift >= se.azimuth_min_deg) & (az + shift <= se.azimuth_max_deg)
+            ok = inside if ok is None else ok & inside
+        return ok
+
+    def _features(self, z: FloatArray, idx: IntArray, rot: FloatArray, e: FloatArray, w: FloatArray,
+                  lam_t: FloatArray, lam_c: FloatArray, head: FloatArray) -> None:
+        se, opt = self.cell.sensor, self.opt
+        pts, nrm = self.pts, self.nrm
+        # Per point (float64), then per pair (float32): d = p − λ_t = q − z·w.
+        q = pts - e
+        a_k = np.einsum("ij,ij->i", q, q).astype(F32)
+        b2_k = (2.0 * (q @ w)).astype(F32)
+        c_k, d_k = (nrm @ w).astype(F32), np.einsum("ij,ij->i", nrm, q).astype(F32)
+        z32 = z.astype(F32)[:, None]
+        r2 = a_k - z32 * b2_k
+        r2 += z32 * z32
+        np.maximum(r2, F32(0.0), out=r2)
+        r = np.sqrt(r2)
+        facing = z32 * c_k - d_k  # n·(λ − p)
+        ok_range = (r >= F32(se.range_min_mm)) & (r <= F32(se.range_max_mm))
+        ok_angle = facing >= self.cos_delta * r
+        qh, wh = q @ head.T, head @ w
+        dz = qh[:, 2].astype(F32) - z32 * F32(wh[2])
+        dxy = ((qh[:, 0].astype(F32) - z32 * F32(wh[0]), qh[:, 1].astype(F32) - z32 * F32(wh[1]))
+               if self.limit_az else None)
+        ok_head = self._limits(dz, r, dxy)
+        code = np.where(ok_angle, np.uint8(VISIBLE), np.uint8(ANGLE))
+        if ok_head is not None:
+            code = np.where(ok_head, code, np.uint8(HEAD_LIMIT))
+        code = np.where(ok_range, code, np.uint8(RANGE))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos = facing / r
+        if self.single_point:
+            fcode, worst = code, cos
+        else:
+            # Feature status: the first test any of its points fails (lowest non-zero code).
+            fcode = np.minimum.reduceat(np.where(code == 0, np.uint8(255), code), self.starts, axis=1)
+            fcode[fcode == 255] = VISIBLE
+            worst = np.minimum.reduceat(cos, self.starts, axis=1)
+        self.feat_status[idx] = fcode
+        with np.errstate(invalid="ignore"):
+            self.incidence[idx] = np.where(worst >= 0.0, np.degrees(np.arccos(np.minimum(worst, F32(1.0)))),
+                                           np.nan)
+        self.counts["pairs"] += code.size
+
+        cand = fcode == VISIBLE
+        if not self.single_point:
+            cand = cand[:, self.owner]
+        ii, pp = np.nonzero(cand)
+        if len(ii) == 0:
+            return
+        lam_local = (lam_t - self.rot_centre).astype(F32)
+        o = lam_local[ii]
+        d = self.pts_local[pp] - o
+        length = np.sqrt(np.einsum("ij,ij->i", d, d))
+        d /= length[:, None]
+        tol = F32(opt.target_tolerance_mm)
+        origins, dirs, lens, ray_i, ray_p = o, d, length - tol, ii, pp
+        if opt.robust and opt.robust_rays > 0:
+            jo, jd, jl = self._feature_jitter(lam_t[ii], pts[pp], nrm[pp])
+            m = opt.robust_rays
+            origins = np.concatenate([o, (jo - self.rot_centre).astype(F32)])
+            dirs = np.concatenate([d, jd.astype(F32)])
+            lens = np.concatenate([lens, (jl - opt.target_tolerance_mm).astype(F32)])
+            ray_i = np.concatenate([ii, np.repeat(ii, m)])
+            ray_p = np.concatenate([pp, np.repeat(pp, m)])
+        blocked = self._feature_rays_vs_spheres(origins, dirs, lens, ray_p, q, w)
+        # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it.
+        static = None
+        if self.sta is not None:
+            tgt_c = self.centre + _rotate_rows(pts - self.centre, rot)
+            slack = opt.robust_radius_mm if opt.robust else 0.0
+            lo = np.minimum(lam_c.min(axis=0), tgt_c.min(axis=0)) - slack
+            hi = np.maximum(lam_c.max(axis=0), tgt_c.max(axis=0)) + slack
+            if self.sta.may_hit(lo, hi):
+                static = ((lam_c - self.sta.centre).astype(F32)[ray_i], _rotate_rows(dirs, rot))
+        self._queue(idx[ray_i], self.owner[ray_p], origins, dirs, lens, blocked, 0, static)
+
+    def _feature_jitter(self, o: FloatArray, p: FloatArray, n: FloatArray
+                        ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Robust-mode rays (table frame, float64): source → points robust_radius around p,
+        on p's tangent plane; returns origins, unit directions, lengths (mm)."""
+        m, rho = self.opt.robust_rays, self.opt.robust_radius_mm
+        d = p - o
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        e1, e2 = _perpendicular_basis(d, self.axis)
+        phi = 2.0 * np.pi * np.arange(m) / m
+        off = rho * (np.cos(phi)[None, :, None] * e1[:, None, :]
+                     + np.sin(phi)[None, :, None] * e2[:, None, :])
+        # Slide each offset point along the beam onto the tangent plane n·(x − p) = 0.
+        nd = np.einsum("ij,ij->i", n, d)
+        slide = -np.einsum("rmj,rj->rm", off, n) / nd[:, None]
+        tgt = p[:, None, :] + off + slide[:, :, None] * d[:, None, :]
+        dj = tgt - o[:, None, :]
+        lj = np.linalg.norm(dj, axis=2)
+        dj /= lj[:, :, None]
+        return (np.repeat(o, m, axis=0), dj.reshape(-1, 3), lj.reshape(-1))
+
+    def _feature_rays_vs_spheres(self, o: NDArray[Any], d: NDArray[Any], lens: NDArray[Any],
+                                 ray_p: IntArray, q: FloatArray, w: FloatArray) -> NDArray[np.bool_]:
+        """Tooling spheres are solid: analytic tests, only for spheres near each beam's plane."""
+        blocked = np.zeros(len(o), dtype=bool)
+        if len(self.sph_r) == 0:
+            return blocked
+        # All beams to point k at this θ lie in the plane through p_k containing the source
+        # line (direction w); a sphere farther than R from that plane cannot block them.
+        plane = np.cross(q, w)
+        plen = np.linalg.norm(plane, axis=1)
+        slack = self.opt.robust_radius_mm if self.opt.robust else 0.0
+        dist = np.abs(plane @ self.sph_c.T - np.einsum("kj,kj->k", plane, self.pts)[:, None])
+        near = (dist <= (self.sph_r[None, :] + slack + 1e-3) * plen[:, None]) | (plen[:, None] < 1e-9)
+        centres = self.sph_c - self.rot_centre
+        for j in np.flatnonzero(near.any(axis=0)):
+            sel = np.flatnonzero(near[ray_p, j] & ~blocked)
+            if len(sel):
+                blocked[sel] = _ray_sphere_block(o[sel], d[sel], lens[sel], centres[j], self.sph_r[j])
+        return blocked
+
+    def _spheres(self, idx: IntArray, rot: FloatArray, lam_t: FloatArray, lam_c: FloatArray,
+                 head: FloatArray) -> None:
+        se, opt = self.cell.sensor, self.opt
+        c, rad = self.sph_c, self.sph_r
+        to_c = c[None, :, :] - lam_t[:, None, :]  # (n, S, 3) table frame
+        dist = np.linalg.norm(to_c, axis=2)
+        ok_range = (dist >= se.range_min_mm) & (dist <= se.range_max_mm)
+        dh = to_c @ head.T
+        ok_head = self._limits(dh[..., 2], dist, (dh[..., 0], dh[..., 1]) if self.limit_az else None)
+        code = np.zeros(dist.shape, dtype=np.uint8)
+        if ok_head is not None:
+            code[~ok_head] = HEAD_LIMIT
+        code[~ok_range] = RANGE
+        self.sph_status[idx] = code
+        ii, jj = np.nonzero(code == VISIBLE)
+        if len(ii) == 0:
+            return
+        o = lam_t[ii]
+        centre, radius = c[jj], rad[jj]
+        u = -to_c[ii, jj] / dist[ii, jj][:, None]  # centre → source
+        tol = opt.target_tolerance_mm
+        # Nominal ray: to the near pole (stopped R before the centre).
+        rays_o, rays_d, rays_l, rays_i, rays_j = [o], [-u], [dist[ii, jj] - radius - tol], [ii], [jj]
+        own_blocked = [np.zeros(len(ii), dtype=bool)]
+        e1, e2 = _perpendicular_basis(u, self.axis)
+        # Extra rays: (angle at the centre from the near pole (R,), count) per family.
+        families: list[tuple[FloatArray, int]] = []
+        if opt.sphere_rays > 0:
+            families.append((np.full(len(ii), np.radians(opt.sphere_ray_angle_deg)), opt.sphere_rays))
+        if opt.robust and opt.robust_rays > 0:
+            # Robust jitter: points robust_radius (arc) around the near pole.
+            families.append((np.minimum(opt.robust_radius_mm / radius, np.pi / 4), opt.robust_rays))
+        for ang, m in families:
+            phi = 2.0 * np.pi * np.arange(m) / m  # the first towards the table axis direction
+            dirs_on = (np.cos(ang)[:, None, None] * u[:, None, :] + np.sin(ang)[:, None, None] * (
+                np.cos(phi)[None, :, None] * e1[:, None, :] + np.sin(phi)[None, :, None] * e2[:, None, :]))
+            tgt = centre[:, None, :] + radius[:, None, None] * dirs_on  # (R, m, 3) on the sphere
+            dj = tgt - o[:, None, :]
+            lj = np.linalg.norm(dj, axis=2)
+            dj /= lj[:, :, None]
+            # The point must face the source, or the sphere itself hides it.
+            own = np.einsum("rmj,rmj->rm", dj, dirs_on) >= 0.0
+            rays_o.append(np.repeat(o, m, axis=0))
+            rays_d.append(dj.reshape(-1, 3))
+            rays_l.append(lj.reshape(-1) - tol)
+            rays_i.append(np.repeat(ii, m))
+            rays_j.append(np.repeat(jj, m))
+            own_blocked.append(own.reshape(-1))
+        ro, rd, rl = np.concatenate(rays_o), np.concatenate(rays_d), np.concatenate(rays_l)
+        ri, rj = np.concatenate(rays_i), np.concatenate(rays_j)
+        blocked = np.concatenate(own_blocked)
+        for k in range(len(rad)):  # the other spheres are solid obstacles
+            sel = np.flatnonzero((rj != k) & ~blocked)
+            if len(sel):
+                blocked[sel] = _ray_sphere_block(ro[sel], rd[sel], rl[sel], c[k], rad[k])
+        static = None
+        if self.sta is not None:
+            tgt_c = self.centre + _rotate_rows(c - self.centre, rot)
+            lo = np.minimum(lam_c.min(axis=0), tgt_c.min(axis=0) - rad.max())
+            hi = np.maximum(lam_c.max(axis=0), tgt_c.max(axis=0) + rad.max())
+            if self.sta.may_hit(lo, hi):
+                static = ((lam_c - self.sta.centre).astype(F32)[ri], _rotate_rows(rd.astype(F32), rot))
+        self._queue(idx[ri], rj, (ro - self.rot_centre).astype(F32), rd.astype(F32), rl.astype(F32),
+                    blocked, 1, static)
+
+    # -- ray batches --------------------------------------------------------------------
+    def _queue(self, conf_idx: IntArray, target: IntArray, o: NDArray[Any], d: NDArray[Any],
+               lens: NDArray[Any], pre_blocked: NDArray[np.bool_], kind: int,
+               static: tuple[NDArray[Any], NDArray[Any]] | None) -> None:
+        """Record analytic blocks now; queue the other rays (float32, scene frames)."""
+        self.counts["rays_sphere_blocked"] += int(pre_blocked.sum())
+        out = self.feat_blocked if kind == 0 else self.sph_blocked
+        out[conf_idx[pre_blocked], target[pre_blocked]] = True
+        live = ~pre_blocked & (lens > 0)
+        if not live.all():
+            keep = np.flatnonzero(live)
+            conf_idx, target, o, d, lens = conf_idx[keep], target[keep], o[keep], d[keep], lens[keep]
+            if static is not None:
+                static = (static[0][keep], static[1][keep])
+        if len(o) == 0:
+            return
+        batch: dict[str, NDArray[Any]] = {
+            "conf": conf_idx.astype(np.int32), "target": target.astype(np.int32),
+            "kind": np.full(len(o), kind, np.int8), "o": o, "d": d, "len": lens,
+            "static": np.full(len(o), static is not None)}
+        if static is not None:
+            batch["o_cell"], batch["d_cell"] = static
+        self.pending.append(batch)
+        self.pending_rays += len(o)
+
+    def _submit(self) -> None:
+        """Cast the pending rays in the background (after the previous batch is done)."""
+        if not self.pending:
+            return
+        batches, self.pending, self.pending_rays = self.pending, [], 0
+        self._collect()
+        self._inflight = self._pool.submit(self._cast_batches, batches)
+
+    def _collect(self) -> None:
+        if self._inflight is None:
+            return
+        conf_idx, target, kind = self._inflight.result()
+        self._inflight = None
+        f = kind == 0
+        self.feat_blocked[conf_idx[f], target[f]] = True
+        self.sph_blocked[conf_idx[~f], target[~f]] = True
+
+    def _cast(self, scene: _Scene, o: NDArray[Any], d: NDArray[Any], t: NDArray[Any]) -> NDArray[np.bool_]:
+        t0 = time.perf_counter()
+        res = scene.caster.occluded_raw(o, d, t)
+        self.cast_s += time.perf_counter() - t0
+        self.counts["rays"] += len(o)
+        if self.ray_log is not None:
+            self.ray_log.append((scene.caster, o, d, t))
+        return res
+
+    def _cast_batches(self, batches: list[dict[str, NDArray[Any]]]
+                      ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
+        def cat(key: str, sel: list[dict[str, NDArray[Any]]]) -> NDArray[Any]:
+            return np.concatenate([b[key] for b in sel]) if len(sel) > 1 else sel[0][key]
+
+        n = sum(len(b["o"]) for b in batches)
+        blocked = np.zeros(n, dtype=bool)
+        with_static = [b for b in batches if "o_cell" in b]
+        if self.sta is not None and with_static:
+            mask = cat("static", batches)
+            hit = self._cast(self.sta, cat("o_cell", with_static), cat("d_cell", with_static),
+                             cat("len", with_static))
+            blocked[np.flatnonzero(mask)[hit]] = True
+            self.counts["rays_static"] += len(hit)
+        if self.rot is not None:
+            o, d, t = cat("o", batches), cat("d", batches), cat("len", batches)
+            if blocked.any():
+                free = np.flatnonzero(~blocked)
+                o, d, t = o[free], d[free], t[free]
+                blocked[free] = self._cast(self.rot, o, d, t)
+            else:
+                blocked = self._cast(self.rot, o, d, t)
+            self.counts["rays_rotating"] += len(o)
+        hit_idx = np.flatnonzero(blocked)
+        return cat("conf", batches)[hit_idx], cat("target", batches)[hit_idx], cat("kind", batches)[hit_idx]
