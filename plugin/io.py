@@ -42,6 +42,10 @@ def atomic_path(path: str | os.PathLike[str], inputs: tuple[str, ...] | list[str
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp" + target.suffix,
                                dir=str(target.parent or "."))
     os.close(fd)
+    # mkstemp makes the file 0600; give it the mode a plain open() would (umask applied).
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
     try:
         yield Path(tmp)
         os.replace(tmp, target)

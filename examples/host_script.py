@@ -1,0 +1,61 @@
+"""What a DCC/CAD host script does with lrplan: an open Usd.Stage in, a plan layer out.
+
+    python examples/host_script.py [cell.usda] [-o OUTDIR]
+
+Without a stage it first writes the packaged example cell as a USD stage. The input
+stage file is never modified: the plan goes into a new layer that a root layer
+sublayers over the input (strongest first), the way a host keeps edits separate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+from pathlib import Path
+
+from pxr import Sdf, Usd
+
+import lrplan
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("stage", nargs="?", help="a USD stage carrying the lrplan inspection schema")
+    ap.add_argument("-o", "--output", default="host-example", help="output folder")
+    ap.add_argument("--time-limit", type=float, default=120.0)
+    args = ap.parse_args()
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+
+    if args.stage is None:  # no stage given: make one from the shipped example cell
+        from lrplan.example import example_cell
+        from lrplan.importers.usd import write_cell
+
+        args.stage = str(write_cell(example_cell(), out / "example_cell.usda"))
+    before = hashlib.sha256(Path(args.stage).read_bytes()).hexdigest()
+
+    # The host's side: a root layer with the plan layer over the input stage.
+    plan_layer = Sdf.Layer.CreateNew(str(out / "plan.usda"))
+    root = Sdf.Layer.CreateNew(str(out / "planned_stage.usda"))
+    root.subLayerPaths.append(plan_layer.identifier)
+    root.subLayerPaths.append(str(Path(args.stage).resolve()))
+    stage = Usd.Stage.Open(root)
+    stage.SetEditTarget(Usd.EditTarget(plan_layer))
+
+    program = lrplan.plan_stage(stage, layer=plan_layer, time_limit_s=args.time_limit)
+    plan_layer.Save()
+    root.Save()
+
+    proof = "proven optimal" if program.stations_proven else (
+        f"bound {program.station_lower_bound}, gap {program.station_gap:.0%}")
+    print(f"{program.n_stations} stations ({proof}), cycle time {program.cycle_s:.0f} s")
+    for st in program.stations:
+        print(f"  station {st.index}: z = {st.z_mm:.0f} mm, θ = {st.theta_deg:.0f}°, "
+              f"{len(st.features)} features, spheres {', '.join(s.sphere for s in st.spheres)}")
+    lrplan.export(program, out / "program.lrp.xml")
+    assert hashlib.sha256(Path(args.stage).read_bytes()).hexdigest() == before, "input stage changed"
+    print(f"wrote {plan_layer.identifier} (over {args.stage}, untouched) and {out / 'program.lrp.xml'}")
+
+
+if __name__ == "__main__":
+    main()
