@@ -95,7 +95,7 @@ def _print_table(program: Any, timings: dict[str, float]) -> None:
         t.add_column(col, justify="right")
     for s in program.stations:
         t.add_row(str(s.index), f"{s.z_mm:.0f}", f"{s.theta_deg:.0f}", str(len(s.spheres)),
-                  ",".join(s.common_spheres) or "—", str(len(s.features)), f"{s.travel_s:.1f}",
+                  str(len(s.common_spheres)) if s.index > 1 else "—", str(len(s.features)), f"{s.travel_s:.1f}",
                   f"{s.calibration_s + s.measuring_s:.1f}")
     con.print(t)
     proof = "proven optimal" if program.stations_proven else (

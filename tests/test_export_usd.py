@@ -1,0 +1,371 @@
+"""The USD exporter: non-destructive plan layer, root stage, flattened copy, read-back."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import lrplan.exporters as exporters
+import numpy as np
+import pytest
+from factories import sample_program
+from lrplan.errors import FormatError, LrplanError
+from lrplan.exporters import usd as usd_export
+from lrplan.program import Program
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdValidation, Vt
+
+FEATURE_API = "LrInspectionFeatureAPI"
+SPHERE_API = "LrToolingSphereAPI"
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def validation_errors(stage: Usd.Stage) -> list[str]:
+    ctx = UsdValidation.ValidationContext(UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in ctx.Validate(stage)]
+
+
+def make_cell_stage(path: Path, program: Program, *, meters_per_unit: float = 0.001,
+                    up_axis: str = "Z", skip_features: int = 0) -> Path:
+    """A cell stage as a CAD/DCC would hold it: a part mesh, feature prims, sphere prims.
+
+    The first ``skip_features`` features get no prim (they must land under the plan scope).
+    """
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    UsdGeom.SetStageUpAxis(stage, up_axis)
+    cell = UsdGeom.Xform.Define(stage, "/Cell")
+    stage.SetDefaultPrim(cell.GetPrim())
+    part = UsdGeom.Mesh.Define(stage, "/Cell/Part")
+    part.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(1, 0, 0), Gf.Vec3f(0, 1, 0)]))
+    part.CreateFaceVertexCountsAttr(Vt.IntArray([3]))
+    part.CreateFaceVertexIndicesAttr(Vt.IntArray([0, 1, 2]))
+    part.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0), Gf.Vec3f(1, 1, 0)]))
+    UsdGeom.Scope.Define(stage, "/Cell/Features")
+    for k, f in enumerate(program.features[skip_features:]):
+        prim = UsdGeom.Xform.Define(stage, f"/Cell/Features/Feature_{k}").GetPrim()
+        prim.ApplyAPI(FEATURE_API)
+        prim.CreateAttribute("inspection:name", Sdf.ValueTypeNames.String).Set(f.name)
+        prim.CreateAttribute("inspection:points", Sdf.ValueTypeNames.Point3dArray).Set(
+            Vt.Vec3dArray([Gf.Vec3d(*p) for p in f.points_mm]))
+    UsdGeom.Scope.Define(stage, "/Cell/Spheres")
+    for k, s in enumerate(program.spheres):
+        sph = UsdGeom.Sphere.Define(stage, f"/Cell/Spheres/Ball_{k}")
+        sph.CreateRadiusAttr(s.radius_mm)
+        sph.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(-s.radius_mm), Gf.Vec3f(s.radius_mm)]))
+        sph.AddTranslateOp().Set(Gf.Vec3d(*s.center_mm))
+        sph.GetPrim().ApplyAPI(SPHERE_API)
+        sph.GetPrim().CreateAttribute("inspection:sphereName", Sdf.ValueTypeNames.String).Set(s.name)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def plan_prim(stage: Usd.Stage, name: str) -> Usd.Prim:
+    return stage.GetPrimAtPath(f"/Cell/InspectionPlan/{name}")
+
+
+def check_stations_by_hand(stage: Usd.Stage, program: Program, mm_to_stage: float = 1.0) -> None:
+    """Read the readable prims without the exporter's helpers and compare with the program."""
+    scope = stage.GetPrimAtPath("/Cell/InspectionPlan")
+    assert scope.IsA(UsdGeom.Scope)
+    names = [c.GetName() for c in scope.GetChildren() if c.GetName().startswith("Station_")]
+    assert names == [f"Station_{i:03d}" for i in range(1, program.n_stations + 1)]
+    assert scope.GetAttribute("inspection:plan:stationCount").Get() == program.n_stations
+    assert scope.GetAttribute("inspection:plan:lowerBound").Get() == program.station_lower_bound
+    assert scope.GetAttribute("inspection:plan:cycleSeconds").Get() == program.cycle_s
+    assert scope.GetAttribute("inspection:plan:status").Get() == program.status
+    cache = UsdGeom.XformCache()
+    for st in program.stations:
+        prim = plan_prim(stage, f"Station_{st.index:03d}")
+        assert prim.IsA(UsdGeom.Xform)
+        assert prim.GetAttribute("inspection:station:index").Get() == st.index
+        assert prim.GetAttribute("inspection:station:zMm").Get() == st.z_mm
+        assert prim.GetAttribute("inspection:station:thetaDeg").Get() == st.theta_deg
+        assert prim.GetAttribute("inspection:station:travelSeconds").Get() == st.travel_s
+        assert prim.GetAttribute("inspection:station:calibrationSeconds").Get() == st.calibration_s
+        assert prim.GetAttribute("inspection:station:measuringSeconds").Get() == st.measuring_s
+        assert list(prim.GetAttribute("inspection:station:spheresMeasured").Get()) == \
+            [m.sphere for m in st.spheres]
+        assert list(prim.GetAttribute("inspection:station:commonSpheres").Get()) == list(st.common_spheres)
+        pos = np.array(cache.GetLocalToWorldTransform(prim).ExtractTranslation())
+        np.testing.assert_allclose(pos, np.array(st.source_mm) * mm_to_stage, rtol=1e-12)
+        # the cell-frame beams end at the program's targets, one curve per beam
+        beams = UsdGeom.BasisCurves(prim.GetChild("Beams"))
+        assert beams.GetTypeAttr().Get() == "linear"
+        n_beams = len(st.spheres) + sum(len(f.beams) for f in st.features)
+        assert list(beams.GetCurveVertexCountsAttr().Get()) == [2] * n_beams
+        pts = np.array(beams.GetPointsAttr().Get(), dtype=np.float64)
+        targets = [m.beam.target_mm for m in st.spheres] + [b.target_mm for f in st.features for b in f.beams]
+        np.testing.assert_allclose(pts[1::2], np.array(targets) * mm_to_stage, rtol=1e-6,
+                                   atol=1e-3 * mm_to_stage)
+
+
+def test_standalone_plan_round_trip_and_validators(tmp_path: Path) -> None:
+    program = sample_program(4, 9)
+    out = tmp_path / "cell_plan.usda"
+    usd_export.write(program, out)
+    assert not (tmp_path / "cell_plan_root.usda").exists()  # no input stage: nothing to sublayer
+    assert usd_export.read(out) == program
+    stage = Usd.Stage.Open(str(out))
+    assert validation_errors(stage) == []
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 0.001 and UsdGeom.GetStageUpAxis(stage) == "Z"
+    assert stage.GetDefaultPrim().GetName() == "Cell"
+    check_stations_by_hand(stage, program)
+    # no feature prims in a stage: they are written under the plan scope, one per feature
+    feats = plan_prim(stage, "Features").GetChildren()
+    assert [p.GetAttribute("inspection:plan:featureName").Get() for p in feats] == \
+        [f.name for f in program.features]
+    summary = stage.GetRootLayer().customLayerData["lrplan:summary"]
+    assert summary["stations"] == 4 and summary["status"] == "optimal" and summary["method"] == "exact"
+    assert usd_export.check_prims(stage, program) == []
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cell_plan.usda"]  # no temporary left
+
+
+def test_table_frame_beams_land_on_the_nominal_targets(tmp_path: Path) -> None:
+    program = sample_program(3, 6)
+    out = tmp_path / "p.usda"
+    usd_export.write(program, out)
+    stage = Usd.Stage.Open(str(out))
+    for st in program.stations:
+        curves = UsdGeom.BasisCurves(plan_prim(stage, f"Station_{st.index:03d}/BeamsTable"))
+        pts = np.array(curves.GetPointsAttr().Get(), dtype=np.float64)
+        centres = {s.name: s.center_mm for s in program.spheres}
+        want = [centres[m.sphere] for m in st.spheres]
+        nominal = {f.name: f.points_mm for f in program.features}
+        want += [p for fm in st.features for p in nominal[fm.feature]]
+        np.testing.assert_allclose(pts[1::2], np.array(want), atol=1e-3)
+        # the source rotates back by −θ about the table axis (z through the origin here)
+        t = math.radians(-st.theta_deg)
+        src = st.source_mm
+        np.testing.assert_allclose(pts[0], [math.cos(t) * src[0] - math.sin(t) * src[1],
+                                            math.sin(t) * src[0] + math.cos(t) * src[1], src[2]],
+                                   atol=1e-3)
+
+
+def test_non_destructive_over_an_input_stage(tmp_path: Path) -> None:
+    src = tmp_path / "x.usda"
+    program0 = sample_program(3, 7, source=str(src))
+    make_cell_stage(src, program0, skip_features=2)
+    before = sha256(src)
+    program = sample_program(3, 7, source=str(src))
+    out = tmp_path / "x_plan.usda"
+    usd_export.write(program, out, flatten=True)
+    assert sha256(src) == before
+    root = tmp_path / "x_plan_root.usda"
+    flat = tmp_path / "x_plan_flat.usda"
+    assert root.exists() and flat.exists()
+    assert Sdf.Layer.FindOrOpen(str(root)).subLayerPaths == ["./x_plan.usda", "x.usda"]
+    stage = Usd.Stage.Open(str(root))
+    assert validation_errors(stage) == []
+    check_stations_by_hand(stage, program)
+    # overs on the stage's own feature prims; the prim-less ones under the plan scope
+    stations_of = {fm.feature: st.index for st in program.stations for fm in st.features}
+    incidence = {fm.feature: fm.incidence_deg for st in program.stations for fm in st.features}
+    for k, f in enumerate(program.features[2:]):
+        prim = stage.GetPrimAtPath(f"/Cell/Features/Feature_{k}")
+        assert prim.GetAttribute("inspection:plan:station").Get() == stations_of[f.name]
+        assert prim.GetAttribute("inspection:plan:incidenceDeg").Get() == incidence[f.name]
+    local = [p.GetAttribute("inspection:plan:featureName").Get()
+             for p in plan_prim(stage, "Features").GetChildren()]
+    assert local == [f.name for f in program.features[:2]]
+    for k, s in enumerate(program.spheres):
+        prim = stage.GetPrimAtPath(f"/Cell/Spheres/Ball_{k}")
+        want = [st.index for st in program.stations if s.name in [m.sphere for m in st.spheres]]
+        assert list(prim.GetAttribute("inspection:plan:stations").Get()) == want
+    # the plan layer holds only overs on the input's prims, never their definitions
+    plan_layer = Sdf.Layer.FindOrOpen(str(out))
+    assert plan_layer.GetPrimAtPath("/Cell").specifier == Sdf.SpecifierOver
+    assert plan_layer.GetPrimAtPath("/Cell/Part") is None
+    assert plan_layer.GetPrimAtPath("/Cell/Features/Feature_0").specifier == Sdf.SpecifierOver
+    for p in (out, root, flat):
+        assert usd_export.read(p) == program
+    assert validation_errors(Usd.Stage.Open(str(flat))) == []
+
+
+@pytest.mark.parametrize(("mpu", "up"), [(0.01, "Z"), (1.0, "Y")])
+def test_geometry_follows_stage_units_and_up_axis(tmp_path: Path, mpu: float, up: str) -> None:
+    src = tmp_path / "cell.usda"
+    program = sample_program(2, 4, source=str(src))
+    make_cell_stage(src, program, meters_per_unit=mpu, up_axis=up)
+    usd_export.write(program, tmp_path / "cell_plan.usda")
+    stage = Usd.Stage.Open(str(tmp_path / "cell_plan_root.usda"))
+    assert UsdGeom.GetStageMetersPerUnit(stage) == mpu and UsdGeom.GetStageUpAxis(stage) == up
+    scale = 0.001 / mpu
+    for st in program.stations:
+        prim = plan_prim(stage, f"Station_{st.index:03d}")
+        pos = np.array(UsdGeom.XformCache().GetLocalToWorldTransform(prim).ExtractTranslation())
+        x, y, z = (np.array(st.source_mm) * scale).tolist()
+        np.testing.assert_allclose(pos, [x, z, -y] if up == "Y" else [x, y, z], rtol=1e-12, atol=1e-12)
+        assert prim.GetAttribute("inspection:station:zMm").Get() == st.z_mm  # named in mm: stays mm
+    assert validation_errors(stage) == []
+    assert usd_export.read(tmp_path / "cell_plan.usda") == program
+
+
+def test_annotate_an_open_stage_into_the_named_layer(tmp_path: Path) -> None:
+    src = tmp_path / "host.usda"
+    program = sample_program(3, 6, source=str(src))
+    make_cell_stage(src, program)
+    before = sha256(src)
+    stage = Usd.Stage.Open(str(src))
+    session = stage.GetSessionLayer()
+    usd_export.annotate(program, stage, session)
+    assert not stage.GetRootLayer().dirty
+    assert stage.GetRootLayer().GetPrimAtPath("/Cell/InspectionPlan") is None
+    assert session.GetPrimAtPath("/Cell/InspectionPlan/Station_003") is not None
+    check_stations_by_hand(stage, program)
+    assert usd_export.check_prims(stage, program) == []
+    # annotating again replaces the plan (fewer stations now), not merges it
+    smaller = sample_program(2, 6, source=str(src))
+    usd_export.annotate(smaller, stage, session)
+    check_stations_by_hand(stage, smaller)
+    assert usd_export.check_prims(stage, smaller) == []
+    assert '"lrplan-program"' in session.customLayerData["lrplan:program"]
+    assert sha256(src) == before
+    # a layer from elsewhere is refused with a clear message
+    with pytest.raises(FormatError, match="not in the stage's layer stack"):
+        usd_export.annotate(program, stage, Sdf.Layer.CreateAnonymous("other.usda"))
+    # the default layer is the edit target
+    plan = Sdf.Layer.CreateAnonymous("plan.usda")
+    stage.GetRootLayer().subLayerPaths.insert(0, plan.identifier)
+    stage.SetEditTarget(Usd.EditTarget(plan))
+    usd_export.annotate(program, stage)
+    assert plan.GetPrimAtPath("/Cell/InspectionPlan/Station_003") is not None
+
+
+@pytest.mark.parametrize("kind", ["partial", "empty", "unicode", "special"])
+def test_round_trip_of_awkward_programs(tmp_path: Path, kind: str) -> None:
+    program = sample_program(3, 6, partial=kind == "partial", empty=kind == "empty",
+                             unicode_names=kind == "unicode", special_chars=kind == "special")
+    out = tmp_path / f"{kind}_plan.usdc"  # binary crate too
+    exporters.write(program, out)
+    assert exporters.read(out) == program
+    stage = Usd.Stage.Open(str(out))
+    assert validation_errors(stage) == []
+    assert usd_export.check_prims(stage, program) == []
+    names = {p.GetAttribute("inspection:plan:featureName").Get()
+             for p in plan_prim(stage, "Features").GetChildren()}
+    assert names == {f.name for f in program.features}
+    scope = stage.GetPrimAtPath("/Cell/InspectionPlan")
+    unreached = list(scope.GetAttribute("inspection:plan:unreachedNames").Get())
+    assert unreached == [u.name for u in program.unreached]
+    assert scope.GetAttribute("inspection:plan:partial").Get() == program.partial
+
+
+def test_edited_prims_are_detected_on_read(tmp_path: Path) -> None:
+    program = sample_program(3, 6)
+    out = tmp_path / "p_plan.usda"
+    usd_export.write(program, out)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    layer.GetAttributeAtPath("/Cell/InspectionPlan/Station_002.inspection:station:thetaDeg").default = 12.5
+    layer.Save()
+    with pytest.raises(FormatError, match="Station_002.inspection:station:thetaDeg"):
+        usd_export.read(out)
+    assert usd_export.read(out, check=False) == program
+
+
+def test_refuses_to_overwrite_the_input_and_reports_bad_files(tmp_path: Path) -> None:
+    src = tmp_path / "x.usda"
+    program = sample_program(2, 4, source=str(src))
+    make_cell_stage(src, program)
+    before = sha256(src)
+    with pytest.raises(FormatError, match="refusing to overwrite an input"):
+        usd_export.write(program, src)
+    # x_root.usda would be the root stage of plan x.usda: refused before anything is written
+    other = make_cell_stage(tmp_path / "y_root.usda", program)
+    other_before = sha256(other)
+    with pytest.raises(FormatError, match="refusing"):
+        usd_export.write(program, tmp_path / "y.usda", stage_path=other)
+    assert not (tmp_path / "y.usda").exists()
+    assert sha256(src) == before and sha256(other) == other_before
+    with pytest.raises(FormatError, match="no lrplan plan"):
+        usd_export.read(src)
+    junk = tmp_path / "junk.usda"
+    junk.write_text("#usda 1.0\n(\n this is not usd\n", encoding="utf-8")
+    with pytest.raises(LrplanError, match="junk.usda"):
+        usd_export.read(junk)
+    with pytest.raises(FormatError, match="file not found"):
+        usd_export.read(tmp_path / "missing.usda")
+    with pytest.raises(FormatError, match="output folder does not exist"):
+        usd_export.write(program, tmp_path / "no" / "plan.usda")
+
+
+def test_registered_by_extension() -> None:
+    for name in ("a.usda", "a.usdc", "b.USD"):
+        assert exporters.format_for(name).name == "usd"
+    fmt = exporters.FORMATS["usd"]
+    assert fmt.read is usd_export.read and fmt.write is usd_export.write
+
+
+def test_prim_names_are_valid_and_unique() -> None:
+    names = usd_export._unique_names(["a b", "a_b", "1x", "Bohrung_ä", "", "<hole> 1"])
+    assert len(set(names)) == len(names)
+    assert all(Sdf.Path.IsValidIdentifier(n) for n in names)
+    assert names[3] == "Bohrung_ä"
+
+
+def test_real_pipeline_cell_stage_annotated_and_reimported(tmp_path: Path) -> None:
+    """Cell → USD (importer's writer, cell prim moved) → visibility → program → plan layer.
+
+    The annotated root stage still imports as the same cell, the overs land on the
+    importer's own feature and sphere prims, and the beams sit where the cell frame is.
+    """
+    from cells import simple_cell
+    from lrplan.importers import usd as usd_import
+    from lrplan.kinematics import grid
+    from lrplan.program import assemble
+    from lrplan.solve import Solution
+    from lrplan.visibility import compute_visibility
+    from test_figures import greedy_stations
+
+    src = usd_import.write_cell(simple_cell(), tmp_path / "cell.usda")
+    layer = Sdf.Layer.FindOrOpen(str(src))  # move the whole cell: its frame is /Cell's space
+    stage = Usd.Stage.Open(layer)
+    xf = UsdGeom.Xformable(stage.GetPrimAtPath("/Cell"))
+    xf.ClearXformOpOrder()
+    xf.AddTranslateOp().Set(Gf.Vec3d(250.0, -40.0, 10.0))
+    xf.AddRotateZOp().Set(30.0)
+    layer.Save()
+    cell = usd_import.read_cell(src)
+    vis = compute_visibility(cell, grid(cell))
+    order = greedy_stations(vis, cell.n_s)
+    sol = Solution(stations=np.array(order), status="time_limit", station_lower_bound=1,
+                   stations_proven=False, travel_time_s=0.0, travel_lower_bound_s=0.0,
+                   sequence_proven=False, cycle_time_s=0.0, covered=vis.coverage[order].any(0),
+                   unreachable={}, method="greedy (test)")
+    program = assemble(cell, vis, sol)
+    assert program.cell.source == str(src) and program.n_stations >= 2
+    before = sha256(src)
+    usd_export.write(program, tmp_path / "cell_plan.usda")
+    assert sha256(src) == before
+    root = tmp_path / "cell_plan_root.usda"
+    again = usd_import.read_cell(root)
+    assert again.feature_names == cell.feature_names and again.sphere_names == cell.sphere_names
+    assert again.n_triangles == cell.n_triangles
+    for f, g in zip(cell.features, again.features, strict=True):
+        np.testing.assert_allclose(g.points_mm, f.points_mm, atol=1e-9)
+    annotated = Usd.Stage.Open(str(root))
+    assert validation_errors(annotated) == []
+    assert not annotated.GetPrimAtPath("/Cell/InspectionPlan/Features")  # all found in the stage
+    assert not annotated.GetPrimAtPath("/Cell/InspectionPlan/Spheres")
+    assert usd_export.check_prims(annotated, program) == []
+    cell_to_world = UsdGeom.XformCache().GetLocalToWorldTransform(annotated.GetPrimAtPath("/Cell"))
+    for st in program.stations:
+        prim = plan_prim(annotated, f"Station_{st.index:03d}")
+        pos = UsdGeom.XformCache().GetLocalToWorldTransform(prim).ExtractTranslation()
+        want = cell_to_world.Transform(Gf.Vec3d(*st.source_mm))
+        assert (pos - want).GetLength() < 1e-9
+        table = UsdGeom.BasisCurves(prim.GetChild("BeamsTable")).GetPointsAttr().Get()
+        centres = {s.name: s.center_mm for s in program.spheres}
+        for q, m in enumerate(st.spheres):  # sphere beams end on the spheres as modelled
+            want_c = cell_to_world.Transform(Gf.Vec3d(*centres[m.sphere]))
+            assert (Gf.Vec3d(table[2 * q + 1]) - want_c).GetLength() < 1e-3
+    assert usd_export.read(tmp_path / "cell_plan.usda") == program
+    # the cell is moved in its own file after planning: reading the annotated stage says so
+    layer.GetAttributeAtPath("/Cell.xformOp:translate").default = Gf.Vec3d(0.0, 0.0, 0.0)
+    layer.Save()
+    with pytest.raises(FormatError, match="moved or changed units"):
+        usd_export.read(root)
+    assert usd_export.read(tmp_path / "cell_plan.usda") == program  # the plan layer alone still reads
