@@ -46,6 +46,7 @@ from lrplan.errors import FormatError
 from lrplan.importers import Format, register_format
 from lrplan.io import atomic_path
 
+PLAN_SCOPE = "InspectionPlan"  # the scope lrplan.exporters.usd writes the plan into
 logger = logging.getLogger(__name__)
 
 FEATURE_API = "LrInspectionFeatureAPI"
@@ -287,9 +288,16 @@ class _Reader:
         return m
 
     def prims(self) -> Iterable[Any]:
+        """All prims, instance proxies included, except the subtree of a written plan
+        (lrplan.exporters.usd's ``InspectionPlan`` scope: beams and markers, not obstacles)."""
         Usd = self.Usd
-        return Usd.PrimRange(self.stage.GetPseudoRoot(),
-                             Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate))
+        it = iter(Usd.PrimRange(self.stage.GetPseudoRoot(),
+                                Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
+        for prim in it:
+            if prim.GetName() == PLAN_SCOPE and prim.GetTypeName() == "Scope":
+                it.PruneChildren()
+                continue
+            yield prim
 
     def find_cell_prim(self, required: bool) -> Any | None:
         stage = self.stage

@@ -48,8 +48,8 @@ def _beam(source: Vec3, target: Vec3, normal: Vec3 | None) -> Beam:
     rng = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
     az = math.degrees(math.atan2(d[1], d[0]))
     el = math.degrees(math.asin(max(-1.0, min(1.0, d[2] / rng))))
-    if normal is None:
-        inc = math.nan
+    if normal is None:  # a tooling sphere: the beam meets its surface at normal incidence
+        inc = 0.0
     else:
         cosang = -(normal[0] * d[0] + normal[1] * d[1] + normal[2] * d[2]) / rng
         inc = math.degrees(math.acos(max(-1.0, min(1.0, cosang))))

@@ -66,8 +66,18 @@ def test_floats_survive_bit_for_bit(tmp_path: Path) -> None:
         assert a.hex() == b.hex()
 
 
+def _with_nan_sphere_incidence(p):  # type: ignore[no-untyped-def]
+    """Sphere beams with incidence NaN (lrplan writes 0; another producer may write NaN)."""
+    stations = tuple(
+        dataclasses.replace(st, spheres=tuple(
+            dataclasses.replace(sm, beam=dataclasses.replace(sm.beam, incidence_deg=math.nan))
+            for sm in st.spheres))
+        for st in p.stations)
+    return dataclasses.replace(p, stations=stations)
+
+
 def test_sphere_incidence_nan_is_null_and_back(tmp_path: Path) -> None:
-    p = sample_program()
+    p = _with_nan_sphere_incidence(sample_program())
     path = tmp_path / "nan.json"
     pjson.write(p, path)
     d = json.loads(path.read_text(encoding="utf-8"))

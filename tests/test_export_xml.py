@@ -66,7 +66,7 @@ def test_document_content(tmp_path: Path, xsd: etree.XMLSchema) -> None:
         beams = el.findall("p:Measurements/p:FeatureMeasurement/p:Beam", NS)
         assert len(beams) == sum(len(fm.beams) for fm in st.features)
         for sm in el.findall("p:Registration/p:SphereMeasurement/p:Beam", NS):
-            assert sm.get("incidence") == "NaN"
+            assert float(sm.get("incidence")) == 0.0  # a sphere is met at normal incidence
     totals = root.find("p:Totals", NS)
     assert float(totals.get("cycle")) == p.cycle_s
     parts = sum(float(totals.get(k)) for k in ("travel", "calibration", "measuring"))

@@ -1,0 +1,825 @@
+"""The YAML cell file: a whole inspection cell in one human-edited file.
+
+Read with a safe loader that keeps the line of every node, checked against the JSON
+Schema ``lrplan/schemas/cell.schema.json`` (draft 2020-12), then built into a
+:class:`~lrplan.cell.Cell` and checked by :func:`~lrplan.cell.validate_cell`. Every error
+names the file, the line and the key, e.g.
+``cell.yaml:12: features[3].max_incidence_deg: 95 is greater than or equal to the maximum of 90``
+(list indices count from 0).
+
+Lengths in the file are in ``units`` (default mm; cm, m, inch accepted) whatever the
+key suffix says; angles in degrees, times in seconds. Mesh files are read in the units
+they declare (glTF: metres), else mm, unless the mesh entry gives ``units`` or ``scale``.
+:func:`write_cell` writes a cell that reads back identical (floats as repr, meshes as
+float64 binary PLY).
+
+A minimal file (every key but ``meshes`` optional; the Cell defaults apply)::
+
+    name: demo
+    units: mm
+    turntable: {axis_point_mm: [0, 0, 0], theta_range_deg: [-180, 180], speed_deg_s: 10}
+    track: {origin_mm: [3000, 0, 0], z_range_mm: [0, 1000], speed_mm_s: 100}
+    sensor: {range_mm: [500, 30000], elevation_deg: [-45, 45]}
+    meshes:
+      - {file: part.stl, rotating: true, transform: {translate: [0, 0, 300]}}
+      - {file: column.glb, rotating: false}
+    features:
+      - {name: P1, point: [200, 0, 300], normal: [1, 0, 0], max_incidence_deg: 45}
+      - {name: H1, type: hole, points: [[0, 200, 300], [0, 200, 310]],
+         normals: [[0, 1, 0], [0, 1, 0]]}
+    features_file: more_features.csv
+    spheres:
+      - {name: TS1, center_mm: [400, 0, 50], radius_mm: 19.05}
+    spheres_file: spheres.csv
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import json
+import logging
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from lrplan.cell import (
+    Cell,
+    CellError,
+    Feature,
+    MeshPart,
+    Sampling,
+    Sensor,
+    ToolingSphere,
+    Track,
+    Turntable,
+    VisibilityOptions,
+    validate_cell,
+)
+from lrplan.errors import FormatError, LrplanError
+from lrplan.io import check_not_input, write_text_atomic
+
+from . import Format, register_format
+from .csv_features import read_features_csv_located, read_spheres_csv_located, write_features_csv
+from .mesh import is_file, unit_scale_mm, write_mesh
+
+log = logging.getLogger(__name__)
+
+#: Above this many features :func:`write_cell` writes them to a CSV file.
+INLINE_FEATURES_MAX = 50
+#: Nodes visited (aliases expanded) before a document is refused as too large.
+MAX_NODES = 2_000_000
+
+Path_ = tuple[str | int, ...]
+
+# YAML 1.1 wants a '.' in a float; also accept 1e3 and 1.5e3 as numbers.
+_EXP_FLOAT = re.compile(r"^[-+]?[0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
+
+
+# libyaml's parser when present (15× faster); both build only plain Python values
+_SafeBase: Any = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _Loader(_SafeBase):
+    """Safe loader (no Python objects) that also reads 1e3 as a float."""
+
+
+class _Dumper(yaml.SafeDumper):
+    """Safe dumper: numeric lists in flow style, strings quoted when _Loader would not read them back."""
+
+
+for _cls in (_Loader, _Dumper):
+    _cls.add_implicit_resolver("tag:yaml.org,2002:float", _EXP_FLOAT, list("-+0123456789"))
+
+
+def _represent_list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
+    flow = bool(data) and len(data) <= 16 and all(
+        isinstance(x, int | float) and not isinstance(x, bool) for x in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _represent_list)
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def _fmt_path(path: Path_) -> str:
+    out = ""
+    for p in path:
+        if isinstance(p, int):
+            out += f"[{p}]"
+        else:
+            out += f".{p}" if out else str(p)
+    return out or "(top level)"
+
+
+@dataclass
+class _Doc:
+    """A loaded YAML document with the line (1-based) of every key and list item."""
+
+    file: str
+    data: Any
+    lines: dict[Path_, int] = field(default_factory=dict)
+
+    def line(self, path: Path_) -> int:
+        p = tuple(path)
+        while p:
+            if p in self.lines:
+                return self.lines[p]
+            p = p[:-1]
+        return self.lines.get((), 1)
+
+    def at(self, *path: str | int) -> str:
+        return f"{self.file}:{self.line(path)}: {_fmt_path(path)}"
+
+
+def _index_nodes(root: yaml.Node, file: str) -> dict[Path_, int]:
+    """Line of every mapping key / sequence item; refuses duplicate keys and recursive aliases."""
+    lines: dict[Path_, int] = {(): root.start_mark.line + 1}
+    visits = 0
+    on_path: set[int] = set()
+
+    def walk(node: yaml.Node, path: Path_, weak: bool) -> None:
+        nonlocal visits
+        visits += 1
+        if visits > MAX_NODES:
+            raise FormatError(f"is too large (more than {MAX_NODES} nodes, aliases expanded)",
+                              where=file, hint="put long feature lists in a CSV file")
+        if isinstance(node, yaml.ScalarNode):
+            return
+        if id(node) in on_path:
+            raise FormatError("contains a recursive alias", where=f"{file}:{node.start_mark.line + 1}")
+        on_path.add(id(node))
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[str, int] = {}
+            merges = []
+            for key, value in node.value:
+                if key.tag == "tag:yaml.org,2002:merge":
+                    merges.append(value)
+                    continue
+                kline = key.start_mark.line + 1
+                if isinstance(key, yaml.ScalarNode):
+                    k = key.value
+                    if k in seen:
+                        raise FormatError(
+                            f"duplicate key {k!r} (first on line {seen[k]})",
+                            where=f"{file}:{kline}: {_fmt_path(path + (k,))}",
+                            hint="each key may appear once in a mapping")
+                    seen[k] = kline
+                    sub = path + (k,)
+                    if weak:
+                        lines.setdefault(sub, kline)
+                    else:
+                        lines[sub] = kline
+                    walk(value, sub, weak)
+                else:
+                    walk(key, path, True)
+                    walk(value, path, True)
+            for m in merges:  # merged keys: own keys win
+                for item in (m.value if isinstance(m, yaml.SequenceNode) else [m]):
+                    walk(item, path, True)
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                sub = path + (i,)
+                if weak:
+                    lines.setdefault(sub, item.start_mark.line + 1)
+                else:
+                    lines[sub] = item.start_mark.line + 1
+                walk(item, sub, weak)
+        on_path.discard(id(node))
+
+    walk(root, (), False)
+    return lines
+
+
+def _read_text(path: Path) -> str:
+    where = str(path)
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise FormatError("file not found", where=where) from None
+    except IsADirectoryError:
+        raise FormatError("is a folder, not a file", where=where) from None
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", where=where,
+                          hint="save it as UTF-8") from None
+    except OSError as exc:
+        raise FormatError(f"cannot read: {exc.strerror}", where=where) from None
+
+
+def load_yaml(path: str | os.PathLike[str], text: str | None = None) -> _Doc:
+    """Safely load one YAML document, keeping line numbers; FormatError on bad YAML."""
+    p = Path(path)
+    file = str(p)
+    if text is None:
+        text = _read_text(p)
+    loader: _Loader | None = None
+    try:
+        loader = _Loader(text)
+        node = loader.get_single_node()
+        if node is None:
+            raise FormatError("is empty", where=file, hint="see docs for the cell file layout")
+        lines = _index_nodes(node, file)
+        data = loader.construct_document(node)
+    except yaml.reader.ReaderError as exc:
+        pos = getattr(exc, "position", None)
+        line = f":{text.count(chr(10), 0, pos) + 1}" if isinstance(pos, int) else ""
+        raise FormatError(f"is not valid YAML: {getattr(exc, 'reason', 'unacceptable character')}",
+                          where=f"{file}{line}") from None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line_no = f":{mark.line + 1}" if mark is not None else ""
+        what = exc.problem or exc.context or "syntax error"
+        raise FormatError(f"is not valid YAML: {what}", where=f"{file}{line_no}") from None
+    except yaml.YAMLError as exc:
+        raise FormatError(f"is not valid YAML: {exc}", where=file) from None
+    except RecursionError:
+        raise FormatError("is nested too deeply", where=file) from None
+    finally:
+        if loader is not None:
+            loader.dispose()
+    _check_numbers(data, _Doc(file, data, lines))
+    return _Doc(file, data, lines)
+
+
+def _check_numbers(data: Any, doc: _Doc) -> None:
+    """Refuse NaN, infinities and magnitudes above 1e300, naming the key."""
+    stack: list[tuple[Path_, Any]] = [((), data)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, bool):
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            raise FormatError(f"{value!r} is not a finite number", where=doc.at(*path))
+        if isinstance(value, int | float) and abs(value) > 1e300:  # no overflow after unit scaling
+            raise FormatError(f"{value:.3g} is too large", where=doc.at(*path))
+        if isinstance(value, dict):
+            stack.extend((path + (str(k),), v) for k, v in value.items())
+        elif isinstance(value, list):
+            stack.extend((path + (i,), v) for i, v in enumerate(value))
+
+
+@functools.lru_cache(maxsize=1)
+def cell_schema() -> dict[str, Any]:
+    """The cell file's JSON Schema (draft 2020-12)."""
+    text = resources.files("lrplan.schemas").joinpath("cell.schema.json").read_text(encoding="utf-8")
+    schema: dict[str, Any] = json.loads(text)
+    return schema
+
+
+@functools.lru_cache(maxsize=4)
+def _validator(definition: str | None) -> Any:
+    import jsonschema
+
+    schema = cell_schema()
+    if definition is not None:
+        schema = {"$schema": schema["$schema"], "$defs": schema["$defs"],
+                  "$ref": f"#/$defs/{definition}"}
+    return jsonschema.Draft202012Validator(schema)
+
+
+def _short(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _describe(err: Any) -> tuple[Path_, str, str | None]:
+    """(path, message, hint) of one jsonschema error, pointing at the offending key."""
+    path: Path_ = tuple(err.absolute_path)
+    if err.validator == "additionalProperties" and isinstance(err.instance, dict):
+        props = err.schema.get("properties", {})
+        pats = err.schema.get("patternProperties", {})
+        extras = [k for k in err.instance
+                  if k not in props and not any(re.search(pt, str(k)) for pt in pats)]
+        if extras:
+            key = extras[0]
+            close = difflib.get_close_matches(str(key), list(props), n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"known keys: {', '.join(props)}"
+            return path + (str(key),), f"unknown key {key!r}", hint
+    if err.validator == "type" and isinstance(err.instance, dict | list):
+        kind = "a mapping" if isinstance(err.instance, dict) else "a list"
+        want = err.validator_value
+        want = " or ".join(want) if isinstance(want, list) else want
+        return path, f"is {kind}, expected {want}", None
+    if err.validator == "pattern":  # only names have a pattern
+        return path, f"{_short(repr(err.instance), 60)} contains a control character", None
+    if err.validator == "enum":
+        return path, f"{_short(repr(err.instance), 60)} is not one of " \
+                     f"{', '.join(map(str, err.validator_value))}", None
+    return path, _short(err.message), None
+
+
+def _schema_check(doc: _Doc, definition: str | None = None) -> None:
+    errors = list(_validator(definition).iter_errors(doc.data))
+    if not errors:
+        return
+    # by line; on one line a misspelt key first, it usually explains the rest
+    described = sorted((_describe(e) for e in errors),
+                       key=lambda d: (doc.line(d[0]), not d[1].startswith("unknown key"), _fmt_path(d[0])))
+    path, msg, hint = described[0]
+    rest = [f"{doc.at(*p)}: {m}" for p, m, _ in described[1:10]]
+    if rest:
+        more = len(described) - 1 - len(rest)
+        msg += "\nalso:\n  " + "\n  ".join(rest) + (f"\n  … and {more} more" if more else "")
+    raise FormatError(msg, where=doc.at(*path), hint=hint)
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def _rotation_xyz(deg: list[float]) -> np.ndarray:
+    rx, ry, rz = np.radians(np.asarray(deg, dtype=np.float64))
+    cx, sx, cy, sy, cz, sz = np.cos(rx), np.sin(rx), np.cos(ry), np.sin(ry), np.cos(rz), np.sin(rz)
+    mx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    my = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    mz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return mz @ my @ mx
+
+
+def mesh_transform(spec: Any, length_scale: float = 1.0, where: str = "transform") -> np.ndarray:
+    """4×4 matrix (mm) of a YAML transform: a 4×4 list or {translate, rotate_deg, scale}.
+
+    The object form applies scale, then rotations about the fixed x, y, z axes, then the
+    translation; translations are in file units, multiplied by ``length_scale`` to mm.
+    """
+    if isinstance(spec, list):
+        m = np.asarray(spec, dtype=np.float64)
+        if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0]):
+            raise FormatError("the last row of a 4×4 transform must be [0, 0, 0, 1]", where=where,
+                              hint="projective transforms are not allowed")
+        out = m.copy()
+    else:
+        lin = np.eye(3)
+        sc = spec.get("scale")
+        if sc is not None:
+            lin = np.diag(np.broadcast_to(np.asarray(sc, dtype=np.float64), (3,)))
+        if spec.get("rotate_deg") is not None:
+            lin = _rotation_xyz(spec["rotate_deg"]) @ lin
+        out = np.eye(4)
+        out[:3, :3] = lin
+        if spec.get("translate") is not None:
+            out[:3, 3] = np.asarray(spec["translate"], dtype=np.float64)
+    out[:3, 3] *= length_scale
+    if abs(float(np.linalg.det(out[:3, :3]))) < 1e-12:
+        raise FormatError("the transform is singular (it flattens the mesh)", where=where)
+    return out
+
+
+def _vec(value: Any, scale: float = 1.0) -> np.ndarray:
+    return np.asarray(value, dtype=np.float64) * scale
+
+
+def _as_files(value: Any) -> list[str]:
+    return [value] if isinstance(value, str) else list(value)
+
+
+@dataclass
+class _Located:
+    """Where each named item came from, to put a line on validate_cell's errors."""
+
+    features: dict[str, list[str]] = field(default_factory=dict)
+    spheres: dict[str, list[str]] = field(default_factory=dict)
+    meshes: dict[str, str] = field(default_factory=dict)
+
+
+def _features_from(doc: _Doc, items: list[Any], scale: float, prefix: Path_,
+                   located: _Located) -> list[Feature]:
+    out: list[Feature] = []
+    for i, item in enumerate(items):
+        path = prefix + (i,)
+        has_one, has_many = "point" in item, "points" in item
+        if has_one and has_many:
+            raise FormatError("give either point+normal or points+normals, not both",
+                              where=doc.at(*path))
+        if not (has_one or has_many):
+            raise FormatError("has no point", where=doc.at(*path),
+                              hint="give point: [x, y, z] and normal: [nx, ny, nz], or points/normals")
+        if has_one:
+            pts = _vec([item["point"]], scale)
+            nrm = _vec([item["normal"]])
+        else:
+            pts = _vec(item["points"], scale)
+            nrm = _vec(item["normals"])
+            if len(pts) != len(nrm):
+                raise FormatError(f"has {len(pts)} points but {len(nrm)} normals",
+                                  where=doc.at(*path, "normals"))
+        name = str(item["name"])
+        out.append(Feature(name=name, kind=item.get("type", "surface_point"), points_mm=pts,
+                           normals=nrm, max_incidence_deg=float(item.get("max_incidence_deg", 45.0))))
+        located.features.setdefault(name, []).append(f"{doc.file}:{doc.line(path)}")
+    return out
+
+
+def read_features_yaml_located(path: str | os.PathLike[str], *, units: str | None = None
+                               ) -> tuple[list[Feature], _Located]:
+    doc = load_yaml(path)
+    _schema_check(doc, "features_document")
+    data = doc.data
+    prefix: Path_ = ()
+    if isinstance(data, list):
+        items, unit = data, units or "mm"
+    else:
+        items, prefix, unit = data["features"], ("features",), data.get("units", units or "mm")
+    located = _Located()
+    feats = _features_from(doc, items, unit_scale_mm(unit, doc.at("units")), prefix, located)
+    return feats, located
+
+
+def read_features_yaml(path: str | os.PathLike[str], *, units: str | None = None) -> list[Feature]:
+    """Features of a YAML file (a list of features, or {units, features: [...]}) in mm."""
+    return read_features_yaml_located(path, units=units)[0]
+
+
+def _read_feature_file(doc: _Doc, file: str, index: int | None, located: _Located) -> list[Feature]:
+    key: tuple[str | int, ...] = ("features_file",) if index is None else ("features_file", index)
+    p = Path(doc.file).parent / file
+    if not is_file(p):
+        raise FormatError(f"features file not found: {p}", where=doc.at(*key))
+    suffix = p.suffix.lower()
+    if suffix == ".csv":
+        feats, lines = read_features_csv_located(p)
+        for name, line in lines.items():
+            located.features.setdefault(name, []).append(f"{p}:{line}")
+        return feats
+    if suffix in (".yaml", ".yml"):
+        feats, sub = read_features_yaml_located(p)
+        for name, locs in sub.features.items():
+            located.features.setdefault(name, []).extend(locs)
+        return feats
+    from lrplan import importers
+
+    feats = importers.read_features(p)
+    for f in feats:
+        located.features.setdefault(f.name, []).append(str(p))
+    return feats
+
+
+def _read_mesh_entry(doc: _Doc, i: int, entry: dict[str, Any], scale: float) -> list[MeshPart]:
+    from lrplan import importers
+
+    p = Path(doc.file).parent / entry["file"]
+    if not is_file(p):
+        raise FormatError(f"mesh file not found: {p}", where=doc.at("meshes", i, "file"),
+                          hint="paths are relative to the cell file")
+    options: dict[str, Any] = {}
+    if "units" in entry:
+        options["units"] = entry["units"]
+    if "scale" in entry:
+        options["scale"] = float(entry["scale"])
+    try:
+        parts = importers.read_meshes(p, **options)
+    except LrplanError as exc:
+        raise FormatError(str(exc), where=doc.at("meshes", i, "file")) from None
+    rotating = bool(entry.get("rotating", True))
+    name = entry.get("name") or p.stem
+    matrix = None
+    if "transform" in entry:
+        matrix = mesh_transform(entry["transform"], scale, doc.at("meshes", i, "transform"))
+    for part in parts:
+        if len(parts) == 1:
+            part.name = name
+        elif not part.name.startswith(f"{name}/"):
+            tail = part.name.split("/", 1)[1] if part.name.startswith(f"{p.stem}/") else part.name
+            part.name = f"{name}/{tail}"
+        part.rotating = rotating
+        if matrix is not None:
+            part.vertices_mm = part.vertices_mm @ matrix[:3, :3].T + matrix[:3, 3]
+            if np.linalg.det(matrix[:3, :3]) < 0:  # a mirror flips the winding
+                part.faces = part.faces[:, ::-1].copy()
+    return parts
+
+
+def _relocate(exc: CellError, cell: Cell, doc: _Doc, located: _Located) -> CellError:
+    """Put the file:line of the offending item on a validate_cell error."""
+    where = exc.where or ""
+    prefix = f"{cell.source}: "
+    item = where[len(prefix):] if where.startswith(prefix) else where
+    text = str(exc)
+    if exc.where and text.startswith(f"{exc.where}: "):
+        text = text[len(exc.where) + 2:]
+    if exc.hint and text.endswith(f" ({exc.hint})"):
+        text = text[: -len(exc.hint) - 3]
+    loc: str | None = None
+    named = re.fullmatch(r"(feature|tooling sphere|mesh) '(.*)'", item, flags=re.S)
+    numbered = re.fullmatch(r"(feature|tooling sphere) #(\d+)", item)
+    if named:
+        kind, name = named.group(1), named.group(2)
+        if kind == "mesh":
+            loc = located.meshes.get(name)
+        else:
+            locs = (located.features if kind == "feature" else located.spheres).get(name, [])
+            # a duplicate is reported at its second occurrence
+            loc = locs[1] if "duplicate" in text and len(locs) > 1 else (locs[0] if locs else None)
+    elif numbered:
+        key = "features" if numbered.group(1) == "feature" else "spheres"
+        loc = f"{doc.file}:{doc.line((key, int(numbered.group(2)) - 1))}"
+    else:
+        yaml_key = {
+            "turntable.theta range": ("turntable", "theta_range_deg"),
+            "track.z range": ("track", "z_range_mm"),
+            "sensor range": ("sensor", "range_mm"),
+            "sensor azimuth limits": ("sensor", "azimuth_deg"),
+            "sensor elevation limits": ("sensor", "elevation_deg"),
+        }.get(item) or tuple(item.split("."))
+        if yaml_key in (("spheres",), ("features",)) and yaml_key not in doc.lines:
+            yaml_key = (f"{yaml_key[0]}_file",)  # the items came from a file only
+        if yaml_key and all(yaml_key):
+            loc = f"{doc.file}:{doc.line(yaml_key)}"
+    if loc is None:
+        return exc
+    return CellError(text, where=f"{loc}: {item}", hint=exc.hint)
+
+
+def _keep_exact_unit(original: np.ndarray, normalised: np.ndarray) -> np.ndarray:
+    # renormalising a unit vector can change its last bit; keep the written one then
+    orig = np.asarray(original, dtype=np.float64)
+    if orig.shape != normalised.shape:
+        return normalised
+    ok = np.abs(np.linalg.norm(orig, axis=-1) - 1.0) <= 4 * np.finfo(np.float64).eps
+    return np.where(ok[..., None], orig, normalised) if orig.ndim > 1 else (orig if ok else normalised)
+
+
+def build_cell(doc: _Doc) -> Cell:
+    """Build and validate a Cell from a schema-checked cell document."""
+    d: dict[str, Any] = doc.data
+    u = unit_scale_mm(d.get("units", "mm"), doc.at("units"))
+    located = _Located()
+
+    tt = Turntable()
+    t = d.get("turntable", {})
+    if "axis_point_mm" in t:
+        tt.axis_point_mm = _vec(t["axis_point_mm"], u)
+    if "axis_direction" in t:
+        tt.axis_direction = _vec(t["axis_direction"])
+    if "theta_range_deg" in t:
+        tt.theta_min_deg, tt.theta_max_deg = map(float, t["theta_range_deg"])
+    tt.continuous = bool(t.get("continuous", tt.continuous))
+    tt.speed_deg_s = float(t.get("speed_deg_s", tt.speed_deg_s))
+
+    tr = Track()
+    k = d.get("track", {})
+    if "origin_mm" in k:
+        tr.origin_mm = _vec(k["origin_mm"], u)
+    if "direction" in k:
+        tr.direction = _vec(k["direction"])
+    if "z_range_mm" in k:
+        tr.z_min_mm, tr.z_max_mm = (float(x) * u for x in k["z_range_mm"])
+    if "speed_mm_s" in k:
+        tr.speed_mm_s = float(k["speed_mm_s"]) * u
+
+    se = Sensor()
+    s = d.get("sensor", {})
+    if "offset_mm" in s:
+        se.offset_mm = _vec(s["offset_mm"], u)
+    if "range_mm" in s:
+        se.range_min_mm, se.range_max_mm = (float(x) * u for x in s["range_mm"])
+    if "azimuth_deg" in s:
+        se.azimuth_min_deg, se.azimuth_max_deg = map(float, s["azimuth_deg"])
+    if "elevation_deg" in s:
+        se.elevation_min_deg, se.elevation_max_deg = map(float, s["elevation_deg"])
+    se.time_per_sphere_s = float(s.get("time_per_sphere_s", se.time_per_sphere_s))
+    se.time_per_point_s = float(s.get("time_per_point_s", se.time_per_point_s))
+    if "frame" in s:
+        se.frame = _vec(s["frame"])
+
+    sm = Sampling()
+    g = d.get("sampling", {})
+    if "z_step_mm" in g:
+        sm.z_step_mm = float(g["z_step_mm"]) * u
+    sm.theta_step_deg = float(g.get("theta_step_deg", sm.theta_step_deg))
+    sm.n_z = int(g["n_z"]) if "n_z" in g else None
+    sm.n_theta = int(g["n_theta"]) if "n_theta" in g else None
+
+    vo = VisibilityOptions()
+    v = d.get("visibility", {})
+    if "target_tolerance_mm" in v:
+        vo.target_tolerance_mm = float(v["target_tolerance_mm"]) * u
+    vo.sphere_rays = int(v.get("sphere_rays", vo.sphere_rays))
+    vo.sphere_ray_angle_deg = float(v.get("sphere_ray_angle_deg", vo.sphere_ray_angle_deg))
+    vo.robust = bool(v.get("robust", vo.robust))
+    vo.robust_rays = int(v.get("robust_rays", vo.robust_rays))
+    if "robust_radius_mm" in v:
+        vo.robust_radius_mm = float(v["robust_radius_mm"]) * u
+
+    home = d.get("home", {})
+    features = _features_from(doc, d.get("features", []), u, ("features",), located)
+    if "features_file" in d:
+        files = _as_files(d["features_file"])
+        for i, f in enumerate(files):
+            features += _read_feature_file(doc, f, None if isinstance(d["features_file"], str) else i,
+                                           located)
+
+    spheres: list[ToolingSphere] = []
+    for i, item in enumerate(d.get("spheres", [])):
+        sphere = ToolingSphere(name=str(item["name"]), center_mm=_vec(item["center_mm"], u))
+        if "radius_mm" in item:
+            sphere.radius_mm = float(item["radius_mm"]) * u
+        spheres.append(sphere)
+        located.spheres.setdefault(sphere.name, []).append(f"{doc.file}:{doc.line(('spheres', i))}")
+    if "spheres_file" in d:
+        raw = d["spheres_file"]
+        for i, f in enumerate(_as_files(raw)):
+            key: Path_ = ("spheres_file",) if isinstance(raw, str) else ("spheres_file", i)
+            p = Path(doc.file).parent / f
+            if not is_file(p):
+                raise FormatError(f"spheres file not found: {p}", where=doc.at(*key))
+            if p.suffix.lower() != ".csv":
+                raise FormatError("a spheres file must be CSV (name,x,y,z,radius)", where=doc.at(*key))
+            sph, lines = read_spheres_csv_located(p)
+            spheres += sph
+            for name, line in lines.items():
+                located.spheres.setdefault(name, []).append(f"{p}:{line}")
+
+    meshes: list[MeshPart] = []
+    for i, entry in enumerate(d.get("meshes", [])):
+        parts = _read_mesh_entry(doc, i, entry, u)
+        for part in parts:
+            located.meshes.setdefault(part.name, f"{doc.file}:{doc.line(('meshes', i))}")
+        meshes += parts
+
+    cell = Cell(
+        name=str(d.get("name") or Path(doc.file).stem), turntable=tt, track=tr, sensor=se,
+        features=features, spheres=spheres, meshes=meshes,
+        n_s=int(d.get("n_s", 3)),
+        home_z_mm=float(home.get("z_mm", 0.0)) * u, home_theta_deg=float(home.get("theta_deg", 0.0)),
+        sampling=sm, visibility=vo, source=doc.file,
+    )
+    written = [f.normals for f in features]
+    axis, track_dir = tt.axis_direction, tr.direction
+    try:
+        validate_cell(cell)
+    except CellError as exc:
+        raise _relocate(exc, cell, doc, located) from None
+    for f, nrm in zip(features, written, strict=True):
+        f.normals = _keep_exact_unit(nrm, f.normals)
+    tt.axis_direction = _keep_exact_unit(axis, tt.axis_direction)
+    tr.direction = _keep_exact_unit(track_dir, tr.direction)
+    log.debug("%s: %s", doc.file, cell.summary())
+    return cell
+
+
+def read_cell(path: str | os.PathLike[str], **options: Any) -> Cell:
+    """Read and validate a YAML cell file (lengths converted to mm)."""
+    if options:
+        raise FormatError(f"unknown option(s) {', '.join(options)} for a YAML cell file", where=str(path))
+    doc = load_yaml(path)
+    if not isinstance(doc.data, dict):
+        raise FormatError("must be a mapping of cell keys (turntable, track, sensor, meshes, …)",
+                          where=f"{doc.file}:{doc.line(())}")
+    _schema_check(doc)
+    return build_cell(doc)
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def _floats(a: Any) -> Any:
+    """Plain Python floats (nested lists) so YAML writes repr-exact numbers."""
+    return np.asarray(a, dtype=np.float64).tolist()
+
+
+def _feature_dict(f: Feature) -> dict[str, Any]:
+    pts = np.asarray(f.points_mm, dtype=np.float64).reshape(-1, 3)
+    nrm = np.asarray(f.normals, dtype=np.float64).reshape(-1, 3)
+    out: dict[str, Any] = {"name": f.name, "type": f.kind}
+    if len(pts) == 1:
+        out["point"], out["normal"] = _floats(pts[0]), _floats(nrm[0])
+    else:
+        out["points"], out["normals"] = _floats(pts), _floats(nrm)
+    out["max_incidence_deg"] = float(f.max_incidence_deg)
+    return out
+
+
+def _safe_stem(name: str) -> str:
+    s = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "mesh"
+    return s[:60]
+
+
+def _source_inputs(cell: Cell) -> list[str]:
+    """The cell's source file and the files it references: never overwritten."""
+    if not cell.source:
+        return []
+    out = [cell.source]
+    src = Path(cell.source)
+    if src.suffix.lower() in (".yaml", ".yml") and is_file(src):
+        try:
+            data = yaml.load(src.read_text(encoding="utf-8-sig"), Loader=_Loader)
+        except (yaml.YAMLError, OSError, UnicodeDecodeError, RecursionError):
+            return out
+        if isinstance(data, dict):
+            refs: list[Any] = [m.get("file") for m in data.get("meshes") or []
+                               if isinstance(m, dict)]
+            for key in ("features_file", "spheres_file"):
+                val = data.get(key)
+                refs += [val] if isinstance(val, str) else (val if isinstance(val, list) else [])
+            out += [str(src.parent / r) for r in refs if isinstance(r, str) and r]
+    return out
+
+
+def cell_document(cell: Cell, mesh_files: list[str], features_file: str | None) -> dict[str, Any]:
+    """The YAML mapping of a cell (mm) with the given mesh and features file names."""
+    tt, tr, se, sm, vo = cell.turntable, cell.track, cell.sensor, cell.sampling, cell.visibility
+    sensor: dict[str, Any] = {
+        "offset_mm": _floats(se.offset_mm),
+        "range_mm": [float(se.range_min_mm), float(se.range_max_mm)],
+        "azimuth_deg": [float(se.azimuth_min_deg), float(se.azimuth_max_deg)],
+        "elevation_deg": [float(se.elevation_min_deg), float(se.elevation_max_deg)],
+        "time_per_sphere_s": float(se.time_per_sphere_s),
+        "time_per_point_s": float(se.time_per_point_s),
+    }
+    if se.frame is not None:
+        sensor["frame"] = _floats(se.frame)
+    sampling: dict[str, Any] = {"z_step_mm": float(sm.z_step_mm), "theta_step_deg": float(sm.theta_step_deg)}
+    if sm.n_z is not None:
+        sampling["n_z"] = int(sm.n_z)
+    if sm.n_theta is not None:
+        sampling["n_theta"] = int(sm.n_theta)
+    doc: dict[str, Any] = {
+        "name": cell.name,
+        "units": "mm",
+        "turntable": {
+            "axis_point_mm": _floats(tt.axis_point_mm),
+            "axis_direction": _floats(tt.axis_direction),
+            "theta_range_deg": [float(tt.theta_min_deg), float(tt.theta_max_deg)],
+            "continuous": bool(tt.continuous),
+            "speed_deg_s": float(tt.speed_deg_s),
+        },
+        "track": {
+            "origin_mm": _floats(tr.origin_mm),
+            "direction": _floats(tr.direction),
+            "z_range_mm": [float(tr.z_min_mm), float(tr.z_max_mm)],
+            "speed_mm_s": float(tr.speed_mm_s),
+        },
+        "sensor": sensor,
+        "n_s": int(cell.n_s),
+        "home": {"z_mm": float(cell.home_z_mm), "theta_deg": float(cell.home_theta_deg)},
+        "sampling": sampling,
+        "visibility": {
+            "target_tolerance_mm": float(vo.target_tolerance_mm),
+            "sphere_rays": int(vo.sphere_rays),
+            "sphere_ray_angle_deg": float(vo.sphere_ray_angle_deg),
+            "robust": bool(vo.robust),
+            "robust_rays": int(vo.robust_rays),
+            "robust_radius_mm": float(vo.robust_radius_mm),
+        },
+        "meshes": [{"name": m.name, "file": f, "rotating": bool(m.rotating)}
+                   for m, f in zip(cell.meshes, mesh_files, strict=True)],
+        "spheres": [{"name": s.name, "center_mm": _floats(s.center_mm), "radius_mm": float(s.radius_mm)}
+                    for s in cell.spheres],
+    }
+    if features_file is not None:
+        doc["features_file"] = features_file
+    else:
+        doc["features"] = [_feature_dict(f) for f in cell.features]
+    return doc
+
+
+def write_cell(cell: Cell, directory: str | os.PathLike[str], name: str = "cell.yaml",
+               mesh_format: str = "ply") -> Path:
+    """Write ``cell`` as a YAML cell file plus one mesh file per MeshPart; return the YAML path.
+
+    Everything is in mm; floats are written exactly, meshes as float64 binary PLY (or
+    OBJ), more than 50 features go to a CSV file. Each file is written atomically and
+    the cell's own input files are never overwritten; the YAML is written last.
+    """
+    if mesh_format not in ("ply", "obj"):
+        raise FormatError(f"cannot write meshes as {mesh_format!r}", hint="use 'ply' or 'obj'")
+    out_dir = Path(directory)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / name
+    stem = Path(name).stem
+    prefix = "" if stem == "cell" else f"{stem}_"
+    inputs = _source_inputs(cell)
+
+    used: set[str] = {target.name.lower()}
+    mesh_files: list[str] = []
+    for m in cell.meshes:
+        base = f"{prefix}{_safe_stem(m.name)}"
+        fname, n = f"{base}.{mesh_format}", 2
+        while fname.lower() in used:
+            fname, n = f"{base}_{n}.{mesh_format}", n + 1
+        used.add(fname.lower())
+        mesh_files.append(fname)
+    features_file = f"{prefix}features.csv" if len(cell.features) > INLINE_FEATURES_MAX else None
+    # refuse before writing anything, so a refused write leaves no partial output
+    for f in [name, *mesh_files, *([features_file] if features_file else [])]:
+        check_not_input(out_dir / f, inputs)
+    for m, fname in zip(cell.meshes, mesh_files, strict=True):
+        write_mesh(m, out_dir / fname, mesh_format, inputs)
+    if features_file is not None:
+        write_features_csv(cell.features, out_dir / features_file, inputs)
+    doc = cell_document(cell, mesh_files, features_file)
+    text = "# lrplan cell file (lengths mm, angles degrees, times s)\n" + yaml.dump(
+        doc, Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=100, default_flow_style=False)
+    write_text_atomic(target, text, inputs)
+    log.info("wrote %s (%d meshes, %d features)", target, len(mesh_files), len(cell.features))
+    return target
+
+
+register_format(Format("yaml", (".yaml", ".yml"), read_cell=read_cell, read_features=read_features_yaml))
