@@ -545,8 +545,8 @@ def _keep_exact_unit(original: np.ndarray, normalised: np.ndarray) -> np.ndarray
     return np.where(ok[..., None], orig, normalised) if orig.ndim > 1 else (orig if ok else normalised)
 
 
-def build_cell(doc: _Doc) -> Cell:
-    """Build and validate a Cell from a schema-checked cell document."""
+def build_cell(doc: _Doc, validate: bool = True) -> Cell:
+    """Build (and validate) a Cell from a schema-checked cell document."""
     d: dict[str, Any] = doc.data
     u = unit_scale_mm(d.get("units", "mm"), doc.at("units"))
     located = _Located()
@@ -650,6 +650,8 @@ def build_cell(doc: _Doc) -> Cell:
         home_z_mm=float(home.get("z_mm", 0.0)) * u, home_theta_deg=float(home.get("theta_deg", 0.0)),
         sampling=sm, visibility=vo, source=doc.file,
     )
+    if not validate:  # a partial cell, to be completed (lrplan import-step adds the part)
+        return cell
     written = [f.normals for f in features]
     axis, track_dir = tt.axis_direction, tr.direction
     try:
@@ -664,8 +666,11 @@ def build_cell(doc: _Doc) -> Cell:
     return cell
 
 
-def read_cell(path: str | os.PathLike[str], **options: Any) -> Cell:
-    """Read and validate a YAML cell file (lengths converted to mm)."""
+def read_cell(path: str | os.PathLike[str], *, validate: bool = True, **options: Any) -> Cell:
+    """Read and validate a YAML cell file (lengths converted to mm).
+
+    ``validate=False`` reads a partial cell (no geometry or features yet) to complete.
+    """
     if options:
         raise FormatError(f"unknown option(s) {', '.join(options)} for a YAML cell file", where=str(path))
     doc = load_yaml(path)
@@ -673,7 +678,7 @@ def read_cell(path: str | os.PathLike[str], **options: Any) -> Cell:
         raise FormatError("must be a mapping of cell keys (turntable, track, sensor, meshes, …)",
                           where=f"{doc.file}:{doc.line(())}")
     _schema_check(doc)
-    return build_cell(doc)
+    return build_cell(doc, validate)
 
 
 # ----------------------------------------------------------------------------- writing
