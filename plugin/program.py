@@ -271,7 +271,9 @@ def assemble(cell: Cell, visibility: Visibility, solution: Solution) -> Program:
             measuring_s=float(n_points * cell.sensor.time_per_point_s),
         ))
 
-    unreached = [Unreached(cell.features[k].name, "feature", reason)
+    why_unseen = visibility.unseen_features()  # the failing test, for features nobody covers
+    unreached = [Unreached(cell.features[k].name, "feature",
+                           f"{reason}: {why_unseen[k]}" if k in why_unseen else reason)
                  for k, reason in sorted(solution.unreachable.items())]
     unreached += [Unreached(cell.spheres[j].name, "sphere", reason)
                   for j, reason in sorted(visibility.unseen_spheres().items())]
