@@ -1,0 +1,119 @@
+"""The lrplan command end to end: exit codes, --json, user errors without tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from cells import simple_cell
+
+from lrplan.cell import Feature
+from lrplan.cli import DEMO_OUTPUTS, main
+
+COMMANDS = ("demo", "check", "plan", "import-step", "sweep", "bench")
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "lrplan.cli", *args], capture_output=True, text=True,
+                          timeout=600)
+
+
+@pytest.fixture
+def cell_yaml(tmp_path: Path) -> Path:
+    from lrplan.importers.yaml_cell import write_cell
+
+    folder = tmp_path / "cell dir"  # a space in the path
+    folder.mkdir()
+    return Path(write_cell(simple_cell(), folder))
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_on_every_command(command: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0
+
+
+def test_missing_file_is_a_user_error() -> None:
+    r = run_cli("check", "no/such/cell.yaml")
+    assert r.returncode == 1
+    assert "lrplan: error:" in r.stderr and "no/such/cell.yaml" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_unknown_output_extension_is_a_user_error(cell_yaml: Path, tmp_path: Path) -> None:
+    r = run_cli("plan", str(cell_yaml), "-o", str(tmp_path / "program.docx"), "-q")
+    assert r.returncode == 1 and "Traceback" not in r.stderr and "program.docx" in r.stderr
+
+
+def test_plan_json_prints_one_object(cell_yaml: Path, tmp_path: Path) -> None:
+    out = tmp_path / "my program.lrp.xml"
+    r = run_cli("plan", str(cell_yaml), "-o", str(out), "-o", str(tmp_path / "p.json"), "--json")
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)  # the whole of stdout is one JSON object
+    assert summary["stations"] >= 1 and summary["stations_proven"] is True
+    assert summary["gap"] == 0 and summary["bound"] == summary["stations"]
+    assert {"cycle_time_s", "timings", "unreached"} <= set(summary)
+    assert out.exists() and (tmp_path / "p.json").exists()
+
+
+def test_refuses_to_overwrite_the_input(cell_yaml: Path) -> None:
+    before = cell_yaml.read_bytes()
+    r = run_cli("plan", str(cell_yaml), "-o", str(cell_yaml.with_suffix(".json")), "-q")
+    assert r.returncode == 0
+    r = run_cli("plan", str(cell_yaml.with_suffix(".json")), "-q")  # not a cell format
+    assert r.returncode == 1
+    assert cell_yaml.read_bytes() == before
+
+
+def test_infeasible_cell_writes_a_partial_program(tmp_path: Path) -> None:
+    from lrplan.importers.yaml_cell import write_cell
+
+    cell = simple_cell()
+    # Inside the box: every ray to it is blocked.
+    cell.features.append(Feature("HIDDEN", "surface_point", np.array([[0.0, 0.0, 300.0]]),
+                                 np.array([[1.0, 0.0, 0.0]]), 45.0))
+    path = write_cell(cell, tmp_path)
+    out = tmp_path / "partial.json"
+    r = run_cli("plan", str(path), "-o", str(out), "--json")
+    assert r.returncode == 2, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["partial"] is True
+    assert [u["name"] for u in summary["unreached"] if u["what"] == "feature"] == ["HIDDEN"]
+    assert "occluded" in summary["unreached"][0]["reason"] or "no configuration" in summary["unreached"][0]["reason"]
+    assert out.exists()
+
+
+def test_check_reports_the_cell(cell_yaml: Path) -> None:
+    r = run_cli("check", str(cell_yaml), "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["features"] == 4 and s["spheres"] == 4 and s["unreachable_features"] == {}
+
+
+def test_demo_writes_every_export(tmp_path: Path) -> None:
+    out = tmp_path / "demo out"
+    r = run_cli("demo", "-o", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["stations"] >= 2 and s["features"] >= 300
+    for name in (*DEMO_OUTPUTS, "cell.usda", "cell_plan.usda"):
+        assert (out / name).stat().st_size > 0, name
+
+
+def test_sweep_tradeoff(cell_yaml: Path, tmp_path: Path) -> None:
+    plot = tmp_path / "trade off.png"
+    r = run_cli("sweep", str(cell_yaml), "--delta", "20", "45", "--samples", "6", "12", "-o", str(plot), "--json")
+    assert r.returncode == 0, r.stderr
+    rows = json.loads(r.stdout)["rows"]
+    assert [(row["delta_deg"], row["samples_per_axis"]) for row in rows] == [(20, 6), (20, 12), (45, 6), (45, 12)]
+    assert [row["configurations"] for row in rows] == [36, 144, 36, 144]
+    by = {(row["delta_deg"], row["samples_per_axis"]): row for row in rows}
+    for n in (6, 12):  # a wider incidence tolerance never loses a feature
+        assert by[(45, n)]["unreached"] <= by[(20, n)]["unreached"]
+    assert all(row["proven"] for row in rows)
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
