@@ -4,12 +4,27 @@ Implements MODEL.md: f1 (no occlusion), f2 (incidence ≤ Δ), instrument limits
 (range, head azimuth/elevation), s1 (sphere seen, plus the hemisphere rays) and the
 optional robust mode. The result is a :class:`Visibility`: boolean matrices
 configurations × features and configurations × spheres, and what failed where.
+
+How (see compute_visibility): configurations are grouped by θ. For one θ the beam
+source moves on a line in the table frame, λ_t(z) = e + z·w, so range, incidence and
+head limits of all (z, point) pairs are a few float32 array operations. Only pairs
+that pass them are cast, as one batch per ~1M rays: the rotating meshes form ONE
+scene in the table frame (sources mapped by the inverse rotation); small static
+geometry is rotated into each θ's table frame (one tiny scene per θ), larger static
+geometry is one cell-frame scene. Tooling spheres are exact analytic obstacles. The
+scenes are built in a background thread while the first θ are tested, and casts run
+in the background too; scenes are kept for the next call on the same meshes.
+Precision: scene and rays are float32 relative to the rotating scene's centre; the
+casters dilate triangles by a few µm so rays through shared edges/vertices are blocked.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
+import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -18,9 +33,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .cell import Cell, MeshPart, feature_points, validate_cell
-from .kinematics import Configurations, beam_sources, rotation_matrices
-from .raycast import Caster, make_caster
+from .cell import Cell, MeshPart, Turntable, feature_points, validate_cell
+from .kinematics import Configurations, beam_sources, cell_to_table, rotation_matrices
+from .raycast import Caster, default_edge_margin_mm, make_caster, resolve_engine, scene_centre
 
 # Status codes in Visibility.feature_status / sphere_status (the first failing test wins,
 # tested in this order: range, head limit, angle, occlusion).
@@ -105,6 +120,41 @@ def compute_visibility(cell: Cell, conf: Configurations, *, engine: str = "auto"
     return _VisibilityRun(cell, conf, engine, progress, ray_log, t_start).run()
 
 
+# Built scenes of recent calls, by content: planning the same cell again (sweeps over Δ
+# or sampling) skips the scene build. Two entries (rotating and static scene).
+_SCENE_CACHE: OrderedDict[tuple[str, float, bytes], Caster] = OrderedDict()
+_SCENE_CACHE_SIZE = 2
+_SCENE_CACHE_LOCK = threading.Lock()
+
+
+def clear_scene_cache() -> None:
+    """Forget the ray scenes kept from earlier calls (frees their memory)."""
+    with _SCENE_CACHE_LOCK:
+        _SCENE_CACHE.clear()
+
+
+def _cached_caster(vertices: FloatArray, faces: IntArray, engine: str, margin_mm: float
+                   ) -> tuple[Caster, bool]:
+    """(caster, whether it came from the cache)."""
+    digest = hashlib.blake2b(digest_size=20)
+    for arr in (np.ascontiguousarray(vertices, dtype=np.float64),
+                np.ascontiguousarray(faces, dtype=np.int64)):
+        digest.update(str(arr.shape).encode())
+        digest.update(arr.data)
+    key = (engine, float(margin_mm), digest.digest())
+    with _SCENE_CACHE_LOCK:
+        caster = _SCENE_CACHE.get(key)
+        if caster is not None:
+            _SCENE_CACHE.move_to_end(key)
+            return caster, True
+    caster = make_caster(vertices, faces, engine, edge_margin_mm=margin_mm)
+    with _SCENE_CACHE_LOCK:
+        _SCENE_CACHE[key] = caster
+        while len(_SCENE_CACHE) > _SCENE_CACHE_SIZE:
+            _SCENE_CACHE.popitem(last=False)
+    return caster, False
+
+
 def _perpendicular_basis(u: FloatArray, ref: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Unit e1 ⟂ u towards ``ref`` (another axis when ref ∥ u), e2 = u × e1; rows (R,3)."""
     e1 = ref[None, :] - (u @ ref)[:, None] * u
@@ -141,30 +191,73 @@ def _rotate_rows(x: NDArray[Any], rot: FloatArray) -> NDArray[Any]:
     return out
 
 
-@dataclass
 class _Scene:
-    """A caster and its frame: 'table' (rotating meshes) or 'cell' (static meshes)."""
+    """A caster (built in the background) and its frame's centre and bounding box (mm)."""
 
-    caster: Caster
-    centre: FloatArray
-    lo: FloatArray
-    hi: FloatArray
+    def __init__(self, vertices: FloatArray, faces: IntArray, engine: str, pool: ThreadPoolExecutor,
+                 margin_mm: float) -> None:
+        self.centre = scene_centre(vertices)  # the same as the caster's (same computation)
+        self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
+        # The casters dilate their triangles: rays through shared edges/vertices are blocked.
+        self._future: Future[tuple[Caster, bool]] | None = pool.submit(
+            _cached_caster, vertices, faces, engine, margin_mm)
 
     @classmethod
-    def of(cls, meshes: list[MeshPart], engine: str) -> _Scene | None:
+    def of(cls, meshes: list[MeshPart], engine: str, pool: ThreadPoolExecutor, margin_mm: float
+           ) -> _Scene | None:
         meshes = [m for m in meshes if m.n_triangles]
         if not meshes:
             return None
         offsets = np.cumsum([0] + [len(m.vertices_mm) for m in meshes[:-1]])
         v = np.concatenate([m.vertices_mm for m in meshes])
         f = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
-        caster = make_caster(v, f, engine)
-        pad = 20.0 * caster.edge_margin_mm + 1e-3
-        return cls(caster, caster.centre, v.min(axis=0) - pad, v.max(axis=0) + pad)
+        return cls(v, f, engine, pool, margin_mm)
+
+    @classmethod
+    def bounds_only(cls, vertices: FloatArray) -> _Scene:
+        """Frame and box of a scene whose casters are built elsewhere (per θ)."""
+        scene = cls.__new__(cls)
+        scene.centre = scene_centre(vertices)
+        scene.lo, scene.hi = vertices.min(axis=0), vertices.max(axis=0)
+        scene._future = None
+        return scene
+
+    @property
+    def caster(self) -> Caster:
+        assert self._future is not None
+        return self._future.result()[0]
+
+    @property
+    def from_cache(self) -> bool:
+        return self._future is not None and self._future.result()[1]
 
     def may_hit(self, lo: FloatArray, hi: FloatArray) -> bool:
         """Can a segment inside the box [lo, hi] (scene frame, mm) meet the scene at all?"""
-        return bool(np.all(lo <= self.hi) and np.all(hi >= self.lo))
+        pad = 1.0  # ≫ the dilation margin
+        return bool(np.all(lo <= self.hi + pad) and np.all(hi >= self.lo - pad))
+
+
+class _StaticPerTheta:
+    """A small static scene rotated into the table frame of each θ (built on first use).
+
+    Its rays are then the very arrays cast into the rotating scene (same frame and centre),
+    so no cell-frame copies of the rays are needed.
+    """
+
+    MAX_TRIANGLES = 20_000  # beyond this, one cell-frame scene is cheaper than a scene per θ
+
+    def __init__(self, vertices: FloatArray, faces: IntArray, engine: str, table: Turntable,
+                 centre: FloatArray, margin_mm: float) -> None:
+        self.vertices, self.faces, self.engine, self.table = vertices, faces, engine, table
+        self.centre, self.margin_mm = centre, margin_mm
+        self._casters: dict[float, Caster] = {}
+
+    def caster(self, theta: float) -> Caster:
+        if theta not in self._casters:
+            v_table = cell_to_table(self.vertices, np.full(len(self.vertices), theta), self.table)
+            self._casters[theta] = make_caster(v_table, self.faces, self.engine, centre=self.centre,
+                                               edge_margin_mm=self.margin_mm)
+        return self._casters[theta]
 
 
 class _VisibilityRun:
@@ -190,13 +283,27 @@ class _VisibilityRun:
         self.centre = cell.turntable.axis_point_mm
         self.frame = np.eye(3) if cell.sensor.frame is None else np.asarray(cell.sensor.frame)
 
-        t0 = time.perf_counter()
-        self.rot = _Scene.of([m for m in cell.meshes if m.rotating], engine)
-        self.sta = _Scene.of([m for m in cell.meshes if not m.rotating], engine)
-        self.build_s = time.perf_counter() - t0
-        self.engine = self.rot.caster.engine if self.rot else (self.sta.caster.engine if self.sta else engine)
-        # Points relative to the rotating scene's centre, float32 (Embree's precision).
-        self.rot_centre = self.rot.centre if self.rot else np.zeros(3)
+        # Scenes build in the background while the cheap tests run; casts wait for them.
+        self.engine = resolve_engine(engine)
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="lrplan-visibility")
+        # One dilation margin for all scenes, from the whole cell's extent.
+        margin = default_edge_margin_mm(np.concatenate([m.vertices_mm for m in cell.meshes]))
+        self.rot = _Scene.of([m for m in cell.meshes if m.rotating], self.engine, self._pool, margin)
+        static = [m for m in cell.meshes if not m.rotating and m.n_triangles]
+        # The table-frame rays are float32 relative to this centre (Embree's precision).
+        self.rot_centre = self.rot.centre if self.rot else (
+            scene_centre(np.concatenate([m.vertices_mm for m in static])) if static else np.zeros(3))
+        self.sta: _Scene | None = None
+        self.sta_theta: _StaticPerTheta | None = None
+        if static and sum(m.n_triangles for m in static) <= _StaticPerTheta.MAX_TRIANGLES:
+            vs = np.concatenate([m.vertices_mm for m in static])
+            offsets = np.cumsum([0] + [len(m.vertices_mm) for m in static[:-1]])
+            fs = np.concatenate([m.faces + o for m, o in zip(static, offsets, strict=True)])
+            self.sta_theta = _StaticPerTheta(vs, fs, self.engine, cell.turntable, self.rot_centre, margin)
+            self.sta = _Scene.bounds_only(vs)
+        else:
+            self.sta = _Scene.of(static, self.engine, self._pool, margin)
+        self.build_s = 0.0
         self.pts_local = (self.pts - self.rot_centre).astype(F32)
 
         n, f, s = len(conf), self.n_feat, len(cell.spheres)
@@ -205,17 +312,17 @@ class _VisibilityRun:
         self.incidence = np.full((n, f), np.nan, dtype=np.float32)
         self.feat_blocked = np.zeros((n, f), dtype=bool)
         self.sph_blocked = np.zeros((n, s), dtype=bool)
-        self.pending: list[dict[str, NDArray[Any]]] = []
+        self.pending: list[dict[str, Any]] = []
         self.pending_rays = 0
         self.counts = {"pairs": 0, "rays": 0, "rays_rotating": 0, "rays_static": 0,
                        "rays_sphere_blocked": 0}
         self.cast_s = 0.0
+        self.cast_split: dict[str, float] = {}
         se = cell.sensor
         self.limit_el = se.elevation_min_deg > -90.0 or se.elevation_max_deg < 90.0
         self.limit_az = se.azimuth_min_deg > -180.0 or se.azimuth_max_deg < 180.0
         self.sin_el = (F32(np.sin(np.radians(max(se.elevation_min_deg, -90.0)))),
                        F32(np.sin(np.radians(min(se.elevation_max_deg, 90.0)))))
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lrplan-cast")
         self._inflight: Future[tuple[NDArray[Any], NDArray[Any], NDArray[Any]]] | None = None
 
     # -- driver -------------------------------------------------------------------------
@@ -240,6 +347,9 @@ class _VisibilityRun:
                         self.progress(done, n)
             self._submit()
             self._collect()
+            for scene in (self.rot, self.sta):
+                if scene is not None and scene._future is not None and not scene.from_cache:
+                    self.build_s += float(getattr(scene.caster, "build_seconds", 0.0))
         finally:
             self._pool.shutdown(wait=True)
         self.feat_status[self.feat_blocked & (self.feat_status == VISIBLE)] = OCCLUDED
@@ -249,12 +359,14 @@ class _VisibilityRun:
         seconds = time.perf_counter() - self.t_start
         stats: dict[str, float | int | str] = {
             "engine": self.engine, "seconds": seconds, "seconds_cast": self.cast_s,
-            "seconds_build": self.build_s, "configurations": n, "features": self.n_feat,
+            "seconds_build": self.build_s,
+            "scene_from_cache": int(bool(self.rot and self.rot._future and self.rot.from_cache)),
+            "configurations": n, "features": self.n_feat,
             "points": self.n_points, "spheres": len(cell.spheres),
             "triangles": cell.n_triangles,
             "triangles_rotating": self.rot.caster.n_triangles if self.rot else 0,
-            "triangles_static": self.sta.caster.n_triangles if self.sta else 0,
-            **self.counts,
+            "triangles_static": sum(m.n_triangles for m in cell.meshes if not m.rotating),
+            **self.counts, **self.cast_split,
         }
         stats["rays_per_second"] = self.counts["rays"] / seconds if seconds > 0 else 0.0
         log.info("visibility: %d configurations × %d features, %d rays in %.2f s (%s)",
@@ -275,9 +387,9 @@ class _VisibilityRun:
         lam_c = beam_sources(cell, z)
         head = self.frame @ rot  # table-frame beam direction → sensor frame
         if self.n_points:
-            self._features(z, idx, rot, e, w, lam_t, lam_c, head)
+            self._features(theta, z, idx, rot, e, w, lam_t, lam_c, head)
         if len(cell.spheres):
-            self._spheres(idx, rot, lam_t, lam_c, head)
+            self._spheres(theta, idx, rot, lam_t, lam_c, head)
 
     def _limits(self, d_head_z: NDArray[Any], r: NDArray[Any],
                 d_head_xy: tuple[NDArray[Any], NDArray[Any]] | None) -> NDArray[np.bool_] | None:
@@ -294,8 +406,8 @@ class _VisibilityRun:
             ok = inside if ok is None else ok & inside
         return ok
 
-    def _features(self, z: FloatArray, idx: IntArray, rot: FloatArray, e: FloatArray, w: FloatArray,
-                  lam_t: FloatArray, lam_c: FloatArray, head: FloatArray) -> None:
+    def _features(self, theta: float, z: FloatArray, idx: IntArray, rot: FloatArray, e: FloatArray,
+                  w: FloatArray, lam_t: FloatArray, lam_c: FloatArray, head: FloatArray) -> None:
         se, opt = self.cell.sensor, self.opt
         pts, nrm = self.pts, self.nrm
         # Per point (float64), then per pair (float32): d = p − λ_t = q − z·w.
@@ -304,24 +416,31 @@ class _VisibilityRun:
         b2_k = (2.0 * (q @ w)).astype(F32)
         c_k, d_k = (nrm @ w).astype(F32), np.einsum("ij,ij->i", nrm, q).astype(F32)
         z32 = z.astype(F32)[:, None]
-        r2 = a_k - z32 * b2_k
-        r2 += z32 * z32
-        np.maximum(r2, F32(0.0), out=r2)
-        r = np.sqrt(r2)
-        facing = z32 * c_k - d_k  # n·(λ − p)
-        ok_range = (r >= F32(se.range_min_mm)) & (r <= F32(se.range_max_mm))
-        ok_angle = facing >= self.cos_delta * r
+        # r = |λ − p| = sqrt(a − 2z·b + z²), in place to spare temporaries.
+        r = np.multiply(z32, b2_k)
+        np.subtract(a_k, r, out=r)
+        r += z32 * z32
+        np.maximum(r, F32(0.0), out=r)
+        np.sqrt(r, out=r)
+        ok_range = r >= F32(se.range_min_mm)
+        ok_range &= r <= F32(se.range_max_mm)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv_r = np.divide(F32(1.0), r)
+        cos = np.multiply(z32, c_k)  # n·(λ − p) = z·(n·w) − n·q, then / r
+        cos -= d_k
+        cos *= inv_r
+        ok_angle = cos >= self.cos_delta
         qh, wh = q @ head.T, head @ w
-        dz = qh[:, 2].astype(F32) - z32 * F32(wh[2])
-        dxy = ((qh[:, 0].astype(F32) - z32 * F32(wh[0]), qh[:, 1].astype(F32) - z32 * F32(wh[1]))
-               if self.limit_az else None)
-        ok_head = self._limits(dz, r, dxy)
+        ok_head = None
+        if self.limit_el or self.limit_az:
+            dz = qh[:, 2].astype(F32) - z32 * F32(wh[2])
+            dxy = ((qh[:, 0].astype(F32) - z32 * F32(wh[0]), qh[:, 1].astype(F32) - z32 * F32(wh[1]))
+                   if self.limit_az else None)
+            ok_head = self._limits(dz, r, dxy)
         code = np.where(ok_angle, np.uint8(VISIBLE), np.uint8(ANGLE))
         if ok_head is not None:
             code = np.where(ok_head, code, np.uint8(HEAD_LIMIT))
         code = np.where(ok_range, code, np.uint8(RANGE))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            cos = facing / r
         if self.single_point:
             fcode, worst = code, cos
         else:
@@ -358,15 +477,16 @@ class _VisibilityRun:
             ray_p = np.concatenate([pp, np.repeat(pp, m)])
         blocked = self._feature_rays_vs_spheres(origins, dirs, lens, ray_p, q, w)
         # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it.
-        static = None
+        static: bool | tuple[NDArray[Any], NDArray[Any]] = False
         if self.sta is not None:
             tgt_c = self.centre + _rotate_rows(pts - self.centre, rot)
             slack = opt.robust_radius_mm if opt.robust else 0.0
             lo = np.minimum(lam_c.min(axis=0), tgt_c.min(axis=0)) - slack
             hi = np.maximum(lam_c.max(axis=0), tgt_c.max(axis=0)) + slack
             if self.sta.may_hit(lo, hi):
-                static = ((lam_c - self.sta.centre).astype(F32)[ray_i], _rotate_rows(dirs, rot))
-        self._queue(idx[ray_i], self.owner[ray_p], origins, dirs, lens, blocked, 0, static)
+                static = True if self.sta_theta is not None else (
+                    (lam_c - self.sta.centre).astype(F32)[ray_i], _rotate_rows(dirs, rot))
+        self._queue(idx[ray_i], self.owner[ray_p], origins, dirs, lens, blocked, 0, theta, static)
 
     def _feature_jitter(self, o: FloatArray, p: FloatArray, n: FloatArray
                         ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -408,7 +528,7 @@ class _VisibilityRun:
                 blocked[sel] = _ray_sphere_block(o[sel], d[sel], lens[sel], centres[j], self.sph_r[j])
         return blocked
 
-    def _spheres(self, idx: IntArray, rot: FloatArray, lam_t: FloatArray, lam_c: FloatArray,
+    def _spheres(self, theta: float, idx: IntArray, rot: FloatArray, lam_t: FloatArray, lam_c: FloatArray,
                  head: FloatArray) -> None:
         se, opt = self.cell.sensor, self.opt
         c, rad = self.sph_c, self.sph_r
@@ -463,20 +583,23 @@ class _VisibilityRun:
             sel = np.flatnonzero((rj != k) & ~blocked)
             if len(sel):
                 blocked[sel] = _ray_sphere_block(ro[sel], rd[sel], rl[sel], c[k], rad[k])
-        static = None
+        static: bool | tuple[NDArray[Any], NDArray[Any]] = False
         if self.sta is not None:
             tgt_c = self.centre + _rotate_rows(c - self.centre, rot)
             lo = np.minimum(lam_c.min(axis=0), tgt_c.min(axis=0) - rad.max())
             hi = np.maximum(lam_c.max(axis=0), tgt_c.max(axis=0) + rad.max())
             if self.sta.may_hit(lo, hi):
-                static = ((lam_c - self.sta.centre).astype(F32)[ri], _rotate_rows(rd.astype(F32), rot))
+                static = True if self.sta_theta is not None else (
+                    (lam_c - self.sta.centre).astype(F32)[ri], _rotate_rows(rd.astype(F32), rot))
         self._queue(idx[ri], rj, (ro - self.rot_centre).astype(F32), rd.astype(F32), rl.astype(F32),
-                    blocked, 1, static)
+                    blocked, 1, theta, static)
 
     # -- ray batches --------------------------------------------------------------------
     def _queue(self, conf_idx: IntArray, target: IntArray, o: NDArray[Any], d: NDArray[Any],
-               lens: NDArray[Any], pre_blocked: NDArray[np.bool_], kind: int,
-               static: tuple[NDArray[Any], NDArray[Any]] | None) -> None:
+               lens: NDArray[Any], pre_blocked: NDArray[np.bool_], kind: int, theta: float,
+               static: bool | tuple[NDArray[Any], NDArray[Any]]) -> None:
+        """``static``: whether the static scene may block these rays; its cell-frame rays
+        (origins, directions) when it is not cast per θ in the table frame."""
         """Record analytic blocks now; queue the other rays (float32, scene frames)."""
         self.counts["rays_sphere_blocked"] += int(pre_blocked.sum())
         out = self.feat_blocked if kind == 0 else self.sph_blocked
@@ -485,15 +608,15 @@ class _VisibilityRun:
         if not live.all():
             keep = np.flatnonzero(live)
             conf_idx, target, o, d, lens = conf_idx[keep], target[keep], o[keep], d[keep], lens[keep]
-            if static is not None:
+            if isinstance(static, tuple):
                 static = (static[0][keep], static[1][keep])
         if len(o) == 0:
             return
-        batch: dict[str, NDArray[Any]] = {
+        batch: dict[str, Any] = {
             "conf": conf_idx.astype(np.int32), "target": target.astype(np.int32),
             "kind": np.full(len(o), kind, np.int8), "o": o, "d": d, "len": lens,
-            "static": np.full(len(o), static is not None)}
-        if static is not None:
+            "static": static is not False, "theta": theta}
+        if isinstance(static, tuple):
             batch["o_cell"], batch["d_cell"] = static
         self.pending.append(batch)
         self.pending_rays += len(o)
@@ -515,37 +638,48 @@ class _VisibilityRun:
         self.feat_blocked[conf_idx[f], target[f]] = True
         self.sph_blocked[conf_idx[~f], target[~f]] = True
 
-    def _cast(self, scene: _Scene, o: NDArray[Any], d: NDArray[Any], t: NDArray[Any]) -> NDArray[np.bool_]:
+    def _cast(self, caster: Caster, key: str, o: NDArray[Any], d: NDArray[Any], t: NDArray[Any]
+              ) -> NDArray[np.bool_]:
         t0 = time.perf_counter()
-        res = scene.caster.occluded_raw(o, d, t)
-        self.cast_s += time.perf_counter() - t0
+        res = caster.occluded_raw(o, d, t)
+        dt = time.perf_counter() - t0
+        self.cast_s += dt
+        self.cast_split[f"seconds_cast_{key}"] = self.cast_split.get(f"seconds_cast_{key}", 0.0) + dt
+        self.counts[f"rays_{key}"] += len(o)
         self.counts["rays"] += len(o)
         if self.ray_log is not None:
-            self.ray_log.append((scene.caster, o, d, t))
+            self.ray_log.append((caster, o, d, t))
         return res
 
-    def _cast_batches(self, batches: list[dict[str, NDArray[Any]]]
+    def _cast_batches(self, batches: list[dict[str, Any]]
                       ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
-        def cat(key: str, sel: list[dict[str, NDArray[Any]]]) -> NDArray[Any]:
+        """Static geometry first, then the rotating scene for the rays still free."""
+        def cat(key: str, sel: list[dict[str, Any]]) -> NDArray[Any]:
             return np.concatenate([b[key] for b in sel]) if len(sel) > 1 else sel[0][key]
 
-        n = sum(len(b["o"]) for b in batches)
-        blocked = np.zeros(n, dtype=bool)
-        with_static = [b for b in batches if "o_cell" in b]
-        if self.sta is not None and with_static:
-            mask = cat("static", batches)
-            hit = self._cast(self.sta, cat("o_cell", with_static), cat("d_cell", with_static),
-                             cat("len", with_static))
-            blocked[np.flatnonzero(mask)[hit]] = True
-            self.counts["rays_static"] += len(hit)
+        sizes = np.array([len(b["o"]) for b in batches])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        blocked = np.zeros(int(sizes.sum()), dtype=bool)
+        if self.sta_theta is not None:  # small static scene, in the table frame of each θ
+            for b, a in zip(batches, starts, strict=True):
+                if b["static"]:
+                    caster = self.sta_theta.caster(b["theta"])
+                    blocked[a:a + len(b["o"])] = self._cast(caster, "static", b["o"], b["d"], b["len"])
+        elif self.sta is not None:  # static scene in the cell frame
+            sel = [k for k, b in enumerate(batches) if b["static"]]
+            if sel:
+                chosen = [batches[k] for k in sel]
+                hit = self._cast(self.sta.caster, "static", cat("o_cell", chosen), cat("d_cell", chosen),
+                                 cat("len", chosen))
+                index = np.concatenate([np.arange(starts[k], starts[k] + sizes[k]) for k in sel])
+                blocked[index[hit]] = True
         if self.rot is not None:
             o, d, t = cat("o", batches), cat("d", batches), cat("len", batches)
+            caster = self.rot.caster  # waits for the background build
             if blocked.any():
                 free = np.flatnonzero(~blocked)
-                o, d, t = o[free], d[free], t[free]
-                blocked[free] = self._cast(self.rot, o, d, t)
+                blocked[free] = self._cast(caster, "rotating", o[free], d[free], t[free])
             else:
-                blocked = self._cast(self.rot, o, d, t)
-            self.counts["rays_rotating"] += len(o)
+                blocked = self._cast(caster, "rotating", o, d, t)
         hit_idx = np.flatnonzero(blocked)
         return cat("conf", batches)[hit_idx], cat("target", batches)[hit_idx], cat("kind", batches)[hit_idx]

@@ -1,0 +1,419 @@
+"""Visibility on hand-built cells with known answers, and a brute-force cross-check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from lrplan.cell import (
+    Cell,
+    Feature,
+    MeshPart,
+    Sensor,
+    ToolingSphere,
+    Track,
+    Turntable,
+    VisibilityOptions,
+    feature_points,
+)
+from lrplan.errors import LrplanError
+from lrplan.kinematics import (
+    Configurations,
+    beam_angles,
+    beam_sources,
+    grid,
+    rotation_matrices,
+    table_to_cell,
+)
+from lrplan.raycast import NumpyCaster, embree_available
+from lrplan.visibility import ANGLE, HEAD_LIMIT, OCCLUDED, RANGE, VISIBLE, compute_visibility
+
+ENGINES = ["numpy", pytest.param("embree", marks=pytest.mark.skipif(
+    not embree_available(), reason="embreex is not installed"))]
+
+X = np.array([1.0, 0.0, 0.0])
+
+
+def plate(x: float, y: tuple[float, float] = (-100, 100), z: tuple[float, float] = (-100, 100),
+          name: str = "wall", rotating: bool = True) -> MeshPart:
+    """A rectangle in the plane x = const (two triangles sharing the diagonal)."""
+    v = np.array([[x, y[0], z[0]], [x, y[1], z[0]], [x, y[1], z[1]], [x, y[0], z[1]]], dtype=float)
+    return MeshPart(name, v, np.array([[0, 1, 2], [0, 2, 3]]), rotating)
+
+
+def far_away() -> MeshPart:
+    """Geometry that blocks nothing (a cell needs some)."""
+    return plate(-9000.0, name="far")
+
+
+def point(name: str, p: object, n: object = X, delta: float = 45.0) -> Feature:
+    return Feature(name, "surface_point", np.array([p], dtype=float), np.array([n], dtype=float), delta)
+
+
+def make_cell(features: list[Feature], meshes: list[MeshPart], spheres: list[ToolingSphere] | None = None,
+              *, track_origin: object = (3000.0, 0.0, 0.0), sensor: Sensor | None = None,
+              options: VisibilityOptions | None = None) -> Cell:
+    spheres = spheres if spheres is not None else [ToolingSphere("parked", np.array([-5000.0, 0.0, 0.0]))]
+    return Cell("test", Turntable(), Track(origin_mm=np.array(track_origin, dtype=float)),
+                sensor or Sensor(range_min_mm=100.0, elevation_min_deg=-89.0, elevation_max_deg=89.0),
+                features, spheres, meshes, n_s=1, visibility=options or VisibilityOptions())
+
+
+def confs(z: list[float], theta: list[float]) -> Configurations:
+    return Configurations(np.array(z, dtype=float), np.array(theta, dtype=float), 0, 0)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_wall_hides_a_point_but_its_own_surface_does_not(engine: str) -> None:
+    own = plate(0.0, name="skin")  # the feature lies on it
+    feats = [point("hidden", (0, 0, 0)), point("beside", (0, 400, 0))]
+    c = make_cell(feats, [own, plate(1500.0)])
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    assert vis.feature_status.tolist() == [[OCCLUDED, VISIBLE]]
+    assert vis.coverage.tolist() == [[False, True]]
+    vis = compute_visibility(make_cell(feats, [own]), confs([0.0], [0.0]), engine=engine)
+    assert vis.coverage.tolist() == [[True, True]]
+    assert vis.stats["rays"] > 0 and vis.stats["engine"] == engine
+
+
+def test_incidence_44_is_seen_46_is_not() -> None:
+    def tilted(deg: float) -> np.ndarray:
+        a = np.radians(deg)
+        return np.array([np.cos(a), np.sin(a), 0.0])
+
+    c = make_cell([point("a44", (0, 0, 0), tilted(44.0)), point("a46", (0, 0, 0), tilted(46.0)),
+                   point("away", (0, 0, 0), -X)], [far_away()])
+    vis = compute_visibility(c, confs([0.0], [0.0]))
+    assert vis.feature_status.tolist() == [[VISIBLE, ANGLE, ANGLE]]
+    np.testing.assert_allclose(vis.incidence_deg[0, :2], [44.0, 46.0], atol=1e-4)
+    assert np.isnan(vis.incidence_deg[0, 2])
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_sphere_hidden_by_post_and_half_hidden(engine: str) -> None:
+    spheres = [ToolingSphere("behind_post", np.array([0.0, 0.0, 0.0]), 20.0),
+               ToolingSphere("half_hidden", np.array([0.0, 500.0, 0.0]), 20.0),
+               ToolingSphere("free", np.array([0.0, -500.0, 0.0]), 20.0)]
+    post = plate(1000.0, y=(-30, 30), z=(-30, 30), name="post")
+    # Blocks only the first hemisphere ray of the middle sphere (the one towards +z): that
+    # ray passes x = 100 at z ≈ 13.7 mm, the nominal ray at z = 0, the others at z ≤ 7 mm.
+    src = np.array([3000.0, 0.0, 0.0])
+    first = np.array([0.0, 500.0, 0.0]) + 20.0 * (np.cos(np.pi / 4) * (src - [0, 500, 0]) / np.linalg.norm(
+        src - [0, 500, 0]) + np.sin(np.pi / 4) * np.array([0, 0, 1.0]))
+    t = (100.0 - first[0]) / (src[0] - first[0])
+    y_at = first[1] + t * (src[1] - first[1])
+    ledge = plate(100.0, y=(y_at - 3, y_at + 3), z=(10, 30), name="ledge")
+    feats = [point("f", (0, -900, 0))]
+    c = make_cell(feats, [post, ledge], spheres)
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    assert vis.sphere_status.tolist() == [[OCCLUDED, OCCLUDED, VISIBLE]]
+    c.visibility.sphere_rays = 0  # nominal ray only: the half-hidden sphere is seen
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    assert vis.spheres.tolist() == [[False, True, True]]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_spheres_block_other_targets(engine: str) -> None:
+    spheres = [ToolingSphere("s", np.array([1500.0, 0.0, 0.0]), 20.0),
+               ToolingSphere("behind", np.array([0.0, 0.0, 0.0]), 10.0)]
+    c = make_cell([point("f", (0, 0, 30)), point("g", (0, 0, 60))], [far_away()], spheres)
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    # f's beam passes 15 mm from the sphere centre (blocked), g's 30 mm (free).
+    assert vis.feature_status.tolist() == [[OCCLUDED, VISIBLE]]
+    assert vis.sphere_status.tolist() == [[VISIBLE, OCCLUDED]]
+
+
+def frame_with_hole(x: float, hole: float, outer: float = 50.0) -> MeshPart:
+    """A square plate at x with a square hole of half-width ``hole`` centred on the x axis."""
+    o, h = outer, hole
+    ring = [(-o, -o), (o, -o), (o, o), (-o, o)]
+    inner = [(-h, -h), (h, -h), (h, h), (-h, h)]
+    v = np.array([[x, a, b] for a, b in ring + inner])
+    f = []
+    for k in range(4):
+        a, b = k, (k + 1) % 4
+        f += [[a, b, 4 + b], [a, 4 + b, 4 + a]]
+    return MeshPart("sieve", v, np.array(f))
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_small_hole_passes_nominal_ray_only(engine: str) -> None:
+    c = make_cell([point("f", (0, 0, 0))], [frame_with_hole(50.0, 0.4)],
+                  options=VisibilityOptions(robust=False, robust_rays=4, robust_radius_mm=1.0))
+    conf = confs([0.0], [0.0])
+    assert compute_visibility(c, conf, engine=engine).coverage.tolist() == [[True]]
+    c.visibility.robust = True
+    vis = compute_visibility(c, conf, engine=engine)
+    assert vis.feature_status.tolist() == [[OCCLUDED]]
+    # A wide hole passes the jittered rays too.
+    c.meshes = [frame_with_hole(50.0, 3.0)]
+    assert compute_visibility(c, conf, engine=engine).coverage.tolist() == [[True]]
+
+
+def test_rotation_convention() -> None:
+    # A feature facing +x at θ = 0, the radar on the +y side: seen at θ = +90°, not at −90°.
+    c = make_cell([point("f", (100, 0, 0))], [far_away()], track_origin=(0.0, 3000.0, 0.0))
+    vis = compute_visibility(c, confs([0.0, 0.0, 0.0], [90.0, -90.0, 0.0]))
+    assert vis.feature_status[:, 0].tolist() == [VISIBLE, ANGLE, ANGLE]
+    assert vis.incidence_deg[0, 0] == pytest.approx(0.0, abs=1e-3)
+    assert np.isnan(vis.incidence_deg[1, 0])  # faces away
+    assert np.isnan(vis.incidence_deg[2, 0])  # the beam arrives 1.9° behind the surface
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_beam_through_shared_edge_and_vertex_is_blocked(engine: str) -> None:
+    # The occluder's two triangles share the diagonal through (1500, 0, 0): the beam to the
+    # origin crosses exactly there. The fan shares the vertex (1500, 0, 200).
+    quad = plate(1500.0)
+    k = 6
+    ang = 2 * np.pi * np.arange(k) / k
+    fan_v = np.concatenate([[[1500.0, 0.0, 200.0]],
+                            np.stack([np.full(k, 1500.0), 40 * np.cos(ang), 200 + 40 * np.sin(ang)], 1)])
+    fan = MeshPart("fan", fan_v, np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)]))
+    # Targets behind both, beams exactly through the edge midpoint and the vertex.
+    feats = [point("edge", (0, 0, 0)), point("vertex", (0.0, 0.0, 400.0), (1, 0, 0))]
+    vis = compute_visibility(make_cell(feats, [quad, fan]), confs([0.0], [0.0]), engine=engine)
+    assert vis.feature_status.tolist() == [[OCCLUDED, OCCLUDED]]
+
+
+def test_range_and_head_limits_in_order() -> None:
+    sensor = Sensor(range_min_mm=1000.0, range_max_mm=4000.0, elevation_min_deg=-30.0, elevation_max_deg=30.0)
+    feats = [point("near", (2500, 0, 0)), point("too_far", (-1500, 0, 0)),
+             point("steep", (1000, 0, 1500)), point("ok", (0, 0, 0)),
+             point("near_and_away", (2500, 0, 0), -X), point("steep_and_away", (1000, 0, 1500), -X)]
+    c = make_cell(feats, [far_away()], sensor=sensor)
+    vis = compute_visibility(c, confs([0.0], [0.0]))
+    assert vis.feature_status.tolist() == [[RANGE, RANGE, HEAD_LIMIT, VISIBLE, RANGE, HEAD_LIMIT]]
+    # Azimuth limits: the beam from (3000, 0, 0) to the origin points along −x (azimuth 180°).
+    c.sensor.azimuth_min_deg, c.sensor.azimuth_max_deg = -90.0, 90.0
+    assert compute_visibility(c, confs([0.0], [0.0])).feature_status[0, 3] == HEAD_LIMIT
+    c.sensor.azimuth_min_deg, c.sensor.azimuth_max_deg = 170.0, 190.0
+    assert compute_visibility(c, confs([0.0], [0.0])).feature_status[0, 3] == VISIBLE
+    # Sphere limits are measured to the centre.
+    c.spheres = [ToolingSphere("s", np.array([2500.0, 0.0, 300.0])),
+                 ToolingSphere("t", np.array([0.0, 0, 0]))]
+    assert compute_visibility(c, confs([0.0], [0.0])).sphere_status.tolist() == [[RANGE, VISIBLE]]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_multi_point_feature_needs_all_points(engine: str) -> None:
+    hole = Feature("hole", "hole", np.array([[0, 0, 0], [0, 300, 0.0]]), np.array([X, X]), 45.0)
+    edge = Feature("mixed", "plane", np.array([[2950, 0, 0], [0, 300, 0], [0, 0, 0]]),
+                   np.array([X, -X, X]), 45.0)
+    free = Feature("free", "hole", np.array([[0, 300, 0], [0, 310, 0.0]]), np.array([X, X]), 45.0)
+    c = make_cell([hole, edge, free], [plate(1500.0, y=(-50, 50), z=(-50, 50))])
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    # hole: one point occluded; mixed: range (first test) beats angle and occlusion.
+    assert vis.feature_status.tolist() == [[OCCLUDED, RANGE, VISIBLE]]
+    assert vis.coverage.tolist() == [[False, False, True]]
+    assert np.isnan(vis.incidence_deg[0, 1])  # one point faces away
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_static_geometry_does_not_rotate(engine: str) -> None:
+    feat = [point("f", (500, 0, 0), delta=80.0)]
+    wall = plate(1500.0, y=(-50, 50), z=(-50, 50), rotating=False)
+    conf = confs([0.0, 0.0, 0.0], [0.0, 30.0, -30.0])
+    vis = compute_visibility(make_cell(feat, [wall]), conf, engine=engine)
+    assert vis.feature_status[:, 0].tolist() == [OCCLUDED, VISIBLE, VISIBLE]
+    # A wall on the table that, at θ = 30°, stands at x = 1500 across the beam to the point
+    # (the beam from R(30°)p = (433, 250) to (3000, 0) crosses x = 1500 at y ≈ 146).
+    r = rotation_matrices(np.array([-30.0]), np.array([0, 0, 1.0]))[0]
+    across = plate(1500.0, y=(96, 196), z=(-50, 50))
+    moved = MeshPart("on_table", across.vertices_mm @ r.T, across.faces, rotating=True)
+    vis = compute_visibility(make_cell(feat, [moved]), conf, engine=engine)
+    assert vis.feature_status[:, 0].tolist() == [VISIBLE, OCCLUDED, VISIBLE]
+
+
+def random_cell(seed: int) -> Cell:
+    rng = np.random.default_rng(seed)
+    meshes = []
+    for k in range(4):  # random triangle soups on the table and static
+        # 40 triangles of ~100 mm scattered in the work volume, plus a shared-edge strip
+        v = (rng.uniform(-400, 400, (40, 1, 3)) + rng.normal(0, 60, (40, 3, 3))).reshape(-1, 3)
+        v += [0, 0, 400]
+        f = np.arange(120).reshape(40, 3)
+        meshes.append(MeshPart(f"m{k}", v, f, rotating=k != 3))
+    meshes[3].vertices_mm = meshes[3].vertices_mm * 0.3 + [1800, 0, 0]  # a static column
+    feats = []
+    for k in range(25):
+        n = rng.normal(size=(2 if k % 5 == 0 else 1, 3))
+        p = rng.uniform(-500, 500, (len(n), 3)) + [0, 0, 400]
+        feats.append(Feature(f"f{k}", "hole" if len(n) > 1 else "surface_point", p, n, 60.0))
+    spheres = [ToolingSphere(f"s{j}", rng.uniform(-450, 450, 3) + [0, 0, 300], 25.0) for j in range(4)]
+    sensor = Sensor(range_min_mm=500, range_max_mm=3400, elevation_min_deg=-40, elevation_max_deg=40,
+                    azimuth_min_deg=100, azimuth_max_deg=186)
+    cell = Cell("random", Turntable(), Track(origin_mm=np.array([2500.0, 0, 0]), z_max_mm=800.0),
+                sensor, feats, spheres, meshes, n_s=1)
+    cell.sampling.z_step_mm, cell.sampling.theta_step_deg = 200.0, 30.0
+    return cell
+
+
+@pytest.mark.skipif(not embree_available(), reason="embreex is not installed")
+def test_embree_and_numpy_give_identical_matrices() -> None:
+    for seed in range(3):
+        cell = random_cell(seed)
+        conf = grid(cell)
+        a = compute_visibility(cell, conf, engine="embree")
+        b = compute_visibility(cell, conf, engine="numpy")
+        assert 0.02 < a.coverage.mean() < 0.9 and a.spheres.any()
+        np.testing.assert_array_equal(a.feature_status, b.feature_status)
+        np.testing.assert_array_equal(a.sphere_status, b.sphere_status)
+        np.testing.assert_array_equal(a.incidence_deg, b.incidence_deg)
+        cell.visibility.robust = True
+        r = compute_visibility(cell, conf, engine="embree")
+        rn = compute_visibility(cell, conf, engine="numpy")
+        np.testing.assert_array_equal(r.feature_status, rn.feature_status)
+        assert not (r.coverage & ~a.coverage).any()  # robust sees no more than nominal
+
+
+def test_brute_force_cross_check() -> None:
+    """Per configuration: rotate the table geometry into the cell frame, test every pair directly."""
+    cell = random_cell(7)
+    conf = grid(cell)
+    vis = compute_visibility(cell, conf, engine="numpy")
+    pts, nrm, owner, delta = feature_points(cell)
+    se, tol = cell.sensor, cell.visibility.target_tolerance_mm
+    rot = [m for m in cell.meshes if m.rotating]
+    static = [m for m in cell.meshes if not m.rotating]
+    sph_c = np.array([s.center_mm for s in cell.spheres])
+    sph_r = np.array([s.radius_mm for s in cell.spheres])
+    expected = np.zeros((len(conf), len(pts)), dtype=np.uint8)
+    for i, (z, th) in enumerate(zip(conf.z_mm, conf.theta_deg, strict=True)):
+        lam = beam_sources(cell, np.array([z]))[0]
+        verts = [table_to_cell(m.vertices_mm, np.array([th]), cell.turntable)[0] for m in rot]
+        v = np.concatenate(verts + [m.vertices_mm for m in static])
+        offs = np.cumsum([0] + [len(x) for x in verts + [m.vertices_mm for m in static]])[:-1]
+        f = np.concatenate([m.faces + o for m, o in zip(rot + static, offs, strict=True)])
+        scene = NumpyCaster(v, f)
+        p = table_to_cell(pts, np.array([th]), cell.turntable)[0]
+        n = table_to_cell(nrm, np.array([th]), cell.turntable)[0] - table_to_cell(
+            np.zeros((1, 3)), np.array([th]), cell.turntable)[0]
+        c = table_to_cell(sph_c, np.array([th]), cell.turntable)[0]
+        az, el, rng = beam_angles(cell, lam[None], p)
+        d = p - lam
+        cos = -np.einsum("ij,ij->i", n, d) / rng
+        code = np.where(cos >= np.cos(np.radians(delta)), VISIBLE, ANGLE)
+        az = np.where(az < se.azimuth_min_deg, az + 360.0, az)  # limits [100°, 186°] wrap
+        code = np.where((el >= se.elevation_min_deg) & (el <= se.elevation_max_deg)
+                        & (az >= se.azimuth_min_deg) & (az <= se.azimuth_max_deg), code, HEAD_LIMIT)
+        code = np.where((rng >= se.range_min_mm) & (rng <= se.range_max_mm), code, RANGE)
+        u = d / rng[:, None]
+        blocked = scene.occluded(np.repeat(lam[None], len(p), 0), u, rng - tol)
+        for cj, rj in zip(c, sph_r, strict=True):  # solid spheres, plain quadratic
+            m = lam - cj
+            b = u @ m
+            disc = b * b - (m @ m - rj * rj)
+            t0 = -b - np.sqrt(np.maximum(disc, 0))
+            blocked |= (disc >= 0) & (t0 > 0) & (t0 < rng - tol)
+        code = np.where((code == VISIBLE) & blocked, OCCLUDED, code)
+        expected[i] = code
+    # Feature level: the lowest non-zero code of its points (OCCLUDED only if all pass the rest).
+    feat = np.zeros((len(conf), len(cell.features)), dtype=np.uint8)
+    for k in range(len(cell.features)):
+        cols = expected[:, owner == k]
+        nz = np.where(cols == 0, 255, cols).min(axis=1)
+        feat[:, k] = np.where(nz == 255, 0, nz)
+    cheap_fail = np.isin(feat, [RANGE, HEAD_LIMIT, ANGLE])
+    np.testing.assert_array_equal(vis.feature_status[cheap_fail], feat[cheap_fail])
+    np.testing.assert_array_equal(vis.coverage, feat == VISIBLE)
+    assert 0.05 < vis.coverage.mean() < 0.9
+
+
+def test_progress_and_empty_inputs() -> None:
+    calls: list[tuple[int, int]] = []
+    c = make_cell([point("f", (0, 0, 0))], [far_away()])
+    conf = confs([0.0, 100.0, 0.0], [0.0, 0.0, 10.0])
+    vis = compute_visibility(c, conf, progress=lambda d, t: calls.append((d, t)))
+    assert calls[-1] == (3, 3) and vis.coverage.shape == (3, 1)
+    empty = compute_visibility(c, confs([], []))
+    assert empty.coverage.shape == (0, 1) and empty.spheres.shape == (0, 1)
+    with pytest.raises(LrplanError, match="unknown ray engine"):
+        compute_visibility(c, conf, engine="optix")
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_beams_exactly_through_mesh_vertices_and_edges_are_blocked(engine: str) -> None:
+    """An open icosphere cap; from each of 16 sources, beams exactly through its vertices and
+    edge midpoints (with undilated triangles, Embree and Möller–Trumbore miss dozens)."""
+    import trimesh
+
+    rng = np.random.default_rng(0)
+    ico = trimesh.creation.icosphere(subdivisions=3, radius=150.0)
+    rot = trimesh.transformations.random_rotation_matrix(rng.random(3))[:3, :3]
+    centre = np.array([300.0, 40.0, 1500.0])
+    v = ico.vertices @ rot.T + centre
+    track = (2600.0, 900.0, 0.0)
+    zs = np.linspace(0.0, 3000.0, 16 if engine == "embree" else 4)  # numpy: slower
+    sources = beam_sources(make_cell([point("x", (0, 0, 0))], [far_away()], track_origin=track), zs)
+    look = sources.mean(axis=0) - centre
+    keep = (v[ico.faces].mean(axis=1) - centre) @ look / np.linalg.norm(look) > 60.0
+    cap = MeshPart("cap", v, ico.faces[keep])
+    # Vertices with all their faces in the cap, and the midpoints of edges between them.
+    n_all, n_cap = np.bincount(ico.faces.ravel(), minlength=len(v)), np.bincount(cap.faces.ravel(),
+                                                                                 minlength=len(v))
+    inner = (n_all == n_cap) & (n_cap > 0)
+    edges = np.concatenate([cap.faces[:, [0, 1]], cap.faces[:, [1, 2]], cap.faces[:, [2, 0]]])
+    edges = edges[inner[edges].all(axis=1)]
+    through = np.concatenate([v[inner], 0.5 * (v[edges[:, 0]] + v[edges[:, 1]])])
+    feats: list[Feature] = []
+    expect: list[int] = []
+    for k, src in enumerate(sources):
+        d = (through - src) / np.linalg.norm(through - src, axis=1)[:, None]
+        # Not grazing (there either answer is right): the beam crosses the cap at > 11°.
+        crossing = -np.einsum("ij,ij->i", d, (through - centre) / 150.0) > 0.2
+        targets = src + 1.3 * (through[crossing] - src)
+        for p in targets:
+            feats.append(point(f"t{len(feats)}", p, (src - p) / np.linalg.norm(src - p)))
+            expect.append(k)
+    assert len(feats) > 2_500
+    cell = make_cell(feats, [cap], track_origin=track)
+    vis = compute_visibility(cell, confs(list(zs), [0.0] * len(zs)), engine=engine)
+    status = vis.feature_status[np.array(expect), np.arange(len(feats))]
+    assert (status == OCCLUDED).all(), np.bincount(status)
+
+
+def test_static_scene_per_theta_and_in_cell_frame_agree(monkeypatch: pytest.MonkeyPatch) -> None:
+    import lrplan.visibility
+
+    for seed in (1, 4):
+        cell = random_cell(seed)
+        conf = grid(cell)
+        per_theta = compute_visibility(cell, conf)
+        monkeypatch.setattr(lrplan.visibility._StaticPerTheta, "MAX_TRIANGLES", 0)
+        cell_frame = compute_visibility(cell, conf)
+        monkeypatch.undo()
+        assert per_theta.stats["rays_static"] > 0 and cell_frame.stats["rays_static"] > 0
+        np.testing.assert_array_equal(per_theta.feature_status, cell_frame.feature_status)
+        np.testing.assert_array_equal(per_theta.sphere_status, cell_frame.sphere_status)
+
+
+def test_agrees_with_the_example_generators_reference_visibility() -> None:
+    """lrplan.example has its own, independent visibility code (used to pick features)."""
+    example = pytest.importorskip("lrplan.example")
+    cell = example.generate_cell(0, "small")
+    conf = grid(cell, z_step_mm=300.0, theta_step_deg=10.0)
+    vis = compute_visibility(cell, conf)
+    pts, nrm, owner, delta = feature_points(cell)
+    seen = example.point_visibility(cell, conf.z_mm, conf.theta_deg, pts, nrm, delta)
+    covered = np.stack([seen[:, owner == k].all(axis=1) for k in range(len(cell.features))], axis=1)
+    spheres = example.sphere_visibility(cell, conf.z_mm, conf.theta_deg)
+    assert vis.coverage.sum() > 1000 and vis.spheres.sum() > 500
+    # Independent ray engines may differ on a grazing ray or two; nothing more.
+    assert (covered != vis.coverage).mean() < 1e-4
+    assert (spheres != vis.spheres).mean() < 1e-4
+
+
+def test_scene_cache_reuses_and_keys_by_content() -> None:
+    from lrplan.visibility import clear_scene_cache
+
+    clear_scene_cache()
+    c = make_cell([point("hidden", (0, 0, 0))], [plate(1500.0)])
+    conf = confs([0.0], [0.0])
+    first = compute_visibility(c, conf)
+    again = compute_visibility(c, conf)
+    assert first.stats["scene_from_cache"] == 0 and again.stats["scene_from_cache"] == 1
+    assert again.feature_status.tolist() == [[OCCLUDED]]
+    c.meshes[0].vertices_mm = c.meshes[0].vertices_mm + [0.0, 500.0, 0.0]  # moved: new scene
+    moved = compute_visibility(c, conf)
+    assert moved.stats["scene_from_cache"] == 0 and moved.feature_status.tolist() == [[VISIBLE]]
+    clear_scene_cache()
