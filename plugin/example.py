@@ -22,9 +22,11 @@ Units: mm, degrees, seconds. Everything on the table is in the table frame (tabl
 +z through the origin); the track column is static (cell frame). Every feature point lies
 exactly on a mesh facet with that facet's outward normal, and every feature is kept only
 if it is seen (all points: range, head limits, incidence ≤ Δ − 0.5°, no occlusion) from at
-least two configurations of the coarse 100 mm × 10° grid that see ≥ N_s spheres and are
-reachable by one sphere chain; that grid is a subset of the 10 mm × 10° grid, so all
-features are reachable under the shipped samplings too.
+least two configurations of the coarse 100 mm × 10° grid that lie on one sphere chain (the
+largest maximal feasible set of :func:`lrplan.feasibility.closures`); that grid is a subset
+of the 10 mm × 10° grid, so all features are reachable under the shipped samplings too.
+Visibility is the project's engine, :func:`lrplan.visibility.compute_visibility`, run once
+on a candidate cell holding all candidate features (Δ reduced by the 0.5° margin).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ import importlib.resources
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +54,9 @@ from .cell import (
     validate_cell,
 )
 from .errors import CellError
+from .feasibility import closures
+from .kinematics import grid
+from .visibility import compute_visibility
 
 log = logging.getLogger(__name__)
 
@@ -464,184 +469,49 @@ def _plane_candidates(rng: np.random.Generator, p: _Panel) -> tuple[list[FloatAr
     return pts, nrm
 
 
-# --------------------------------------------------------------------------- visibility check
+# --------------------------------------------------------------------------- feature selection
 
 
-class RayScene:
-    """Embree scenes of a cell for quick segment tests (f1/s1-style), tolerance in mm.
+def _one_chain(spheres: np.ndarray, n_s: int) -> np.ndarray:
+    """(N,) bool: the configurations of the largest sphere chain (maximal feasible set).
 
-    Rotating meshes are tested in the table frame, static ones in the cell frame, tooling
-    spheres analytically. Used by the generator's reachability filter and by tests.
+    One chain, not the union of all chains, so that every kept feature can be covered
+    by a single program.
+    """
+    chains = closures(spheres, n_s)
+    if not len(chains):
+        return np.zeros(len(spheres), dtype=bool)
+    if len(chains) > 1:
+        log.debug("%d separate sphere chains on the coarse grid; using the largest", len(chains))
+    return np.asarray(chains[int(np.argmax(chains.sum(1)))])
+
+
+class _Selector:
+    """Which candidate features the real visibility engine sees well enough (coarse grid).
+
+    A candidate is kept when it is covered, with Δ reduced by ANGLE_MARGIN_DEG, from ≥ 2
+    configurations of the coarse 100 mm × 10° grid that lie on one sphere chain.
     """
 
-    def __init__(self, cell: Cell):
-        from embreex import rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
-
+    def __init__(self, cell: Cell) -> None:
         self.cell = cell
-        self._scenes: dict[bool, tuple[object, FloatArray]] = {}
-        for rotating in (True, False):
-            parts = [(m.vertices_mm, m.faces) for m in cell.meshes if m.rotating == rotating and len(m.faces)]
-            if not parts:
-                continue
-            v, f = _merge(parts)
-            shift = 0.5 * (v.min(0) + v.max(0))  # float32 precision around the geometry
-            scene = rtcore_scene.EmbreeScene()
-            TriangleMesh(scene=scene, vertices=(v - shift).astype(np.float32), indices=f.astype(np.int32))
-            self._scenes[rotating] = (scene, shift)
-        self.centers = np.array([s.center_mm for s in cell.spheres]).reshape(-1, 3)
-        self.radii = np.array([s.radius_mm for s in cell.spheres])
+        self.conf = grid(cell, z_step_mm=REACH_Z_STEP_MM, theta_step_deg=REACH_THETA_STEP_DEG)
+        self.usable: np.ndarray | None = None
 
-    def _rotate(self, p: FloatArray, theta_deg: FloatArray) -> FloatArray:
-        """Rodrigues rotation of points p (M,3) by θ_m about the table axis."""
-        tt = self.cell.turntable
-        k = np.asarray(tt.axis_direction, float) / np.linalg.norm(tt.axis_direction)
-        v = p - tt.axis_point_mm
-        th = np.radians(theta_deg)[:, None]
-        out = v * np.cos(th) + np.cross(k, v) * np.sin(th) + np.outer(v @ k, k) * (1 - np.cos(th))
-        return np.asarray(out + tt.axis_point_mm)
-
-    def _occluded(self, rotating: bool, src: FloatArray, tgt: FloatArray, tol: float) -> np.ndarray:
-        if rotating not in self._scenes:
-            return np.zeros(len(src), dtype=bool)
-        scene, shift = self._scenes[rotating]
-        d = tgt - src
-        length = np.linalg.norm(d, axis=1)
-        u = d / np.maximum(length, 1e-12)[:, None]
-        far = np.maximum(length - tol, 0.0)
-        out = np.zeros(len(src), dtype=bool)
-        live = far > 0
-        if live.any():
-            res = scene.run((src[live] - shift).astype(np.float32),  # type: ignore[attr-defined]
-                            u[live].astype(np.float32), dists=far[live].astype(np.float32),
-                            query="OCCLUDED")
-            out[live] = np.asarray(res) == 0
-        return out
-
-    def blocked(self, source_cell: FloatArray, target_table: FloatArray, theta_deg: FloatArray,
-                tol: float | None = None) -> np.ndarray:
-        """Segments λ (cell frame) → target (table frame) at table angle θ: blocked? (M,) bool."""
-        tol = self.cell.visibility.target_tolerance_mm if tol is None else tol
-        src_t = self._rotate(source_cell, -theta_deg)
-        hit = self._occluded(True, src_t, target_table, tol)
-        if False in self._scenes:
-            hit |= self._occluded(False, source_cell, self._rotate(target_table, theta_deg), tol)
-        if len(self.centers):
-            d = target_table - src_t
-            length = np.linalg.norm(d, axis=1)
-            u = d / np.maximum(length, 1e-12)[:, None]
-            for c, r in zip(self.centers, self.radii, strict=True):  # few spheres
-                oc = src_t - c
-                b = np.einsum("ij,ij->i", u, oc)
-                disc = b * b - (np.einsum("ij,ij->i", oc, oc) - r * r)
-                t = -b - np.sqrt(np.maximum(disc, 0.0))
-                hit |= (disc > 0) & (t > 0) & (t < length - tol)
-        return hit
-
-
-def _grid(cell: Cell) -> tuple[FloatArray, FloatArray]:
-    tr, tt = cell.track, cell.turntable
-    zs = np.arange(tr.z_min_mm, tr.z_max_mm + 1e-9, REACH_Z_STEP_MM)
-    ts = np.arange(tt.theta_min_deg, tt.theta_max_deg - 1e-9, REACH_THETA_STEP_DEG)
-    z, t = np.meshgrid(zs, ts, indexing="ij")
-    return z.ravel(), t.ravel()
-
-
-def _limits_ok(cell: Cell, source: FloatArray, target_cell: FloatArray) -> np.ndarray:
-    from .kinematics import beam_angles
-
-    se = cell.sensor
-    az, el, rng = beam_angles(cell, source, target_cell)
-    return np.asarray((rng >= se.range_min_mm) & (rng <= se.range_max_mm)
-                      & (el >= se.elevation_min_deg) & (el <= se.elevation_max_deg)
-                      & (az >= se.azimuth_min_deg) & (az <= se.azimuth_max_deg))
-
-
-def sphere_visibility(cell: Cell, z_mm: FloatArray, theta_deg: FloatArray,
-                      scene: RayScene | None = None) -> np.ndarray:
-    """(N, S) bool: sphere seen (centre ray stopped R short + six rays at 45°, limits)."""
-    from .kinematics import beam_sources
-
-    scene = scene or RayScene(cell)
-    src = beam_sources(cell, z_mm)
-    n, s = len(z_mm), len(cell.spheres)
-    c_tab = scene.centers                                           # (S, 3)
-    c_cell = scene._rotate(np.repeat(c_tab, n, 0), np.tile(theta_deg, s)).reshape(s, n, 3)
-    src_s = np.broadcast_to(src[None], (s, n, 3))
-    ok = _limits_ok(cell, src_s, c_cell)                            # (S, N)
-    src_t = scene._rotate(np.tile(src, (s, 1)), -np.tile(theta_deg, s)).reshape(s, n, 3)
-    u = c_tab[:, None, :] - src_t
-    u /= np.linalg.norm(u, axis=2, keepdims=True)
-    axis = np.asarray(cell.turntable.axis_direction, float)
-    w0 = axis - (u @ axis)[..., None] * u
-    w0 /= np.maximum(np.linalg.norm(w0, axis=2, keepdims=True), 1e-12)
-    w1 = np.cross(u, w0)
-    ang = math.radians(cell.visibility.sphere_ray_angle_deg)
-    k = cell.visibility.sphere_rays
-    phis = 2 * np.pi * np.arange(k) / max(k, 1)
-    r = np.array([sp.radius_mm for sp in cell.spheres])[:, None, None, None]
-    # near pole = c − R u; points at angle `ang` from it around the beam axis
-    dirs = (-math.cos(ang) * u[:, :, None, :]
-            + math.sin(ang) * (np.cos(phis)[None, None, :, None] * w0[:, :, None, :]
-                               + np.sin(phis)[None, None, :, None] * w1[:, :, None, :]))
-    pts = c_tab[:, None, None, :] + r * dirs                         # (S, N, K, 3)
-    centre_stop = c_tab[:, None, :] - r[:, :, :, 0] * u              # (S, N, 3)
-    targets = np.concatenate([centre_stop[:, :, None], pts], 2)      # (S, N, K+1, 3)
-    src_c = np.broadcast_to(src[None, :, None], targets.shape).reshape(-1, 3)
-    th = np.broadcast_to(theta_deg[None, :, None], targets.shape[:3]).reshape(-1)
-    live = np.broadcast_to(ok[:, :, None], targets.shape[:3]).reshape(-1)
-    blocked = np.ones(live.shape, dtype=bool)
-    if live.any():
-        blocked[live] = scene.blocked(src_c[live], targets.reshape(-1, 3)[live], th[live])
-    seen = ok & ~blocked.reshape(targets.shape[:3]).any(2)
-    return np.asarray(seen.T)
-
-
-def point_visibility(cell: Cell, z_mm: FloatArray, theta_deg: FloatArray, points: FloatArray,
-                     normals: FloatArray, delta_deg: FloatArray, scene: RayScene | None = None,
-                     chunk: int = 2_000_000) -> np.ndarray:
-    """(N, P) bool: point seen (range, head limits, incidence ≤ Δ, unoccluded)."""
-    from .kinematics import beam_sources
-
-    scene = scene or RayScene(cell)
-    src = beam_sources(cell, z_mm)
-    n_conf, n_pts = len(z_mm), len(points)
-    out = np.zeros((n_conf, n_pts), dtype=bool)
-    cos_delta = np.cos(np.radians(delta_deg))
-    step = max(1, chunk // max(n_pts, 1))
-    for c0 in range(0, n_conf, step):  # chunks of configurations, to bound memory
-        sl = slice(c0, min(n_conf, c0 + step))
-        th = theta_deg[sl]
-        m = len(th)
-        src_t = scene._rotate(src[sl], -th)                          # (m, 3) table frame
-        d = src_t[:, None, :] - points[None]                         # (m, P, 3) point → λ
-        dist = np.linalg.norm(d, axis=2)
-        cosang = np.einsum("mpk,pk->mp", d, normals) / np.maximum(dist, 1e-12)
-        ok = cosang >= cos_delta[None]
-        pc = scene._rotate(np.tile(points, (m, 1)), np.repeat(th, n_pts)).reshape(m, n_pts, 3)
-        ok &= _limits_ok(cell, src[sl][:, None, :], pc)
-        mi, pi = np.nonzero(ok)
-        if len(mi):
-            ok[mi, pi] = ~scene.blocked(src[sl][mi], points[pi], th[mi])
-        out[sl] = ok
-    return out
-
-
-def chain_reachable(spheres_seen: np.ndarray, n_s: int) -> np.ndarray:
-    """(N,) bool: configurations usable as stations by one sphere chain (the best start)."""
-    counts = spheres_seen.sum(1)
-    starts = np.unique(spheres_seen[counts >= n_s], axis=0)          # distinct start sphere sets
-    if not len(starts):
-        return np.zeros(len(spheres_seen), dtype=bool)
-    union = starts.copy()
-    while True:  # at most |S| rounds: the union only grows
-        active = (spheres_seen[None] & union[:, None]).sum(2) >= n_s   # (K, N)
-        grown = union | (active[:, :, None] & spheres_seen[None]).any(1)
-        if np.array_equal(grown, union):
-            break
-        union = grown
-    best = int(np.argmax(active.sum(1)))
-    return np.asarray(active[best])
+    def keep(self, groups: list[tuple[list[FloatArray], list[FloatArray], FloatArray]]
+             ) -> list[np.ndarray]:
+        """Per group (points, normals, Δ° per candidate): (n,) bool, the candidates kept."""
+        feats = [Feature(f"candidate{g}_{k}", "surface_point" if len(p) == 1 else "hole", p, n,
+                         float(d) - ANGLE_MARGIN_DEG)
+                 for g, (pts, nrm, delta) in enumerate(groups)
+                 for k, (p, n, d) in enumerate(zip(pts, nrm, delta, strict=True))]
+        # All candidates of all groups in one visibility run (scenes are cached across runs).
+        vis = compute_visibility(replace(self.cell, features=feats), self.conf)
+        if self.usable is None:
+            self.usable = _one_chain(vis.spheres, self.cell.n_s)
+        ok = vis.coverage[self.usable].sum(0) >= 2
+        bounds = np.cumsum([0] + [len(pts) for pts, _, _ in groups])
+        return [ok[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 # --------------------------------------------------------------------------- the cell
@@ -713,36 +583,36 @@ def generate_cell(seed: int = 0, size: str = "small", *, triangles: int | None =
                           theta_step_deg=theta_step_deg if theta_step_deg is not None else base[3]),
         source="",
     )
-    scene = RayScene(cell)
-    gz, gt = _grid(cell)
-    usable = chain_reachable(sphere_visibility(cell, gz, gt, scene), cell.n_s)
-    gz, gt = gz[usable], gt[usable]
-
-    def reachable(pts: list[FloatArray], nrm: list[FloatArray], delta: FloatArray) -> np.ndarray:
-        if not pts:
-            return np.zeros(0, dtype=bool)
-        owner = np.repeat(np.arange(len(pts)), [len(q) for q in pts])
-        seen = point_visibility(cell, gz, gt, np.concatenate(pts), np.concatenate(nrm),
-                                delta[owner] - ANGLE_MARGIN_DEG, scene)
-        per_feature = np.logical_and.reduceat(seen, np.r_[0, np.cumsum([len(q) for q in pts])[:-1]], axis=1)
-        return np.asarray(per_feature.sum(0) >= 2)
-
+    selector = _Selector(cell)
     holes_p, holes_n = _hole_candidates(rng, panel)
     planes_p, planes_n = _plane_candidates(rng, panel)
     d_holes = rng.integers(30, 46, len(holes_p)).astype(float)
     d_planes = rng.integers(30, 46, len(planes_p)).astype(float)
-    ok_holes = np.flatnonzero(reachable(holes_p, holes_n, d_holes))
-    ok_planes = np.flatnonzero(reachable(planes_p, planes_n, d_planes))
-    want = _shares(n_feat, len(ok_holes), len(ok_planes))
 
-    sp_p, sp_n, sp_d = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-    for _round in range(6):  # top up surface points until enough are reachable
+    def surface_round(need: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        q, e = _surface_candidates(rng, panel, int(2.2 * need) + 40)
+        return q, e, rng.integers(30, 46, len(q)).astype(float)
+
+    # The first surface round is drawn assuming enough holes and planes pass, so that one
+    # visibility run checks all three kinds; if too few do, it is drawn again (same rng state).
+    state = rng.bit_generator.state
+    guess = _shares(n_feat, len(holes_p), len(planes_p))["surface_point"]
+    q, e, d = surface_round(guess)
+    ok_h, ok_p, ok_s = selector.keep([(holes_p, holes_n, d_holes), (planes_p, planes_n, d_planes),
+                                      (list(q[:, None]), list(e[:, None]), d)])
+    ok_holes, ok_planes = np.flatnonzero(ok_h), np.flatnonzero(ok_p)
+    want = _shares(n_feat, len(ok_holes), len(ok_planes))
+    if want["surface_point"] != guess:
+        rng.bit_generator.state = state
+        q, e, d = surface_round(want["surface_point"])
+        (ok_s,) = selector.keep([(list(q[:, None]), list(e[:, None]), d)])
+    sp_p, sp_n, sp_d = q[ok_s], e[ok_s], d[ok_s]
+    for _round in range(5):  # top up surface points until enough are reachable
         need = want["surface_point"] - len(sp_p)
         if need <= 0:
             break
-        q, e = _surface_candidates(rng, panel, int(2.2 * need) + 40)
-        d = rng.integers(30, 46, len(q)).astype(float)
-        ok = reachable(list(q[:, None]), list(e[:, None]), d)
+        q, e, d = surface_round(need)
+        (ok,) = selector.keep([(list(q[:, None]), list(e[:, None]), d)])
         sp_p, sp_n, sp_d = np.r_[sp_p, q[ok]], np.r_[sp_n, e[ok]], np.r_[sp_d, d[ok]]
     if len(sp_p) < want["surface_point"]:
         raise CellError(f"only {len(sp_p)} reachable surface points for {want['surface_point']}",
@@ -759,8 +629,9 @@ def generate_cell(seed: int = 0, size: str = "small", *, triangles: int | None =
               for i, k in enumerate(pick_p)]
     cell.features = feats
     validate_cell(cell)
+    usable = selector.usable if selector.usable is not None else np.zeros(0, dtype=bool)
     log.info("example cell %s: %d triangles, %d features, %d of %d coarse configurations usable, %.1f s",
-             cell.name, cell.n_triangles, len(feats), int(usable.sum()), len(usable),
+             cell.name, cell.n_triangles, len(feats), int(usable.sum()), len(selector.conf),
              time.perf_counter() - t0)
     return cell
 

@@ -10,18 +10,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from lrplan.cell import Cell, feature_points, validate_cell
+from lrplan.cell import Cell, Feature, MeshPart, feature_points, validate_cell
 from lrplan.errors import CellError
 from lrplan.example import (
-    RayScene,
-    chain_reachable,
+    ANGLE_MARGIN_DEG,
+    REACH_THETA_STEP_DEG,
+    REACH_Z_STEP_MM,
+    _one_chain,
     example_cell,
     example_cell_path,
     generate_cell,
-    point_visibility,
-    sphere_visibility,
 )
-from lrplan.kinematics import grid
+from lrplan.feasibility import closures
+from lrplan.kinematics import Configurations, beam_angles, beam_sources, cell_to_table, grid, table_to_cell
+from lrplan.visibility import ANGLE, HEAD_LIMIT, OCCLUDED, RANGE, VISIBLE, Visibility, compute_visibility
+from trimesh.ray.ray_triangle import RayMeshIntersector
 
 ROOT = Path(__file__).resolve().parents[1]
 HAS_YAML = importlib.util.find_spec("lrplan.importers.yaml_cell") is not None
@@ -33,20 +36,9 @@ def small() -> Cell:
 
 
 @pytest.fixture(scope="module")
-def small_visibility(small: Cell) -> tuple[np.ndarray, np.ndarray]:
-    """(coverage, spheres) on the small cell's own grid: the engine's if present, else ours."""
-    conf = grid(small)
-    from lrplan import visibility
-
-    if hasattr(visibility, "compute_visibility"):
-        vis = visibility.compute_visibility(small, conf)
-        return vis.coverage, vis.spheres
-    scene = RayScene(small)
-    pts, nrm, owner, delta = feature_points(small)
-    seen = point_visibility(small, conf.z_mm, conf.theta_deg, pts, nrm, delta, scene)
-    starts = np.r_[0, np.flatnonzero(np.diff(owner)) + 1]
-    return (np.logical_and.reduceat(seen, starts, axis=1),
-            sphere_visibility(small, conf.z_mm, conf.theta_deg, scene))
+def small_visibility(small: Cell) -> Visibility:
+    """The engine's visibility on the small cell's own grid (the coarse 100 mm × 10° one)."""
+    return compute_visibility(small, grid(small))
 
 
 def _arrays(cell: Cell) -> list[np.ndarray]:
@@ -70,6 +62,17 @@ def test_deterministic_for_a_seed(small: Cell) -> None:
     assert all(x.shape == y.shape and np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     assert small.feature_names == again.feature_names
     assert [f.kind for f in small.features] == [f.kind for f in again.features]
+
+
+def test_deterministic_when_holes_run_short() -> None:
+    # Fewer reachable holes than the 25 % share: the first surface round is drawn again
+    # with the right count from the same rng state, so the cell is still reproducible.
+    a = generate_cell(0, "custom", triangles=8_000, features=900)
+    b = generate_cell(0, "custom", triangles=8_000, features=900)
+    kinds = a.summary()["feature_kinds"]
+    assert isinstance(kinds, dict) and len(a.features) == 900 and kinds["hole"] < 225
+    assert a.feature_names == b.feature_names
+    assert all(np.array_equal(x, y) for x, y in zip(_arrays(a), _arrays(b), strict=True))
 
 
 def test_seeds_differ(small: Cell) -> None:
@@ -164,45 +167,176 @@ def test_spheres_are_outside_geometry(small: Cell) -> None:
 
 
 def test_everything_is_reachable_and_needs_several_stations(
-        small: Cell, small_visibility: tuple[np.ndarray, np.ndarray]) -> None:
-    coverage, spheres = small_visibility
+        small: Cell, small_visibility: Visibility) -> None:
+    coverage, spheres = small_visibility.coverage, small_visibility.spheres
     n_conf = len(coverage)
     assert spheres.sum(0).min() >= 0.3 * n_conf          # every sphere seen from many stations
-    usable = chain_reachable(spheres, small.n_s)
-    assert coverage[usable].any(0).all()                 # every feature coverable in one chain
+    chains = closures(spheres, small.n_s)                # maximal feasible station sets
+    assert any(coverage[chain].any(0).all() for chain in chains)  # all coverable in one chain
     lower = _set_cover_optimum(coverage)
     upper = _greedy_chain(coverage, spheres, small.n_s)
     assert 4 <= lower <= upper <= 12, (lower, upper)
 
 
-def test_own_sphere_check_agrees_with_the_engine(
-        small: Cell, small_visibility: tuple[np.ndarray, np.ndarray]) -> None:
-    conf = grid(small)
-    mine = sphere_visibility(small, conf.z_mm, conf.theta_deg)
-    assert (mine == small_visibility[1]).mean() > 0.99
+def test_selection_rule_holds_through_the_engine(small: Cell) -> None:
+    # Every feature: covered with Δ − 0.5° from ≥ 2 coarse configurations of one sphere chain.
+    strict = copy.deepcopy(small)
+    for f in strict.features:
+        f.max_incidence_deg -= ANGLE_MARGIN_DEG
+    vis = compute_visibility(strict, grid(strict, z_step_mm=REACH_Z_STEP_MM,
+                                          theta_step_deg=REACH_THETA_STEP_DEG))
+    chain = _one_chain(vis.spheres, strict.n_s)
+    assert chain.sum() >= 0.5 * len(chain)
+    assert vis.coverage[chain].sum(0).min() >= 2
+    # ... and the rule is not vacuous: an unseen candidate (facing away) would be dropped
+    assert (vis.coverage.sum(0) < len(chain)).all()
 
 
-def test_own_point_check_finds_an_occluder() -> None:
-    # The panel hides a point behind it; with the table turned 180° the point is in front.
+def test_engine_limits_agree_with_direct_formulas(small: Cell, small_visibility: Visibility) -> None:
+    """Range, head and incidence codes of single-point features, recomputed here (float64)."""
+    conf = small_visibility.configurations
+    single = np.array([k for k, f in enumerate(small.features) if len(f.points_mm) == 1])
+    p = np.array([small.features[k].points_mm[0] for k in single])
+    n = np.array([small.features[k].normals[0] for k in single])
+    delta = np.array([small.features[k].max_incidence_deg for k in single])
+    src = beam_sources(small, conf.z_mm)                                   # (N, 3) cell
+    p_cell = table_to_cell(p, conf.theta_deg, small.turntable)           # (N, P, 3)
+    n_cell = table_to_cell(n, conf.theta_deg, small.turntable) - table_to_cell(
+        np.zeros((1, 3)), conf.theta_deg, small.turntable)
+    az, el, rng = beam_angles(small, src[:, None, :], p_cell)
+    to_src = src[:, None, :] - p_cell
+    inc = np.degrees(np.arccos(np.clip(np.einsum("npk,npk->np", to_src, n_cell) / rng, -1, 1)))
+    se = small.sensor
+    want = np.where(inc <= delta[None], VISIBLE, ANGLE)
+    want = np.where((el < se.elevation_min_deg) | (el > se.elevation_max_deg), HEAD_LIMIT, want)
+    want = np.where((rng < se.range_min_mm) | (rng > se.range_max_mm), RANGE, want)
+    got = small_visibility.feature_status[:, single].copy()
+    got[got == OCCLUDED] = VISIBLE
+    assert {VISIBLE, ANGLE}.issubset(set(np.unique(want).tolist()))
+    assert (got != want).mean() < 1e-4                 # float32 boundary cases at most
+
+
+def _rotating_and_static(cell: Cell) -> tuple[RayMeshIntersector, RayMeshIntersector | None]:
+    def merged(parts: list[MeshPart]) -> trimesh.Trimesh:
+        offs = np.cumsum([0] + [len(m.vertices_mm) for m in parts][:-1])
+        return trimesh.Trimesh(np.concatenate([m.vertices_mm for m in parts]),
+                               np.concatenate([m.faces + o for m, o in zip(parts, offs, strict=True)]),
+                               process=False)
+    rot = [m for m in cell.meshes if m.rotating]
+    sta = [m for m in cell.meshes if not m.rotating]
+    return RayMeshIntersector(merged(rot)), RayMeshIntersector(merged(sta)) if sta else None
+
+
+def _segments_blocked(cell: Cell, scenes: tuple[RayMeshIntersector, RayMeshIntersector | None],
+                      source_cell: np.ndarray, target_table: np.ndarray, theta: np.ndarray,
+                      skip_sphere: np.ndarray) -> np.ndarray:
+    """Brute force (trimesh's own ray-triangle code, no Embree): segment λ → target, stopped
+    0.1 mm short, blocked by a mesh or by a solid tooling sphere other than ``skip_sphere``?"""
+    tol = cell.visibility.target_tolerance_mm
+    src_t = np.stack([cell_to_table(source_cell[i:i + 1], theta[i:i + 1], cell.turntable)[0]
+                      for i in range(len(theta))])
+    tgt_c = np.stack([table_to_cell(target_table[i:i + 1], theta[i:i + 1], cell.turntable)[0, 0]
+                      for i in range(len(theta))])
+    blocked = np.zeros(len(theta), dtype=bool)
+    for scene, o, t in ((scenes[0], src_t, target_table), (scenes[1], source_cell, tgt_c)):
+        if scene is None:
+            continue
+        d = t - o
+        length = np.linalg.norm(d, axis=1)
+        loc, ray, _ = scene.intersects_location(o, d / length[:, None], multiple_hits=True)
+        hit_dist = np.linalg.norm(np.reshape(loc, (-1, 3)) - o[ray], axis=1)
+        blocked[ray[hit_dist < length[ray] - tol]] = True
+    d = target_table - src_t
+    length = np.linalg.norm(d, axis=1)
+    u = d / length[:, None]
+    for j, s in enumerate(cell.spheres):
+        m = s.center_mm - src_t
+        b = np.einsum("ij,ij->i", m, u)
+        disc = b * b - (np.einsum("ij,ij->i", m, m) - s.radius_mm ** 2)
+        near = b - np.sqrt(np.maximum(disc, 0.0))
+        blocked |= (skip_sphere != j) & (disc >= 0) & (b > 0) & (near < length - tol)
+    return blocked
+
+
+def _sample(mask: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    pairs = np.argwhere(mask)
+    return pairs[rng.choice(len(pairs), min(count, len(pairs)), replace=False)]
+
+
+def test_engine_occlusion_agrees_with_brute_force_rays(small: Cell, small_visibility: Visibility) -> None:
+    """Sampled (configuration, point) pairs that passed range/head/angle: occluded or not,
+    decided again here by trimesh's pure-numpy ray-triangle test."""
+    vis, rng = small_visibility, np.random.default_rng(5)
+    conf = vis.configurations
+    single = np.array([k for k, f in enumerate(small.features) if len(f.points_mm) == 1])
+    status = vis.feature_status[:, single]
+    pairs = np.r_[_sample(status == VISIBLE, 60, rng), _sample(status == OCCLUDED, 60, rng)]
+    assert len(pairs) == 120
+    i, k = pairs[:, 0], single[pairs[:, 1]]
+    target = np.array([small.features[j].points_mm[0] for j in k])
+    scenes = _rotating_and_static(small)
+    blocked = _segments_blocked(small, scenes, beam_sources(small, conf.z_mm[i]), target,
+                                conf.theta_deg[i], np.full(len(i), -1))
+    engine = vis.feature_status[i, k] == OCCLUDED
+    assert (blocked != engine).sum() <= 1, np.flatnonzero(blocked != engine)
+
+
+def test_engine_sphere_visibility_agrees_with_brute_force_rays(small: Cell,
+                                                              small_visibility: Visibility) -> None:
+    """s1 by MODEL.md, rebuilt here: the centre ray stopped R short plus six rays to points
+    45° from the near pole, 60° apart, the first towards the table axis; all must be free."""
+    vis, rng = small_visibility, np.random.default_rng(6)
+    conf = vis.configurations
+    pairs = np.r_[_sample(vis.sphere_status == VISIBLE, 40, rng),
+                  _sample(vis.sphere_status == OCCLUDED, 40, rng)]
+    assert len(pairs) == 80
+    i, j = pairs[:, 0], pairs[:, 1]
+    src_c = beam_sources(small, conf.z_mm[i])
+    src_t = np.stack([cell_to_table(src_c[a:a + 1], conf.theta_deg[a:a + 1], small.turntable)[0]
+                      for a in range(len(i))])
+    c = np.array([small.spheres[b].center_mm for b in j])
+    r = np.array([small.spheres[b].radius_mm for b in j])[:, None]
+    u = (src_t - c) / np.linalg.norm(src_t - c, axis=1)[:, None]      # centre → source
+    axis = np.asarray(small.turntable.axis_direction, float)
+    e1 = axis - (u @ axis)[:, None] * u
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    e2 = np.cross(u, e1)
+    targets = [c + r * u]
+    for phi in np.radians(np.arange(6) * 60.0):
+        on = np.cos(np.pi / 4) * u + np.sin(np.pi / 4) * (np.cos(phi) * e1 + np.sin(phi) * e2)
+        targets.append(c + r * on)
+    scenes = _rotating_and_static(small)
+    blocked = np.zeros(len(i), dtype=bool)
+    for t in targets:
+        blocked |= _segments_blocked(small, scenes, src_c, t, conf.theta_deg[i], j)
+    engine = vis.sphere_status[i, j] == OCCLUDED
+    assert (blocked != engine).sum() <= 1, np.flatnonzero(blocked != engine)
+
+
+def test_engine_finds_the_panel_as_occluder() -> None:
+    # A point behind the panel is hidden; with the table turned 180° it is in front.
     cell = generate_cell(0, "custom", triangles=6_000, features=10)
-    scene = RayScene(cell)
-    src = np.array([[3380.0, 0.0, 1680.0]])
-    skin_front = np.array([[1500.0, 0.0, 1680.0]])      # in free air in front of the panel
-    behind = np.array([[-400.0, 0.0, 1680.0]])          # behind the panel
-    assert not scene.blocked(src, skin_front, np.zeros(1))[0]
-    assert scene.blocked(src, behind, np.zeros(1))[0]
-    # the table turned by 180°: "behind" is now in front of the panel
-    assert not scene.blocked(src, behind, np.full(1, 180.0))[0]
+    plus, minus = np.array([[1.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]])
+    cell.features = [
+        Feature("front", "surface_point", np.array([[1500.0, 0.0, 1680.0]]), plus),   # free air
+        Feature("behind", "surface_point", np.array([[-400.0, 0.0, 1680.0]]), plus),
+        Feature("behind_turned", "surface_point", np.array([[-400.0, 0.0, 1680.0]]), minus),
+    ]
+    # λ(1500) = (3380, 0, 1680): level with the points
+    conf = Configurations(np.array([1500.0, 1500.0]), np.array([0.0, 180.0]), 0, 0)
+    vis = compute_visibility(cell, conf)
+    assert vis.feature_status[0].tolist() == [VISIBLE, OCCLUDED, ANGLE]
+    assert vis.feature_status[1, 2] == VISIBLE
 
 
-def test_chain_reachable_small_cases() -> None:
-    s = np.array([[1, 1, 1, 0, 0], [0, 1, 1, 1, 0], [0, 0, 1, 1, 1], [1, 1, 0, 0, 0]], dtype=bool)
-    assert chain_reachable(s, 2).tolist() == [True, True, True, True]
-    alone = chain_reachable(s, 3)              # three starts, none links to another
-    assert alone.sum() == 1 and not alone[3]
-    s[1, 0] = True                             # 1 now shares 3 spheres with 0; 2 only 2
-    assert chain_reachable(s, 3).tolist() == [True, True, False, False]
-    assert not chain_reachable(s[3:], 3).any()
+def test_one_chain_picks_the_largest_chain() -> None:
+    s = np.array([[1, 1, 1, 0, 0, 0], [1, 1, 1, 1, 0, 0], [0, 0, 0, 1, 1, 1],
+                  [0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 0], [1, 1, 0, 0, 0, 0]], dtype=bool)
+    assert _one_chain(s, 3).tolist() == [True, True, True, True, True, False]
+    s[4] = [0, 0, 1, 1, 1, 0]                   # no longer links {0, 1} to the other half
+    assert len(closures(s, 3)) == 2             # {0, 1} and {2, 3, 4}
+    assert _one_chain(s, 3).tolist() == [False, False, True, True, True, False]
+    assert not _one_chain(s[5:], 3).any()
 
 
 def test_shipped_cell_is_the_seed0_small_cell(small: Cell) -> None:
