@@ -117,3 +117,9 @@ def test_sweep_tradeoff(cell_yaml: Path, tmp_path: Path) -> None:
         assert by[(45, n)]["unreached"] <= by[(20, n)]["unreached"]
     assert all(row["proven"] for row in rows)
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bench_names_an_unknown_benchmark(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "no_such_benchmark"]) == 1
+    err = capsys.readouterr().err
+    assert "no benchmark named 'no_such_benchmark'" in err and "visibility" in err
