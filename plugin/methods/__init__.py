@@ -104,14 +104,14 @@ def greedy_program(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
     can = np.flatnonzero(nsph >= n_s)
     if can.size == 0:
         return None
-    covi = cov.astype(np.int32)
-    spi = sph.astype(np.int32)
+    covi = cov.astype(np.float32)     # float32: BLAS matrix-vector products
+    spi = sph.astype(np.float32)
     # closures per start (on distinct sphere sets) decide which starts can reach everything
     uniq, inv = distinct_rows(sph)
     init = np.zeros((can.size, uniq.shape[0]), dtype=bool)
     init[np.arange(can.size), inv[can]] = True
     reach = grow(init, uniq, n_s)[:, inv]                      # (starts, n)
-    reach_cov = (reach.astype(np.int32) @ covi) > 0
+    reach_cov = (reach.astype(np.float32) @ covi) > 0
     target = np.asarray(reach_cov.any(axis=0), dtype=bool)
     full = reach_cov[:, target].all(axis=1)
     if not full.any():
@@ -127,13 +127,13 @@ def greedy_program(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
         union = sph[s].copy()
         ok = True
         while todo.any():
-            adm = ~used & ((spi @ union.astype(np.int32)) >= n_s)
-            gain = np.where(adm, covi @ todo.astype(np.int32), -1)
+            adm = ~used & ((spi @ union.astype(np.float32)) >= n_s - 0.5)
+            gain = np.where(adm, covi @ todo.astype(np.float32), -1.0)
             if gain.max() > 0:
-                new_sph = spi @ (~union).astype(np.int32)
+                new_sph = spi @ (~union).astype(np.float32)
                 i = int(np.argmax(gain * 64 + np.minimum(new_sph, 63)))
             else:
-                new_sph = np.where(adm, spi @ (~union).astype(np.int32), 0)
+                new_sph = np.where(adm, spi @ (~union).astype(np.float32), 0.0)
                 if new_sph.max() <= 0:
                     ok = False
                     break
@@ -149,6 +149,17 @@ def greedy_program(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
         if best is None or len(sel) < len(best):
             best = sel
     return None if best is None else np.sort(best)
+
+
+def initial_program(coverage: BoolArray, spheres: BoolArray, n_s: int, cover: Any = None
+                    ) -> IntArray | None:
+    """A feasible program to start from: the set cover itself when it can be ordered under
+    the N_s rule (then it is optimal), else :func:`greedy_program`."""
+    if cover is not None and len(cover.chosen):
+        chosen = np.asarray(cover.chosen, dtype=np.int64)
+        if np.asarray(coverage)[chosen].any(axis=0).all() and is_feasible(spheres[chosen], n_s):
+            return np.sort(chosen)
+    return greedy_program(coverage, spheres, n_s)
 
 
 def drop_redundant(sel: IntArray, cov: BoolArray, sph: BoolArray, n_s: int,

@@ -1,0 +1,238 @@
+"""The default exact method "chains": set cover plus lazy sphere-chain cuts.
+
+No slots. Variables x_i (station), y_i (first station), and one z_W ∈ [0, 1] per cut.
+For a sphere set W let In(W) = {i : S(i) ⊆ W} and B(W) = {i : S(i) ⊄ W, |S(i) ∩ W| ≥ N_s}.
+If the first station lies in In(W) and some station lies outside it, the chain must
+leave W through a station of B(W) (the first station outside In(W) shares ≥ N_s
+spheres with the union so far, which is inside W):
+
+    z_W ≥ x_k  ∀k ∉ In(W),     Σ_{i∈B(W)} x_i ≥ z_W + Σ_{i∈In(W)} y_i − 1.
+
+These cuts over all W are exact (a set satisfying them is feasible: take W = the union
+of Algorithm 2's closure from the first station). They are added lazily: solve, run
+Algorithm 2 on the solution, add the cut of each closure's union, resolve. Each round
+adds a new W, so there are at most 2^|S| rounds (|S| ≈ 6: few). Optimality is proven
+at once when a greedy incumbent or the set cover meets the set-cover bound. With few
+spheres (≤ 64 candidate sets W, e.g. |S| = 6) all cuts go in at once: one MIP round.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..bounds import INF, Mip, set_cover
+from ..feasibility import distinct_rows, grow, is_feasible
+from . import BoolArray, Deadline, IntArray, MethodResult, register
+from .active_after import add_triplets
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+
+class ChainModel:
+    """The set-cover + start + lazy chain-cut MIP (columns: x 0..N−1, y N..2N−1, z 2N…)."""
+
+    def __init__(self, cov: BoolArray, sph: BoolArray, n_s: int, *,
+                 station_cost: FloatArray | None = None, n_stations: int | None = None):
+        self.cov, self.sph, self.n_s = cov, sph, n_s
+        n = cov.shape[0]
+        self.n = n
+        self.cuts: list[BoolArray] = []
+        self._cut_keys: set[bytes] = set()
+        cost = np.ones(n) if station_cost is None else np.asarray(station_cost, dtype=np.float64)
+        can_start = sph.sum(axis=1) >= n_s
+        upper = np.concatenate([np.where(can_start, 1.0, 0.0), np.where(can_start, 1.0, 0.0)])
+        self.mip = Mip(np.concatenate([cost, np.zeros(n)]), np.zeros(2 * n), upper,
+                       np.ones(2 * n, dtype=bool))
+        self.n_cols = 2 * n
+        self.mip.add_bool_rows(np.ascontiguousarray(cov.T), 1.0, INF)
+        r = np.arange(n)
+        add_triplets(self.mip, np.zeros(n, dtype=np.int64), n + r, np.ones(n), 1, 1.0, 1.0)
+        add_triplets(self.mip, np.concatenate([r, r]), np.concatenate([n + r, r]),
+                     np.concatenate([np.ones(n), -np.ones(n)]), n, -INF, 0.0)  # y ≤ x
+        if n_stations is not None:
+            add_triplets(self.mip, np.zeros(n, dtype=np.int64), r, np.ones(n), 1,
+                         float(n_stations), float(n_stations))
+
+    def add_cut(self, w: BoolArray) -> bool:
+        """Add the chain cut of sphere set ``w`` (S,) bool; False if it is there already."""
+        key = np.packbits(w).tobytes()
+        if key in self._cut_keys:
+            return False
+        self._cut_keys.add(key)
+        self.cuts.append(w.copy())
+        sph, n, n_s = self.sph, self.n, self.n_s
+        zc = self.n_cols
+        self.mip.h.addVars(1, np.zeros(1), np.ones(1))   # z_W continuous
+        self.mip.n += 1
+        self.n_cols += 1
+        inside = ~(sph & ~w).any(axis=1)
+        shared = (sph & w).sum(axis=1)
+        bridge = ~inside & (shared >= n_s)
+        out = np.flatnonzero(~inside)
+        m = out.size
+        if m:  # x_k − z_W ≤ 0
+            rr = np.arange(m)
+            add_triplets(self.mip, np.concatenate([rr, rr]),
+                         np.concatenate([out, np.full(m, zc)]),
+                         np.concatenate([np.ones(m), -np.ones(m)]), m, -INF, 0.0)
+        b = np.flatnonzero(bridge)
+        iy = n + np.flatnonzero(inside)
+        cols = np.concatenate([b, [zc], iy])
+        vals = np.concatenate([np.ones(b.size), [-1.0], -np.ones(iy.size)])
+        add_triplets(self.mip, np.zeros(cols.size, dtype=np.int64), cols, vals, 1, -1.0, INF)
+        return True
+
+    def start_vector(self, program: IntArray) -> FloatArray | None:
+        """A feasible program as a start: x, y (its best first station) and z of each cut."""
+        prog = np.asarray(program, dtype=np.int64)
+        first = _first_station(self.sph[prog], self.n_s)
+        if first is None:
+            return None
+        x = np.zeros(self.n)
+        x[prog] = 1.0
+        y = np.zeros(self.n)
+        y[prog[first]] = 1.0
+        z = [float((self.sph[prog] & ~w).any()) for w in self.cuts]
+        return np.concatenate([x, y, np.array(z)])
+
+
+def _first_station(sph_of_set: BoolArray, n_s: int) -> int | None:
+    """A position from which Algorithm 2 includes the whole set, or None."""
+    uniq, inv = distinct_rows(sph_of_set)
+    starts = np.flatnonzero(uniq.sum(axis=1) >= n_s)
+    if starts.size == 0:
+        return None
+    init = np.zeros((starts.size, uniq.shape[0]), dtype=bool)
+    init[np.arange(starts.size), starts] = True
+    ok = grow(init, uniq, n_s).all(axis=1)
+    if not ok.any():
+        return None
+    u = starts[int(np.argmax(ok))]
+    return int(np.flatnonzero(inv == u)[0])
+
+
+MAX_UPFRONT_CUTS = 64
+
+
+def all_sphere_sets(sph: BoolArray, n_s: int, *, max_sets: int) -> BoolArray | None:
+    """Every proper subset W (≥ n_s spheres) of the spheres some configuration sees, as
+    (K, S) bool, or None when there are more than ``max_sets``."""
+    seen = np.flatnonzero(sph.any(axis=0))
+    k = seen.size
+    if k >= 20:
+        return None
+    codes = np.arange(2**k, dtype=np.int64)
+    bits = ((codes[:, None] >> np.arange(k)) & 1).astype(bool)        # (2^k, k)
+    size = bits.sum(axis=1)
+    keep = (size >= n_s) & (size < k)
+    if int(keep.sum()) > max_sets:
+        return None
+    out = np.zeros((int(keep.sum()), sph.shape[1]), dtype=bool)
+    out[:, seen] = bits[keep]
+    return out
+
+
+def closure_unions(sph_of_set: BoolArray, n_s: int) -> BoolArray:
+    """The sphere union (r, S) of Algorithm 2's closure from each possible start in the set."""
+    uniq, _ = distinct_rows(sph_of_set)
+    starts = np.flatnonzero(uniq.sum(axis=1) >= n_s)
+    init = np.zeros((starts.size, uniq.shape[0]), dtype=bool)
+    init[np.arange(starts.size), starts] = True
+    inc = grow(init, uniq, n_s)
+    unions = (inc.astype(np.int32) @ uniq.astype(np.int32)) > 0
+    return np.unique(unions, axis=0) if unions.size else unions
+
+
+def solve_chains(cov: BoolArray, sph: BoolArray, n_s: int, *, time_limit_s: float,
+                 model: ChainModel | None = None, incumbent: IntArray | None = None,
+                 initial_cuts: list[BoolArray] | None = None, max_rounds: int = 10_000
+                 ) -> tuple[str, IntArray | None, float, dict[str, Any]]:
+    """Run the lazy-cut loop on a model: (status, feasible solution or None, bound, stats)."""
+    deadline = Deadline(time_limit_s)
+    m = model or ChainModel(cov, sph, n_s)
+    for w in initial_cuts or []:
+        m.add_cut(w)
+    stats: dict[str, Any] = {"rounds": 0, "cuts": 0, "mip_nodes": 0}
+    bound = -INF
+    for _ in range(max_rounds):
+        if incumbent is not None:
+            x0 = m.start_vector(incumbent)
+            if x0 is not None:
+                m.mip.set_start(x0)
+        res = m.mip.solve(deadline.left())
+        stats["rounds"] += 1
+        stats["mip_nodes"] += res.nodes
+        if res.status == "infeasible":
+            stats["cuts"] = len(m.cuts)
+            return "infeasible", None, INF, stats
+        bound = max(bound, res.bound) if np.isfinite(res.bound) else bound
+        if res.x is None:
+            stats["cuts"] = len(m.cuts)
+            return res.status if res.status != "optimal" else "time_limit", None, bound, stats
+        cand = np.flatnonzero(res.x[:m.n] > 0.5).astype(np.int64)
+        if is_feasible(sph[cand], n_s):
+            stats["cuts"] = len(m.cuts)
+            status = res.status if res.status in ("optimal", "interrupted") else "time_limit"
+            return status, cand, bound, stats
+        added = sum(m.add_cut(w) for w in closure_unions(sph[cand], n_s))
+        if not added:  # cannot happen for an exact MIP solution (each round has a new W)
+            log.warning("chain cut loop made no progress; stopping")
+            return "time_limit", None, bound, stats
+        if res.status != "optimal" or deadline.passed():
+            stats["cuts"] = len(m.cuts)
+            return ("interrupted" if res.status == "interrupted" else "time_limit"), None, \
+                bound, stats
+    stats["cuts"] = len(m.cuts)
+    return "time_limit", None, bound, stats
+
+
+@register("chains")
+def chains(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
+           time_limit_s: float = 300.0, cover: Any = None,
+           incumbent: IntArray | None = None,
+           progress: Callable[[int, int], None] | None = None) -> MethodResult:
+    """Minimal station count by set cover + lazy sphere-chain cuts (see the module text)."""
+    cov = np.asarray(coverage, dtype=bool)
+    sph = np.asarray(spheres, dtype=bool)
+    deadline = Deadline(time_limit_s)
+    n, f = cov.shape
+    if f == 0:
+        return MethodResult(np.zeros(0, dtype=np.int64), 0, 0, True, "optimal")
+    if cover is None:
+        cover = set_cover(cov, time_limit_s=deadline.left())
+    lb = cover.bound_int
+    best = None if incumbent is None else np.sort(np.asarray(incumbent, dtype=np.int64))
+    stats: dict[str, Any] = {"set_cover_bound": lb, "rounds": 0, "cuts": 0}
+    if best is not None and len(best) <= lb:
+        stats["proof"] = "incumbent meets the set-cover bound"
+        return MethodResult(best, len(best), lb, True, "optimal", stats)
+    if cover.proven and len(cover.chosen) and is_feasible(sph[cover.chosen], n_s):
+        stats["proof"] = "the set cover is feasible under the N_s rule"
+        return MethodResult(np.sort(cover.chosen), len(cover.chosen), len(cover.chosen), True,
+                            "optimal", stats)
+    init = list(closure_unions(sph[cover.chosen], n_s)) if len(cover.chosen) else []
+    every = all_sphere_sets(sph, n_s, max_sets=MAX_UPFRONT_CUTS)
+    if every is not None:  # few spheres: all cuts at once, one MIP round
+        init = list(every)
+    stats["upfront_cuts"] = every is not None
+    status, sol, bound, st = solve_chains(cov, sph, n_s, time_limit_s=deadline.left(),
+                                          incumbent=best, initial_cuts=init)
+    stats.update(st)
+    if sol is not None and (best is None or len(sol) <= len(best)):
+        best = np.sort(sol)
+    lower = max(lb, int(np.ceil(bound - 1e-6)) if np.isfinite(bound) else lb)
+    if status == "infeasible":
+        return MethodResult(np.zeros(0, dtype=np.int64), -1, lower, False, "infeasible", stats)
+    if best is None:
+        return MethodResult(np.zeros(0, dtype=np.int64), -1, lower, False, status, stats)
+    proven = status == "optimal" or lower >= len(best)
+    stats["proof"] = "MIP optimal with chain cuts" if proven else "none"
+    return MethodResult(best, len(best), len(best) if proven else min(lower, len(best)), proven,
+                        "optimal" if proven else status, stats)

@@ -1,0 +1,132 @@
+"""Brute force over all subsets and all orders, for the solver tests (tiny instances only)."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from lrplan.kinematics import Motion
+
+
+def order_ok(sph: np.ndarray, order: tuple[int, ...], n_s: int) -> bool:
+    """The N_s rule exactly as MODEL.md states it (union of all spheres measured so far)."""
+    if not order:
+        return True
+    if sph[order[0]].sum() < n_s:
+        return False
+    seen = sph[order[0]].copy()
+    for c in order[1:]:
+        if (sph[c] & seen).sum() < n_s:
+            return False
+        seen |= sph[c]
+    return True
+
+
+def feasible_sets(sph: np.ndarray, n_s: int) -> set[int]:
+    """Every station set (bitmask) that some order visits under the rule: the prefixes
+    reachable from the empty program by adding one station at a time."""
+    n = sph.shape[0]
+    frontier, found = [0], {0}
+    while frontier:
+        nxt = []
+        for used in frontier:
+            order = [c for c in range(n) if used >> c & 1]
+            seen = sph[order].any(axis=0) if order else np.zeros(sph.shape[1], dtype=bool)
+            for c in range(n):
+                if used >> c & 1:
+                    continue
+                ok = sph[c].sum() >= n_s if not order else (sph[c] & seen).sum() >= n_s
+                if ok and (used | 1 << c) not in found:
+                    found.add(used | 1 << c)
+                    nxt.append(used | 1 << c)
+        frontier = nxt
+    return found
+
+
+def members(mask: int, n: int) -> list[int]:
+    return [c for c in range(n) if mask >> c & 1]
+
+
+def coverable_target(cov: np.ndarray, sph: np.ndarray, n_s: int) -> np.ndarray:
+    """Features some feasible station set covers."""
+    union = 0
+    for mask in feasible_sets(sph, n_s):
+        union |= mask
+    idx = members(union, cov.shape[0])
+    return cov[idx].any(axis=0) if idx else np.zeros(cov.shape[1], dtype=bool)
+
+
+def feasible_set(sph: np.ndarray, sub: tuple[int, ...], n_s: int) -> bool:
+    return any(order_ok(sph, p, n_s) for p in itertools.permutations(sub))
+
+
+def min_stations(cov: np.ndarray, sph: np.ndarray, n_s: int, target: np.ndarray) -> int | None:
+    """Fewest stations of a feasible set covering ``target`` (None: no single set does)."""
+    n = cov.shape[0]
+    best = None
+    for mask in feasible_sets(sph, n_s):
+        idx = members(mask, n)
+        covers = cov[idx].any(axis=0)[target].all() if idx else not target.any()
+        if covers and (best is None or len(idx) < best):
+            best = len(idx)
+    return best
+
+
+def tour_time(travel: np.ndarray, order: tuple[int, ...]) -> float:
+    nodes = [0] + [k + 1 for k in order] + [0]
+    return float(sum(travel[a, b] for a, b in zip(nodes[:-1], nodes[1:], strict=True)))
+
+
+def min_cycle(cov: np.ndarray, sph: np.ndarray, n_s: int, target: np.ndarray, m: int,
+              motion: Motion) -> float:
+    """Shortest travel + calibration over all minimal sets and all their feasible orders."""
+    best = np.inf
+    for sub in itertools.combinations(range(cov.shape[0]), m):
+        if not cov[list(sub)][:, target].any(axis=0).all():
+            continue
+        travel = motion.travel(np.array(sub))
+        calib = sph[list(sub)].sum() * motion.time_per_sphere_s
+        for perm in itertools.permutations(range(m)):
+            order = tuple(sub[p] for p in perm)
+            if order_ok(sph, order, n_s):
+                best = min(best, tour_time(travel, perm) + calib)
+    return best
+
+
+@dataclass
+class BruteTour:
+    order: np.ndarray
+    travel_s: float
+    lower_bound_s: float
+    proven: bool
+    method: str = "brute"
+
+
+def brute_orderer(spheres: np.ndarray, travel: np.ndarray, n_s: int, *,
+                  time_limit_s: float = 10.0) -> BruteTour | None:
+    """The shortest feasible order by trying all permutations (≤ 8 stations)."""
+    n = spheres.shape[0]
+    best, arg = np.inf, None
+    for perm in itertools.permutations(range(n)):
+        if order_ok(spheres, perm, n_s):
+            t = tour_time(travel, perm)
+            if t < best:
+                best, arg = t, perm
+    if arg is None:
+        return None
+    return BruteTour(np.array(arg, dtype=np.int64), best, best, True)
+
+
+def random_instance(rng: np.random.Generator, n_max: int = 10
+                    ) -> tuple[np.ndarray, np.ndarray, int, Motion]:
+    n = int(rng.integers(4, n_max + 1))
+    s = int(rng.integers(4, 8))
+    f = int(rng.integers(3, 12))
+    n_s = int(rng.integers(2, 4))
+    sph = rng.random((n, s)) < rng.uniform(0.45, 0.85)
+    cov = rng.random((n, f)) < rng.uniform(0.15, 0.5)
+    motion = Motion(rng.uniform(0, 1000, n), rng.uniform(-180, 180, n), home_z_mm=0.0,
+                    home_theta_deg=0.0, speed_mm_s=100.0, speed_deg_s=10.0,
+                    time_per_sphere_s=float(rng.choice([0.0, 2.0])), time_per_point_s=0.5)
+    return cov, sph, n_s, motion

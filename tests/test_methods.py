@@ -1,0 +1,195 @@
+"""Every exact method against brute force over all subsets and orders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _brute import coverable_target, feasible_set, min_stations, random_instance
+from lrplan import methods
+from lrplan.bounds import set_cover
+from lrplan.errors import SolverError
+from lrplan.feasibility import is_feasible, reachable_configurations
+from lrplan.methods.active_after import build_active_after, start_active_after
+from lrplan.methods.active_once import build_active_once, start_active_once
+
+ALL = ["chains", "active_after", "active_once"]
+
+
+def _reachable_part(cov: np.ndarray, sph: np.ndarray, n_s: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    target = coverable_target(cov, sph, n_s)
+    reach = reachable_configurations(sph, n_s)
+    return cov[reach][:, target], sph[reach], target
+
+
+def test_registry() -> None:
+    assert set(ALL) <= set(methods.names())
+    assert methods.DEFAULT == "chains"
+    with pytest.raises(SolverError, match="choose one of"):
+        methods.get("simplex_magic")
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_methods_match_brute_force(seed: int) -> None:
+    rng = np.random.default_rng(2000 + seed)
+    done = 0
+    for _ in range(12):
+        cov, sph, n_s, _ = random_instance(rng, n_max=12)
+        c, s, target = _reachable_part(cov, sph, n_s)
+        m = min_stations(cov, sph, n_s, target)
+        if m is None or c.shape[1] == 0:
+            continue          # several separate chains: covered by test_solve
+        for name in ALL:
+            r = methods.get(name)(c, s, n_s, time_limit_s=30.0)
+            assert r.proven and r.status == "optimal", (name, r)
+            assert r.value == m == len(r.chosen) == r.bound, (name, m, r)
+            assert c[r.chosen].any(axis=0).all()
+            assert feasible_set(s, tuple(r.chosen.tolist()), n_s)
+        done += 1
+    assert done >= 4
+
+
+def _bridge_instance() -> tuple[np.ndarray, np.ndarray]:
+    """Set cover {a, c} is not N_s-feasible: a bridge (covering nothing) is needed."""
+    sph = np.array([[1, 1, 1, 1, 0, 0, 0],    # a: covers f0
+                    [0, 0, 0, 1, 1, 1, 1],    # c: covers f1; shares 1 sphere with a
+                    [0, 1, 1, 1, 1, 1, 0],    # b: the bridge a → c, covers nothing
+                    [1, 1, 1, 1, 1, 1, 1]],   # d: covers f0, sees all spheres
+                   dtype=bool)
+    cov = np.array([[1, 0], [0, 1], [0, 0], [1, 0]], dtype=bool)
+    return cov, sph
+
+
+def test_chain_cuts_needed() -> None:
+    cov, sph = _bridge_instance()
+    cover = set_cover(cov, time_limit_s=5.0)
+    assert cover.value == 2 and not is_feasible(sph[cover.chosen], 3)
+    for name in ALL:
+        r = methods.get(name)(cov, sph, 3, time_limit_s=10.0, cover=cover)
+        assert r.proven and r.value == 2 and set(r.chosen.tolist()) == {1, 3}, (name, r)
+    # without d the bridge is needed: 3 stations
+    r = methods.get("chains")(cov[:3], sph[:3], 3, time_limit_s=10.0)
+    assert r.value == 3 and r.proven and r.stats["cuts"] >= 1
+
+
+def test_paper_slot_count_is_not_sufficient() -> None:
+    # |S| = N_s: the paper's |S|+1−N_s = 1 slot holds one station, two are needed
+    sph = np.ones((3, 3), dtype=bool)
+    cov = np.array([[1, 0], [0, 1], [0, 0]], dtype=bool)
+    for name in ("active_after", "active_once"):
+        r = methods.get(name)(cov, sph, 3, time_limit_s=10.0)
+        assert r.value == 2 and r.proven
+        assert r.stats["slots_tried"][0] == 1 and r.stats["slots"] == 2
+
+
+def test_incumbent_meeting_the_bound_is_proven_at_once() -> None:
+    cov, sph = _bridge_instance()
+    r = methods.get("chains")(cov, sph, 3, time_limit_s=10.0, incumbent=np.array([1, 3]))
+    assert r.proven and r.stats["proof"] == "incumbent meets the set-cover bound"
+
+
+def test_greedy_program_is_feasible_and_covers() -> None:
+    rng = np.random.default_rng(9)
+    for _ in range(30):
+        cov, sph, n_s, _ = random_instance(rng, n_max=12)
+        c, s, target = _reachable_part(cov, sph, n_s)
+        prog = methods.greedy_program(c, s, n_s)
+        if min_stations(cov, sph, n_s, target) is None:
+            continue
+        assert prog is not None
+        assert c[prog].any(axis=0).all() and is_feasible(s[prog], n_s)
+
+
+@pytest.mark.parametrize("build,start", [(build_active_after, start_active_after),
+                                         (build_active_once, start_active_once)])
+def test_start_vectors_are_feasible_points(build, start) -> None:  # type: ignore[no-untyped-def]
+    # a known program mapped to the slot model must satisfy every row of the model
+    cov, sph = _bridge_instance()
+    n = cov.shape[0]
+    mip = build(cov[:3], sph[:3], 3, 4)
+    x = start(np.array([0, 1, 2]), sph[:3], 3, 3, 4)
+    assert x is not None
+    lp = mip.h.getLp()
+    a = np.zeros((lp.num_row_, lp.num_col_))
+    mat = lp.a_matrix_
+    rowwise = str(mat.format_).endswith("kRowwise")
+    for k in range(lp.num_row_ if rowwise else lp.num_col_):
+        for p in range(mat.start_[k], mat.start_[k + 1]):
+            if rowwise:
+                a[k, mat.index_[p]] = mat.value_[p]
+            else:
+                a[mat.index_[p], k] = mat.value_[p]
+    ax = a @ x
+    assert (ax >= np.array(lp.row_lower_) - 1e-9).all() and (ax <= np.array(lp.row_upper_) + 1e-9).all()
+    assert n == 4
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_time_limit_keeps_incumbent(name: str) -> None:
+    rng = np.random.default_rng(5)
+    cov = rng.random((150, 120)) < 0.05
+    cov[rng.integers(0, 150, 120), np.arange(120)] = True
+    sph = rng.random((150, 6)) < 0.7
+    reach = reachable_configurations(sph, 3)
+    c = cov[reach][:, cov[reach].any(axis=0)]
+    s = sph[reach]
+    inc = methods.greedy_program(c, s, 3)
+    assert inc is not None
+    r = methods.get(name)(c, s, 3, time_limit_s=0.05, incumbent=inc)
+    assert r.value > 0 and c[r.chosen].any(axis=0).all() and is_feasible(s[r.chosen], 3)
+    assert r.bound <= r.value
+    assert r.proven or r.status in ("time_limit", "interrupted")
+
+
+def _bench_module():  # type: ignore[no-untyped-def]
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "solver.py"
+    spec = importlib.util.spec_from_file_location("bench_solver", path)
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("seed", [388_000, 388_002])
+def test_same_optimum_with_a_start_solution(seed: int) -> None:
+    """Regression: HiGHS 1.16 returned the MIP start instead of the optimum it reported."""
+    bench = _bench_module()
+    cov, sph = bench.hard_instance(seed, 776)
+    c, s, _ = bench.prepare(cov, sph, 3, False)
+    cover = set_cover(c, time_limit_s=30.0)
+    inc = methods.initial_program(c, s, 3, cover)
+    assert inc is not None and len(inc) > cover.value     # the start is not optimal
+    r = methods.get("chains")(c, s, 3, time_limit_s=30.0, cover=cover, incumbent=inc)
+    a = methods.get("active_after")(c, s, 3, time_limit_s=30.0, cover=cover, incumbent=inc)
+    ref = methods.get("active_after")(c, s, 3, time_limit_s=30.0, cover=cover)  # no start
+    assert r.proven and a.proven and ref.proven
+    assert r.value == a.value == ref.value == len(r.chosen)
+    assert c[r.chosen].any(axis=0).all() and is_feasible(s[r.chosen], 3)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_lazy_chain_cuts_match_brute_force(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The lazy cut loop (used with many spheres) alone, without the up-front cuts."""
+    import lrplan.methods.chains as chains_mod
+
+    monkeypatch.setattr(chains_mod, "MAX_UPFRONT_CUTS", 0)
+    rng = np.random.default_rng(4000 + seed)
+    rounds = 0
+    for _ in range(15):
+        cov, sph, n_s, _ = random_instance(rng, n_max=12)
+        c, s, target = _reachable_part(cov, sph, n_s)
+        m = min_stations(cov, sph, n_s, target)
+        if m is None or c.shape[1] == 0:
+            continue
+        r = methods.get("chains")(c, s, n_s, time_limit_s=30.0)
+        assert r.proven and r.value == m and not r.stats.get("upfront_cuts", False)
+        rounds += r.stats["rounds"]
+    assert rounds >= 1
+    # no initial cuts at all: the loop must find the cut itself (set cover → cut → resolve)
+    cov, sph = _bridge_instance()
+    status, sol, bound, st = chains_mod.solve_chains(cov[:3], sph[:3], 3, time_limit_s=10.0)
+    assert status == "optimal" and sol is not None and sorted(sol.tolist()) == [0, 1, 2]
+    assert st["rounds"] == 2 and st["cuts"] >= 1 and bound == pytest.approx(3.0)

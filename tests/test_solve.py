@@ -1,0 +1,205 @@
+"""The solve flow (Figure 3) against brute force over all subsets and orders."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _brute import (
+    brute_orderer,
+    coverable_target,
+    feasible_sets,
+    members,
+    min_cycle,
+    min_stations,
+    order_ok,
+    random_instance,
+)
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from lrplan.errors import SolverError
+from lrplan.feasibility import SEEN_BY_NONE, SEPARATE_CHAIN, UNREACHABLE
+from lrplan.kinematics import Motion
+from lrplan.solve import EMPTY, INTERRUPTED, OPTIMAL, TIME_LIMIT, solve
+
+
+def _motion(n: int, seed: int = 0, per_sphere: float = 1.0) -> Motion:
+    rng = np.random.default_rng(seed)
+    return Motion(rng.uniform(0, 1000, n), rng.uniform(-180, 180, n), time_per_sphere_s=per_sphere,
+                  time_per_point_s=0.5)
+
+
+def _check_program(sol, cov, sph, n_s) -> None:  # type: ignore[no-untyped-def]
+    order = tuple(sol.stations.tolist())
+    assert len(set(order)) == len(order)
+    assert order_ok(sph, order, n_s), "the N_s rule (union of all spheres so far) is violated"
+    covered = cov[list(order)].any(axis=0) if order else np.zeros(cov.shape[1], dtype=bool)
+    assert (covered == sol.covered).all()
+    missing = ~covered & cov.any(axis=0)
+    for k in np.flatnonzero(missing):
+        assert int(k) in sol.unreachable
+    for k in np.flatnonzero(~cov.any(axis=0)):
+        assert sol.unreachable[int(k)] == SEEN_BY_NONE
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("use_sequence", [False, True])
+def test_stations_and_cycle_time_match_brute_force(seed: int, use_sequence: bool) -> None:
+    if use_sequence:
+        pytest.importorskip("lrplan.sequence")
+    rng = np.random.default_rng(3000 + seed)
+    done = 0
+    for _ in range(12):
+        cov, sph, n_s, motion = random_instance(rng, n_max=10)
+        target = coverable_target(cov, sph, n_s)
+        m = min_stations(cov, sph, n_s, target)
+        sol = solve(cov, sph, n_s, motion, time_limit_s=30.0, alternatives_time_s=20.0,
+                    orderer=None if use_sequence else brute_orderer)
+        _check_program(sol, cov, sph, n_s)
+        if m is None:
+            continue
+        assert sol.status in (OPTIMAL, EMPTY)
+        assert sol.n_stations == m and sol.stations_proven and sol.station_lower_bound == m
+        if m:
+            best = min_cycle(cov, sph, n_s, target, m, motion) + 0.5 * target.sum()
+            assert sol.cycle_time_s == pytest.approx(best, abs=1e-6)
+            assert sol.stats["cycle"]["cycle_time_proven"]  # type: ignore[index]
+            assert sol.sequence_proven
+        assert not sol.unreachable or sol.partial
+        done += 1
+    assert done >= 6
+
+
+@pytest.mark.parametrize("method", ["active_after", "active_once"])
+def test_paper_methods_give_the_same_count(method: str) -> None:
+    rng = np.random.default_rng(77)
+    for _ in range(8):
+        cov, sph, n_s, motion = random_instance(rng, n_max=10)
+        a = solve(cov, sph, n_s, motion, time_limit_s=30.0, orderer=brute_orderer)
+        b = solve(cov, sph, n_s, motion, method=method, time_limit_s=30.0, orderer=brute_orderer)
+        assert a.n_stations == b.n_stations and b.stations_proven
+        assert b.method == method
+        _check_program(b, cov, sph, n_s)
+
+
+def test_separate_chains_keep_the_larger_one() -> None:
+    # two sphere chains that cannot join: {0,1,2} and {3,4,5} (n_s = 3)
+    sph = np.array([[1, 1, 1, 0, 0, 0], [1, 1, 1, 0, 0, 0], [0, 0, 0, 1, 1, 1]], dtype=bool)
+    cov = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]], dtype=bool)
+    sol = solve(cov, sph, 3, _motion(3), time_limit_s=10.0, orderer=brute_orderer)
+    assert sorted(sol.stations.tolist()) == [0, 1]
+    assert sol.unreachable == {2: SEPARATE_CHAIN, 3: SEEN_BY_NONE} and sol.partial
+    # brute force: the largest coverage of any feasible set is 2 features
+    best = max(cov[members(m, 3)].any(axis=0).sum() for m in feasible_sets(sph, 3) if m)
+    assert sol.covered.sum() == best
+
+
+def test_unreachable_and_empty() -> None:
+    sph = np.array([[1, 1, 0], [1, 1, 0]], dtype=bool)          # nobody sees 3 spheres
+    cov = np.array([[1, 0], [0, 0]], dtype=bool)
+    sol = solve(cov, sph, 3, _motion(2), time_limit_s=5.0)
+    assert sol.status == EMPTY and sol.n_stations == 0
+    assert sol.unreachable == {0: UNREACHABLE, 1: SEEN_BY_NONE}
+    sol = solve(np.zeros((2, 3), dtype=bool), np.ones((2, 4), dtype=bool), 3, _motion(2))
+    assert sol.status == EMPTY and sol.unreachable == {0: SEEN_BY_NONE, 1: SEEN_BY_NONE,
+                                                       2: SEEN_BY_NONE}
+
+
+def test_bad_input_is_a_solver_error() -> None:
+    with pytest.raises(SolverError, match="one row per configuration"):
+        solve(np.zeros((3, 2), dtype=bool), np.zeros((2, 2), dtype=bool), 3, _motion(3))
+    with pytest.raises(SolverError, match="motion has"):
+        solve(np.zeros((3, 2), dtype=bool), np.zeros((3, 2), dtype=bool), 3, _motion(4))
+    with pytest.raises(SolverError, match="choose one of"):
+        solve(np.zeros((3, 2), dtype=bool), np.zeros((3, 2), dtype=bool), 3, _motion(3),
+              method="nope")
+
+
+def _larger_instance(seed: int, n: int = 300, f: int = 250) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    cov = rng.random((n, f)) < 0.04
+    cov[rng.integers(0, n, f), np.arange(f)] = True
+    sph = rng.random((n, 6)) < 0.65
+    return cov, sph
+
+
+def test_time_limit_gives_a_valid_program() -> None:
+    cov, sph = _larger_instance(1)
+    sol = solve(cov, sph, 3, _motion(len(cov)), time_limit_s=0.3)
+    _check_program(sol, cov, sph, 3)
+    assert sol.n_stations > 0
+    assert sol.status in (TIME_LIMIT, OPTIMAL)
+    assert sol.station_lower_bound <= sol.n_stations
+    if sol.status == TIME_LIMIT:
+        assert not sol.stations_proven and sol.station_gap >= 0
+    else:
+        assert sol.stations_proven and sol.station_gap == 0
+
+
+def test_keyboard_interrupt_returns_the_incumbent() -> None:
+    cov, sph = _larger_instance(2, n=60, f=40)
+    calls = {"n": 0}
+
+    def impatient(spheres, travel, n_s, *, time_limit_s=10.0):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        raise KeyboardInterrupt
+
+    sol = solve(cov, sph, 3, _motion(len(cov)), time_limit_s=20.0, orderer=impatient)
+    assert calls["n"] == 1 and sol.status == INTERRUPTED
+    _check_program(sol, cov, sph, 3)
+    assert sol.n_stations > 0
+
+
+def test_stations_are_original_indices() -> None:
+    # duplicate configurations and padding rows: indices must refer to the input rows
+    cov, sph = _larger_instance(3, n=40, f=30)
+    pad = 25
+    cov2 = np.concatenate([np.zeros((pad, cov.shape[1]), dtype=bool), cov, cov])
+    sph2 = np.concatenate([np.ones((pad, 6), dtype=bool), sph, sph])
+    sol = solve(cov2, sph2, 3, _motion(len(cov2)), time_limit_s=20.0, alternatives_time_s=1.0)
+    _check_program(sol, cov2, sph2, 3)
+    weak = sph2.sum(axis=1) < 3          # the only configurations no chain reaches
+    only_weak = cov2.any(axis=0) & ~cov2[~weak].any(axis=0)
+    assert sol.covered[cov2.any(axis=0) & ~only_weak].all()
+    assert {k for k, r in sol.unreachable.items() if r == UNREACHABLE} == \
+        set(np.flatnonzero(only_weak).tolist())
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2**31 - 1), n_s=st.integers(1, 3), density=st.floats(0.3, 0.9))
+def test_property_rule_and_coverage(seed: int, n_s: int, density: float) -> None:
+    rng = np.random.default_rng(seed)
+    n, f, s = int(rng.integers(1, 25)), int(rng.integers(0, 20)), int(rng.integers(3, 7))
+    cov = rng.random((n, f)) < 0.2
+    sph = rng.random((n, s)) < density
+    sol = solve(cov, sph, n_s, _motion(n, seed), time_limit_s=10.0)
+    _check_program(sol, cov, sph, n_s)
+    # every feature some reachable chain covers is covered, unless reported
+    if n <= 12:
+        target = coverable_target(cov, sph, n_s)
+        if min_stations(cov, sph, n_s, target) is not None:
+            assert sol.covered[target].all()
+    assert set(sol.unreachable.values()) <= {SEEN_BY_NONE, UNREACHABLE, SEPARATE_CHAIN}
+
+
+def test_real_ctrl_c_during_a_mip(shared) -> None:  # type: ignore[no-untyped-def]
+    """SIGINT while HiGHS works on a hard cover: the flow returns its incumbent."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from lrplan.bounds import read_orlib
+
+    cov, _ = read_orlib(shared.path("data", "setcover", "scpcyc06.txt"))
+    sph = np.ones((cov.shape[0], 4), dtype=bool)
+    timer = threading.Timer(1.5, lambda: os.kill(os.getpid(), signal.SIGINT))
+    t0 = time.perf_counter()
+    timer.start()
+    try:
+        sol = solve(cov, sph, 3, _motion(cov.shape[0]), time_limit_s=120.0)
+    finally:
+        timer.cancel()
+    assert time.perf_counter() - t0 < 30.0
+    assert sol.status == INTERRUPTED and not sol.stations_proven
+    assert sol.covered.all() and sol.n_stations >= 60 and sol.station_lower_bound <= 60
+    _check_program(sol, cov, sph, 3)
