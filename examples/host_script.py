@@ -13,9 +13,8 @@ import argparse
 import hashlib
 from pathlib import Path
 
-from pxr import Sdf, Usd
-
 import lrplan
+from pxr import Sdf, Usd
 
 
 def main() -> None:

@@ -189,8 +189,8 @@ def to_lines(program: Program) -> list[str]:
         if len(f.points_mm) != len(f.normals):
             raise FormatError(f"feature {f.name!r} has {len(f.points_mm)} points but "
                               f"{len(f.normals)} normals", where="program", hint="give one normal per point")
-        for k, (p, n) in enumerate(zip(f.points_mm, f.normals, strict=True)):
-            emit(f"F({point_label[(f.name, k)]})=FEAT/POINT,CART,{_nums(p)},{_nums(_unit(n), 9)}")
+        for k, (p, nv) in enumerate(zip(f.points_mm, f.normals, strict=True)):
+            emit(f"F({point_label[(f.name, k)]})=FEAT/POINT,CART,{_nums(p)},{_nums(_unit(nv), 9)}")
 
     spheres = {s.name: s for s in program.spheres}
     theta_now = c.home_theta_deg

@@ -278,7 +278,7 @@ class _Reader:
             m = self.world(root)
             if abs(np.linalg.det(m[:3, :3])) < 1e-300:
                 raise self.fail(root, None, "the cell prim's transform is singular")
-            w2c = np.eye(4) if _is_identity(m) else np.linalg.inv(m)
+            w2c = np.eye(4) if _is_identity(m) else np.asarray(np.linalg.inv(m), dtype=np.float64)
         return _Frame(w2c, up, mpu * 1000.0)
 
     def world(self, prim: Any) -> FloatArray:
@@ -496,10 +496,10 @@ class _Reader:
         n, f, v = self.number, self.flag, self.array
         L = frame.length
         tt = Turntable(
-            axis_point_mm=frame.point(v(root, "inspection:turntable:axisPoint", (3,), "point3d",
-                                        np.zeros(3))),
-            axis_direction=frame.vector(v(root, "inspection:turntable:axisDirection", (3,), "vector3d",
-                                          np.array([0.0, 0.0, 1.0]))),
+            axis_point_mm=frame.point(np.asarray(v(root, "inspection:turntable:axisPoint", (3,), "point3d",
+                                                   np.zeros(3)))),
+            axis_direction=frame.vector(np.asarray(v(root, "inspection:turntable:axisDirection", (3,),
+                                                     "vector3d", np.array([0.0, 0.0, 1.0])))),
             theta_min_deg=float(n(root, "inspection:turntable:thetaMinDeg", -180.0)),
             theta_max_deg=float(n(root, "inspection:turntable:thetaMaxDeg", 180.0)),
             continuous=f(root, "inspection:turntable:continuous", False),
@@ -514,8 +514,8 @@ class _Reader:
         origin = v(root, "inspection:track:origin", (3,), "point3d")
         track = Track(
             origin_mm=d_track.origin_mm if origin is None else frame.point(origin),
-            direction=frame.vector(v(root, "inspection:track:direction", (3,), "vector3d",
-                                     np.array([0.0, 0.0, 1.0]))),
+            direction=frame.vector(np.asarray(v(root, "inspection:track:direction", (3,), "vector3d",
+                                                np.array([0.0, 0.0, 1.0])))),
             z_min_mm=length("inspection:track:zMin", d_track.z_min_mm),
             z_max_mm=length("inspection:track:zMax", d_track.z_max_mm),
             speed_mm_s=length("inspection:track:speed", d_track.speed_mm_s),

@@ -658,8 +658,8 @@ def build_cell(doc: _Doc, validate: bool = True) -> Cell:
         validate_cell(cell)
     except CellError as exc:
         raise _relocate(exc, cell, doc, located) from None
-    for f, nrm in zip(features, written, strict=True):
-        f.normals = _keep_exact_unit(nrm, f.normals)
+    for feat, nrm in zip(features, written, strict=True):
+        feat.normals = _keep_exact_unit(nrm, feat.normals)
     tt.axis_direction = _keep_exact_unit(axis, tt.axis_direction)
     tr.direction = _keep_exact_unit(track_dir, tr.direction)
     log.debug("%s: %s", doc.file, cell.summary())

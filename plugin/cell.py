@@ -254,15 +254,18 @@ def validate_cell(cell: Cell) -> Cell:
         raise CellError("minimum range is negative", where=_where(cell, "sensor range"))
     _positive(tt.speed_deg_s, "turntable.speed_deg_s", cell)
     _positive(tr.speed_mm_s, "track.speed_mm_s", cell)
-    for what, t in (("sensor.time_per_sphere_s", se.time_per_sphere_s),
-                    ("sensor.time_per_point_s", se.time_per_point_s)):
+    for what, t in (
+        ("sensor.time_per_sphere_s", se.time_per_sphere_s),
+        ("sensor.time_per_point_s", se.time_per_point_s),
+    ):
         if not (np.isfinite(t) and t >= 0):
             raise CellError(f"must be ≥ 0, got {t!r}", where=_where(cell, what))
     if se.frame is not None:
         fr = np.asarray(se.frame, dtype=np.float64)
         if fr.shape != (3, 3) or not np.allclose(fr @ fr.T, np.eye(3), atol=1e-6):
-            raise CellError("must be a 3×3 orthonormal matrix (rows = sensor axes)",
-                            where=_where(cell, "sensor.frame"))
+            raise CellError(
+                "must be a 3×3 orthonormal matrix (rows = sensor axes)", where=_where(cell, "sensor.frame")
+            )
         se.frame = fr
     if not (isinstance(cell.n_s, int | np.integer) and cell.n_s >= 1):
         raise CellError(f"must be a positive integer, got {cell.n_s!r}", where=_where(cell, "n_s"))
@@ -282,25 +285,41 @@ def validate_cell(cell: Cell) -> Cell:
         raise CellError("must be in [0°, 90°)", where=_where(cell, "visibility.sphere_ray_angle_deg"))
 
     if not (tr.z_min_mm <= cell.home_z_mm <= tr.z_max_mm):
-        raise CellError(f"home z {cell.home_z_mm} mm is outside the track range "
-                        f"[{tr.z_min_mm}, {tr.z_max_mm}]", where=_where(cell, "home"))
+        raise CellError(
+            f"home z {cell.home_z_mm} mm is outside the track range [{tr.z_min_mm}, {tr.z_max_mm}]",
+            where=_where(cell, "home"),
+        )
     if not (tt.theta_min_deg <= cell.home_theta_deg <= tt.theta_max_deg):
-        raise CellError(f"home θ {cell.home_theta_deg}° is outside the table range "
-                        f"[{tt.theta_min_deg}, {tt.theta_max_deg}]", where=_where(cell, "home"))
+        raise CellError(
+            f"home θ {cell.home_theta_deg}° is outside the table range "
+            f"[{tt.theta_min_deg}, {tt.theta_max_deg}]",
+            where=_where(cell, "home"),
+        )
 
     seen: dict[str, str] = {}
     for i, f in enumerate(cell.features):
         label = f"feature {f.name!r}" if f.name else f"feature #{i + 1}"
         if not f.name or not isinstance(f.name, str):
-            raise CellError("has no name", where=_where(cell, label), hint="every feature needs a unique name")
+            raise CellError(
+                "has no name", where=_where(cell, label), hint="every feature needs a unique name"
+            )
         if f.name in seen:
             raise CellError("duplicate name", where=_where(cell, label), hint="names must be unique")
         seen[f.name] = "feature"
         if f.kind not in FEATURE_KINDS:
-            raise CellError(f"unknown type {f.kind!r}", where=_where(cell, label),
-                            hint=f"use one of {', '.join(FEATURE_KINDS)}")
-        pts = np.asarray(f.points_mm, dtype=np.float64).reshape(-1, 3) if np.size(f.points_mm) else np.zeros((0, 3))
-        nrm = np.asarray(f.normals, dtype=np.float64).reshape(-1, 3) if np.size(f.normals) else np.zeros((0, 3))
+            raise CellError(
+                f"unknown type {f.kind!r}",
+                where=_where(cell, label),
+                hint=f"use one of {', '.join(FEATURE_KINDS)}",
+            )
+        pts = (
+            np.asarray(f.points_mm, dtype=np.float64).reshape(-1, 3)
+            if np.size(f.points_mm)
+            else np.zeros((0, 3))
+        )
+        nrm = (
+            np.asarray(f.normals, dtype=np.float64).reshape(-1, 3) if np.size(f.normals) else np.zeros((0, 3))
+        )
         if len(pts) == 0:
             raise CellError("has no points", where=_where(cell, label))
         if nrm.shape != pts.shape:
@@ -311,10 +330,14 @@ def validate_cell(cell: Cell) -> Cell:
             raise CellError("has a non-finite normal", where=_where(cell, label))
         lengths = np.linalg.norm(nrm, axis=1)
         if np.any(lengths < 1e-9):
-            raise CellError("has a zero normal", where=_where(cell, label), hint="give the outward surface normal")
+            raise CellError(
+                "has a zero normal", where=_where(cell, label), hint="give the outward surface normal"
+            )
         d = f.max_incidence_deg
         if not (np.isfinite(d) and 0.0 < d < 90.0):
-            raise CellError(f"maximum incidence angle Δ = {d!r}° is outside (0°, 90°)", where=_where(cell, label))
+            raise CellError(
+                f"maximum incidence angle Δ = {d!r}° is outside (0°, 90°)", where=_where(cell, label)
+            )
         f.points_mm = pts
         f.normals = nrm / lengths[:, None]
     for i, s in enumerate(cell.spheres):
@@ -332,12 +355,16 @@ def validate_cell(cell: Cell) -> Cell:
             raise CellError(f"radius must be positive, got {s.radius_mm!r}", where=_where(cell, label))
     if len(cell.spheres) < cell.n_s:
         raise CellError(
-            f"has {len(cell.spheres)} tooling spheres but the {cell.n_s}-sphere rule needs at least {cell.n_s}",
+            f"has {len(cell.spheres)} tooling spheres but the {cell.n_s}-sphere rule "
+            f"needs at least {cell.n_s}",
             where=_where(cell, "spheres"),
         )
     if not cell.meshes or cell.n_triangles == 0:
-        raise CellError("the cell has no geometry (no triangles)", where=_where(cell, "meshes"),
-                        hint="add the workpiece and fixture meshes")
+        raise CellError(
+            "the cell has no geometry (no triangles)",
+            where=_where(cell, "meshes"),
+            hint="add the workpiece and fixture meshes",
+        )
     for m in cell.meshes:
         v = np.asarray(m.vertices_mm, dtype=np.float64)
         fc = np.asarray(m.faces, dtype=np.int64)

@@ -43,9 +43,14 @@ class _Progress:
         if self.enabled:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-            self.bar = Progress(TextColumn("{task.description:<10}"), BarColumn(),
-                                TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
-                                console=_console(stderr=True), transient=False)
+            self.bar = Progress(
+                TextColumn("{task.description:<10}"),
+                BarColumn(),
+                TextColumn("{task.completed}/{task.total}"),
+                TimeElapsedColumn(),
+                console=_console(stderr=True),
+                transient=False,
+            )
             self.bar.__enter__()
         return self
 
@@ -94,16 +99,28 @@ def _print_table(program: Any, timings: dict[str, float]) -> None:
     for col in ("#", "z mm", "θ °", "spheres", "common", "features", "travel s", "station s"):
         t.add_column(col, justify="right")
     for s in program.stations:
-        t.add_row(str(s.index), f"{s.z_mm:.0f}", f"{s.theta_deg:.0f}", str(len(s.spheres)),
-                  str(len(s.common_spheres)) if s.index > 1 else "—", str(len(s.features)), f"{s.travel_s:.1f}",
-                  f"{s.calibration_s + s.measuring_s:.1f}")
+        t.add_row(
+            str(s.index),
+            f"{s.z_mm:.0f}",
+            f"{s.theta_deg:.0f}",
+            str(len(s.spheres)),
+            str(len(s.common_spheres)) if s.index > 1 else "—",
+            str(len(s.features)),
+            f"{s.travel_s:.1f}",
+            f"{s.calibration_s + s.measuring_s:.1f}",
+        )
     con.print(t)
-    proof = "proven optimal" if program.stations_proven else (
-        f"bound {program.station_lower_bound}, gap {100 * program.station_gap:.0f}%")
-    con.print(f"{program.n_stations} stations ({proof}); cycle {program.cycle_s:.0f} s "
-              f"(travel {program.travel_s:.0f}, calibration {program.calibration_s:.0f}, "
-              f"measuring {program.measuring_s:.0f}); status {program.status}; "
-              f"time {timings.get('total_s', 0):.1f} s")
+    proof = (
+        "proven optimal"
+        if program.stations_proven
+        else (f"bound {program.station_lower_bound}, gap {100 * program.station_gap:.0f}%")
+    )
+    con.print(
+        f"{program.n_stations} stations ({proof}); cycle {program.cycle_s:.0f} s "
+        f"(travel {program.travel_s:.0f}, calibration {program.calibration_s:.0f}, "
+        f"measuring {program.measuring_s:.0f}); status {program.status}; "
+        f"time {timings.get('total_s', 0):.1f} s"
+    )
     for u in program.unreached:
         con.print(f"[yellow]unreached {u.what} {u.name!r}: {u.reason}[/yellow]")
 
@@ -206,15 +223,18 @@ def cmd_check(args: argparse.Namespace) -> int:
         unreachable: dict[str, str] = {cell.features[k].name: r for k, r in unseen.items()}
         for k in range(len(cell.features)):
             if k not in unseen and not reachable_cov[k]:
-                unreachable[cell.features[k].name] = ("seen only from configurations that no sphere chain "
-                                                      "can reach")
-        summary.update({
-            "configurations": len(conf),
-            "covered_by_some_configuration": int(vis.coverage.any(axis=0).sum()),
-            "unreachable_features": unreachable,
-            "unseen_spheres": {cell.spheres[j].name: r for j, r in vis.unseen_spheres().items()},
-            "visibility_s": vis.stats.get("seconds"),
-        })
+                unreachable[cell.features[k].name] = (
+                    "seen only from configurations that no sphere chain can reach"
+                )
+        summary.update(
+            {
+                "configurations": len(conf),
+                "covered_by_some_configuration": int(vis.coverage.any(axis=0).sum()),
+                "unreachable_features": unreachable,
+                "unseen_spheres": {cell.spheres[j].name: r for j, r in vis.unseen_spheres().items()},
+                "visibility_s": vis.stats.get("seconds"),
+            }
+        )
     if args.json:
         print(json.dumps(summary, default=str))
     else:
@@ -244,8 +264,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from .sweep import sweep
 
     cell = load(args.cell)
-    rows = sweep(cell, deltas_deg=args.delta or [None], samples_per_axis=args.samples or [None],
-                 time_limit_s=args.time_limit, method=args.method, engine=args.engine)
+    rows = sweep(
+        cell,
+        deltas_deg=args.delta or [None],
+        samples_per_axis=args.samples or [None],
+        time_limit_s=args.time_limit,
+        method=args.method,
+        engine=args.engine,
+    )
     if args.output:
         from .exporters.figures import plot_tradeoff
 
@@ -256,8 +282,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         from rich.table import Table
 
         t = Table(title="trade-off")
-        cols = ("delta_deg", "samples_per_axis", "configurations", "stations", "bound", "proven",
-                "cycle_s", "visibility_s", "solve_s")
+        cols = (
+            "delta_deg",
+            "samples_per_axis",
+            "configurations",
+            "stations",
+            "bound",
+            "proven",
+            "cycle_s",
+            "visibility_s",
+            "solve_s",
+        )
         for c in cols:
             t.add_column(c, justify="right")
         for r in rows:
@@ -271,17 +306,24 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     root = Path(__file__).resolve().parents[1] / "benchmarks"
     if not root.is_dir():
-        raise LrplanError("the benchmarks are not installed with the package",
-                          hint="run `lrplan bench` from a clone of the repository")
+        raise LrplanError(
+            "the benchmarks are not installed with the package",
+            hint="run `lrplan bench` from a clone of the repository",
+        )
     names = args.names or sorted(p.stem for p in root.glob("*.py") if not p.stem.startswith("_"))
     code = EXIT_OK
     for name in names:
         script = root / f"{name}.py"
         if not script.exists():
-            raise LrplanError(f"no benchmark named {name!r}",
-                              hint=f"choose from {', '.join(p.stem for p in root.glob('*.py'))}")
-        cmd = [sys.executable, str(script)] + (["--quick"] if args.quick else []) + (
-            ["--json"] if args.json else [])
+            raise LrplanError(
+                f"no benchmark named {name!r}",
+                hint=f"choose from {', '.join(p.stem for p in root.glob('*.py'))}",
+            )
+        cmd = (
+            [sys.executable, str(script)]
+            + (["--quick"] if args.quick else [])
+            + (["--json"] if args.json else [])
+        )
         code = max(code, subprocess.call(cmd))
     return code
 
@@ -289,23 +331,40 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
-    p = argparse.ArgumentParser(prog="lrplan", description="Optimal station planning for laser-radar "
-                                "inspection cells (turntable + vertical track).")
+    p = argparse.ArgumentParser(
+        prog="lrplan",
+        description="Optimal station planning for laser-radar inspection cells (turntable + vertical track).",
+    )
     p.add_argument("--version", action="version", version=f"lrplan {__version__}")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     common.add_argument("-q", "--quiet", action="store_true", help="only errors")
     common.add_argument("--json", action="store_true", help="print one JSON object on stdout, nothing else")
-    common.add_argument("--engine", default="auto", choices=("auto", "embree", "numpy"),
-                        help="ray engine (default: Embree when installed)")
+    common.add_argument(
+        "--engine",
+        default="auto",
+        choices=("auto", "embree", "numpy"),
+        help="ray engine (default: Embree when installed)",
+    )
     solver = argparse.ArgumentParser(add_help=False)
-    solver.add_argument("--time-limit", type=float, default=300.0, metavar="S",
-                        help="solver time limit in seconds (default 300)")
-    solver.add_argument("--method", default=None, help="exact method: chains (default), active_after, active_once")
+    solver.add_argument(
+        "--time-limit",
+        type=float,
+        default=300.0,
+        metavar="S",
+        help="solver time limit in seconds (default 300)",
+    )
+    solver.add_argument(
+        "--method", default=None, help="exact method: chains (default), active_after, active_once"
+    )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    d = sub.add_parser("demo", parents=[common, solver], help="plan the packaged example cell, write every export")
-    d.add_argument("-o", "--output", default="lrplan-demo", metavar="DIR", help="output folder (default lrplan-demo)")
+    d = sub.add_parser(
+        "demo", parents=[common, solver], help="plan the packaged example cell, write every export"
+    )
+    d.add_argument(
+        "-o", "--output", default="lrplan-demo", metavar="DIR", help="output folder (default lrplan-demo)"
+    )
     d.set_defaults(func=cmd_demo)
 
     c = sub.add_parser("check", parents=[common], help="validate a cell and summarize it")
@@ -315,8 +374,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     pl = sub.add_parser("plan", parents=[common, solver], help="plan a cell and write the program")
     pl.add_argument("cell", help="cell file: .yaml or USD (.usda/.usdc/.usdz)")
-    pl.add_argument("-o", "--output", action="append", metavar="OUT",
-                    help="output file, format by extension (.lrp.xml .json .qif .dmi .usda .png); repeatable")
+    pl.add_argument(
+        "-o",
+        "--output",
+        action="append",
+        metavar="OUT",
+        help="output file, format by extension (.lrp.xml .json .qif .dmi .usda .png); repeatable",
+    )
     pl.add_argument("--samples", type=int, help="samples per axis (overrides the cell's steps)")
     pl.add_argument("--z-step", type=float, help="z sampling step, mm")
     pl.add_argument("--theta-step", type=float, help="θ sampling step, degrees")
@@ -327,10 +391,14 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--features", required=True, help="features: .csv, .yaml or QIF 3 (.qif)")
     st.add_argument("--cell", required=True, help="cell file (.yaml): kinematics, sensor, spheres, fixture")
     st.add_argument("-o", "--output", required=True, help="output USD stage (.usda/.usdc)")
-    st.add_argument("--tolerance", type=float, default=None, metavar="MM", help="tessellation chord tolerance, mm")
+    st.add_argument(
+        "--tolerance", type=float, default=None, metavar="MM", help="tessellation chord tolerance, mm"
+    )
     st.set_defaults(func=cmd_import_step)
 
-    sw = sub.add_parser("sweep", parents=[common, solver], help="trade-off: Δ and sampling vs stations and time")
+    sw = sub.add_parser(
+        "sweep", parents=[common, solver], help="trade-off: Δ and sampling vs stations and time"
+    )
     sw.add_argument("cell")
     sw.add_argument("--delta", type=float, nargs="+", help="Δ values to try, degrees (e.g. 30 35 40 45)")
     sw.add_argument("--samples", type=int, nargs="+", help="samples per axis to try (e.g. 10 20 30 40)")
@@ -347,8 +415,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    level = logging.ERROR if args.quiet or args.json else (
-        logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    level = (
+        logging.ERROR
+        if args.quiet or args.json
+        else (logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)]
+    )
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
         return int(args.func(args))

@@ -48,8 +48,14 @@ def axis_samples(lo: float, hi: float, step: float | None, count: int | None, pe
     return values
 
 
-def grid(cell: Cell, *, n_z: int | None = None, n_theta: int | None = None,
-         z_step_mm: float | None = None, theta_step_deg: float | None = None) -> Configurations:
+def grid(
+    cell: Cell,
+    *,
+    n_z: int | None = None,
+    n_theta: int | None = None,
+    z_step_mm: float | None = None,
+    theta_step_deg: float | None = None,
+) -> Configurations:
     """The N_z × N_θ uniform grid of the cell (arguments override the cell's sampling)."""
     s = cell.sampling
     tt, tr = cell.turntable, cell.track
@@ -57,8 +63,9 @@ def grid(cell: Cell, *, n_z: int | None = None, n_theta: int | None = None,
     nt = n_theta if n_theta is not None else (s.n_theta if theta_step_deg is None else None)
     full_circle = tt.theta_max_deg - tt.theta_min_deg >= 360.0 - 1e-9
     zs = axis_samples(tr.z_min_mm, tr.z_max_mm, z_step_mm or s.z_step_mm, nz, periodic=False)
-    ts = axis_samples(tt.theta_min_deg, tt.theta_max_deg, theta_step_deg or s.theta_step_deg, nt,
-                      periodic=full_circle)
+    ts = axis_samples(
+        tt.theta_min_deg, tt.theta_max_deg, theta_step_deg or s.theta_step_deg, nt, periodic=full_circle
+    )
     z, t = np.meshgrid(zs, ts, indexing="ij")
     return Configurations(z.ravel().astype(np.float64), t.ravel().astype(np.float64), len(zs), len(ts))
 
@@ -93,7 +100,9 @@ def beam_sources(cell: Cell, z_mm: FloatArray) -> FloatArray:
     return tr.origin_mm + z[:, None] * tr.direction + cell.sensor.offset_mm
 
 
-def beam_angles(cell: Cell, source: FloatArray, target: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+def beam_angles(
+    cell: Cell, source: FloatArray, target: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Azimuth, elevation (degrees) and range (mm) of beams source→target (cell frame, broadcast)."""
     d = np.asarray(target, dtype=np.float64) - np.asarray(source, dtype=np.float64)
     if cell.sensor.frame is not None:
@@ -113,11 +122,13 @@ def theta_distance_deg(theta_a: FloatArray, theta_b: FloatArray, continuous: boo
     return d
 
 
-def travel_times(cell: Cell, z_a: FloatArray, theta_a: FloatArray,
-                 z_b: FloatArray, theta_b: FloatArray) -> FloatArray:
+def travel_times(
+    cell: Cell, z_a: FloatArray, theta_a: FloatArray, z_b: FloatArray, theta_b: FloatArray
+) -> FloatArray:
     """d(i, k) = max(|Δθ|/ω, |Δz|/v) in seconds, for all pairs: (len(a), len(b))."""
-    dt = theta_distance_deg(np.asarray(theta_a)[:, None], np.asarray(theta_b)[None, :],
-                            cell.turntable.continuous)
+    dt = theta_distance_deg(
+        np.asarray(theta_a)[:, None], np.asarray(theta_b)[None, :], cell.turntable.continuous
+    )
     dz = np.abs(np.asarray(z_a, dtype=np.float64)[:, None] - np.asarray(z_b, dtype=np.float64)[None, :])
     return np.maximum(dt / cell.turntable.speed_deg_s, dz / cell.track.speed_mm_s)
 
@@ -142,9 +153,17 @@ class Motion:
 
     @classmethod
     def of(cls, cell: Cell, conf: Configurations) -> Motion:
-        return cls(conf.z_mm, conf.theta_deg, cell.home_z_mm, cell.home_theta_deg,
-                   cell.track.speed_mm_s, cell.turntable.speed_deg_s, cell.turntable.continuous,
-                   cell.sensor.time_per_sphere_s, cell.sensor.time_per_point_s)
+        return cls(
+            conf.z_mm,
+            conf.theta_deg,
+            cell.home_z_mm,
+            cell.home_theta_deg,
+            cell.track.speed_mm_s,
+            cell.turntable.speed_deg_s,
+            cell.turntable.continuous,
+            cell.sensor.time_per_sphere_s,
+            cell.sensor.time_per_point_s,
+        )
 
     def travel(self, index: IntArray) -> FloatArray:
         """Travel times (s) among configurations ``index``, home prepended as node 0."""

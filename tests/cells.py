@@ -4,26 +4,38 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
-
 from lrplan.cell import Cell, Feature, MeshPart, Sampling, Sensor, ToolingSphere, Track, Turntable
 
 
-def box_part(extents: tuple[float, float, float], center: tuple[float, float, float],
-             name: str = "box", rotating: bool = True) -> MeshPart:
+def box_part(
+    extents: tuple[float, float, float],
+    center: tuple[float, float, float],
+    name: str = "box",
+    rotating: bool = True,
+) -> MeshPart:
     m = trimesh.creation.box(extents=extents)
     m.apply_translation(center)
-    return MeshPart(name, np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64), rotating)
+    return MeshPart(
+        name, np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64), rotating
+    )
 
 
 def simple_cell(**overrides: object) -> Cell:
     """A 400 mm cube on the table, radar 3 m away on +x, four spheres, four features."""
     features = [
-        Feature(f"P{i}", "surface_point", np.array([[200.0 * np.cos(a), 200.0 * np.sin(a), 300.0]]),
-                np.array([[np.cos(a), np.sin(a), 0.0]]), 45.0)
+        Feature(
+            f"P{i}",
+            "surface_point",
+            np.array([[200.0 * np.cos(a), 200.0 * np.sin(a), 300.0]]),
+            np.array([[np.cos(a), np.sin(a), 0.0]]),
+            45.0,
+        )
         for i, a in enumerate(np.radians([0.0, 90.0, 180.0, 270.0]))
     ]
-    spheres = [ToolingSphere(f"TS{j}", np.array([400.0 * np.cos(a), 400.0 * np.sin(a), 50.0]), 19.05)
-               for j, a in enumerate(np.radians([45.0, 135.0, 225.0, 315.0]))]
+    spheres = [
+        ToolingSphere(f"TS{j}", np.array([400.0 * np.cos(a), 400.0 * np.sin(a), 50.0]), 19.05)
+        for j, a in enumerate(np.radians([45.0, 135.0, 225.0, 315.0]))
+    ]
     cell = Cell(
         name="simple",
         turntable=Turntable(speed_deg_s=10.0),

@@ -10,9 +10,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
-
 import lrplan  # noqa: F401  (registers the USD schema plugin before any stage is opened)
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("LRPLAN_SHARED", ROOT.parent / "shared"))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from cells import simple_cell
-
 from lrplan.cell import Feature, ToolingSphere, validate_cell
 from lrplan.errors import CellError
 
@@ -21,8 +20,14 @@ def test_valid_cell_normalises_normals() -> None:
     ("mutate", "words"),
     [
         (lambda c: setattr(c.features[1], "normals", np.zeros((1, 3))), ["'P1'", "zero normal"]),
-        (lambda c: setattr(c.features[1], "normals", np.array([[np.nan, 0, 1]])), ["'P1'", "non-finite normal"]),
-        (lambda c: setattr(c.features[2], "points_mm", np.array([[np.inf, 0, 1]])), ["'P2'", "non-finite point"]),
+        (
+            lambda c: setattr(c.features[1], "normals", np.array([[np.nan, 0, 1]])),
+            ["'P1'", "non-finite normal"],
+        ),
+        (
+            lambda c: setattr(c.features[2], "points_mm", np.array([[np.inf, 0, 1]])),
+            ["'P2'", "non-finite point"],
+        ),
         (lambda c: setattr(c.features[0], "max_incidence_deg", 90.0), ["'P0'", "(0°, 90°)"]),
         (lambda c: setattr(c.features[0], "max_incidence_deg", 0.0), ["'P0'", "(0°, 90°)"]),
         (lambda c: setattr(c.features[0], "max_incidence_deg", float("nan")), ["'P0'", "Δ"]),

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cells import simple_cell
-
 from lrplan.cell import Feature
 from lrplan.cli import DEMO_OUTPUTS, main
 
@@ -18,8 +17,9 @@ COMMANDS = ("demo", "check", "plan", "import-step", "sweep", "bench")
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "lrplan.cli", *args], capture_output=True, text=True,
-                          timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "lrplan.cli", *args], capture_output=True, text=True, timeout=600
+    )
 
 
 @pytest.fixture
@@ -75,8 +75,9 @@ def test_infeasible_cell_writes_a_partial_program(tmp_path: Path) -> None:
 
     cell = simple_cell()
     # Inside the box: every ray to it is blocked.
-    cell.features.append(Feature("HIDDEN", "surface_point", np.array([[0.0, 0.0, 300.0]]),
-                                 np.array([[1.0, 0.0, 0.0]]), 45.0))
+    cell.features.append(
+        Feature("HIDDEN", "surface_point", np.array([[0.0, 0.0, 300.0]]), np.array([[1.0, 0.0, 0.0]]), 45.0)
+    )
     path = write_cell(cell, tmp_path)
     out = tmp_path / "partial.json"
     r = run_cli("plan", str(path), "-o", str(out), "--json")
@@ -84,7 +85,10 @@ def test_infeasible_cell_writes_a_partial_program(tmp_path: Path) -> None:
     summary = json.loads(r.stdout)
     assert summary["partial"] is True
     assert [u["name"] for u in summary["unreached"] if u["what"] == "feature"] == ["HIDDEN"]
-    assert "occluded" in summary["unreached"][0]["reason"] or "no configuration" in summary["unreached"][0]["reason"]
+    assert (
+        "occluded" in summary["unreached"][0]["reason"]
+        or "no configuration" in summary["unreached"][0]["reason"]
+    )
     assert out.exists()
 
 
@@ -107,10 +111,17 @@ def test_demo_writes_every_export(tmp_path: Path) -> None:
 
 def test_sweep_tradeoff(cell_yaml: Path, tmp_path: Path) -> None:
     plot = tmp_path / "trade off.png"
-    r = run_cli("sweep", str(cell_yaml), "--delta", "20", "45", "--samples", "6", "12", "-o", str(plot), "--json")
+    r = run_cli(
+        "sweep", str(cell_yaml), "--delta", "20", "45", "--samples", "6", "12", "-o", str(plot), "--json"
+    )
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)["rows"]
-    assert [(row["delta_deg"], row["samples_per_axis"]) for row in rows] == [(20, 6), (20, 12), (45, 6), (45, 12)]
+    assert [(row["delta_deg"], row["samples_per_axis"]) for row in rows] == [
+        (20, 6),
+        (20, 12),
+        (45, 6),
+        (45, 12),
+    ]
     assert [row["configurations"] for row in rows] == [36, 144, 36, 144]
     by = {(row["delta_deg"], row["samples_per_axis"]): row for row in rows}
     for n in (6, 12):  # a wider incidence tolerance never loses a feature

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import shared_path
-
 from lrplan.cli import main
 from lrplan.importers import read_cell
 from lrplan.importers.step import import_step

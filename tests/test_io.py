@@ -6,7 +6,6 @@ import os
 from pathlib import Path
 
 import pytest
-
 from lrplan.errors import FormatError
 from lrplan.io import atomic_path, write_text_atomic
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 from cells import simple_cell
-
 from lrplan.kinematics import (
     Motion,
     axis_samples,

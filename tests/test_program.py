@@ -7,10 +7,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import lrplan
 import numpy as np
 from cells import simple_cell
-
-import lrplan
 from lrplan import exporters
 from lrplan.kinematics import beam_angles, beam_sources, table_to_cell
 from lrplan.program import check_program

@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from cells import box_part
-
 from lrplan.importers import read_cell
 from lrplan.importers.mesh import write_mesh
 
@@ -35,7 +34,9 @@ def test_cell_file_example_reads(tmp_path: Path) -> None:
     (tmp_path / "features.csv").write_text(
         "name,type,x,y,z,nx,ny,nz,max_incidence_deg\n"
         "P1,surface_point,400,0,20,1,0,0,40\n"
-        "H1,hole,100,0,40,0,0,1,35\nH1,hole,0,100,40,0,0,1,35\nH1,hole,-100,0,40,0,0,1,35\n", encoding="utf-8")
+        "H1,hole,100,0,40,0,0,1,35\nH1,hole,0,100,40,0,0,1,35\nH1,hole,-100,0,40,0,0,1,35\n",
+        encoding="utf-8",
+    )
     cell = read_cell(tmp_path / "cell.yaml")
     assert [m.rotating for m in cell.meshes] == [True, False]
     assert [f.name for f in cell.features] == ["P1", "H1"] and len(cell.features[1].points_mm) == 3
