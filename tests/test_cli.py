@@ -134,3 +134,18 @@ def test_bench_names_an_unknown_benchmark(capsys: pytest.CaptureFixture[str]) ->
     assert main(["bench", "no_such_benchmark"]) == 1
     err = capsys.readouterr().err
     assert "no benchmark named 'no_such_benchmark'" in err and "visibility" in err
+
+
+def test_exit_codes_follow_the_program_status() -> None:
+    import dataclasses
+
+    from factories import sample_program
+
+    from lrplan.cli import EXIT_LIMIT, EXIT_OK, EXIT_PARTIAL, _exit_code
+
+    p = sample_program()
+    assert _exit_code(dataclasses.replace(p, status="optimal")) == EXIT_OK
+    assert _exit_code(dataclasses.replace(p, status="time_limit")) == EXIT_LIMIT
+    assert _exit_code(dataclasses.replace(p, status="interrupted")) == EXIT_LIMIT
+    assert _exit_code(sample_program(partial=True)) in (EXIT_PARTIAL, EXIT_LIMIT)
+    assert _exit_code(dataclasses.replace(sample_program(partial=True), status="optimal")) == EXIT_PARTIAL
