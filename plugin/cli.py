@@ -199,8 +199,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     usd_import.write_cell(cell, stage)
     from .exporters import usd as usd_export
 
-    usd_export.write(planned.program, out / "cell_plan.usda", stage_path=str(stage))
-    written += [str(stage), str(out / "cell_plan.usda")]
+    plan_layer, root, _ = usd_export.output_paths(out / "cell_plan.usda")
+    usd_export.write(planned.program, plan_layer, stage_path=str(stage))
+    written += [str(stage), f"{plan_layer} (the plan layer)", f"{root} (open this: plan over the cell)"]
     return _report(planned, written, args)
 
 

@@ -105,8 +105,15 @@ def test_demo_writes_every_export(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["stations"] >= 2 and s["features"] >= 300
-    for name in (*DEMO_OUTPUTS, "cell.usda", "cell_plan.usda"):
+    for name in (*DEMO_OUTPUTS, "cell.usda", "cell_plan.usda", "cell_plan_root.usda"):
         assert (out / name).stat().st_size > 0, name
+    from lrplan import exporters
+    from lrplan.program import check_program
+
+    program = exporters.read(out / "program.json")
+    assert program.n_stations == s["stations"] and not check_program(program)
+    assert exporters.read(out / "program.lrp.xml") == program
+    assert exporters.read(out / "cell_plan_root.usda") == program  # the annotated stage
 
 
 def test_sweep_tradeoff(cell_yaml: Path, tmp_path: Path) -> None:
@@ -140,7 +147,6 @@ def test_exit_codes_follow_the_program_status() -> None:
     import dataclasses
 
     from factories import sample_program
-
     from lrplan.cli import EXIT_LIMIT, EXIT_OK, EXIT_PARTIAL, _exit_code
 
     p = sample_program()
