@@ -66,6 +66,16 @@ class _Progress:
         self.bar.update(self.tasks[phase], completed=done, total=max(total, 1))
 
 
+def _cycle_proof(solution: Any) -> dict[str, Any]:
+    """What is known of the cycle time: the order, and the minimal station sets compared."""
+    cycle = solution.stats.get("cycle") or {}
+    return {
+        "sequence_proven": bool(solution.sequence_proven),
+        "cycle_time_proven": bool(cycle.get("cycle_time_proven", False)),
+        "station_sets_compared": int(cycle.get("alternatives", 1) or 1),
+    }
+
+
 def _summary(program: Any, timings: dict[str, float]) -> dict[str, Any]:
     def num(x: float) -> float | None:
         return None if not math.isfinite(x) else round(float(x), 6)
@@ -91,7 +101,7 @@ def _summary(program: Any, timings: dict[str, float]) -> dict[str, Any]:
     }
 
 
-def _print_table(program: Any, timings: dict[str, float]) -> None:
+def _print_table(program: Any, timings: dict[str, float], cycle: dict[str, Any]) -> None:
     from rich.table import Table
 
     con = _console()
@@ -121,6 +131,11 @@ def _print_table(program: Any, timings: dict[str, float]) -> None:
         f"measuring {program.measuring_s:.0f}); status {program.status}; "
         f"time {timings.get('total_s', 0):.1f} s"
     )
+    if program.n_stations:
+        order = "the shortest order" if cycle["sequence_proven"] else "a good order (not proven shortest)"
+        sets = ("proven shortest over all minimal station sets" if cycle["cycle_time_proven"]
+                else f"best of {cycle['station_sets_compared']} minimal station sets compared")
+        con.print(f"cycle time: {order} of its stations; {sets}")
     for u in program.unreached:
         con.print(f"[yellow]unreached {u.what} {u.name!r}: {u.reason}[/yellow]")
 
@@ -174,11 +189,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def _report(planned: Any, written: list[str], args: argparse.Namespace) -> int:
     summary = _summary(planned.program, planned.timings)
+    cycle = _cycle_proof(planned.solution)
+    summary.update(cycle)
     summary["outputs"] = written
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
-        _print_table(planned.program, planned.timings)
+        _print_table(planned.program, planned.timings, cycle)
         for w in written:
             _console().print(f"wrote {w}")
     return _exit_code(planned.program)
