@@ -57,7 +57,8 @@ def test_plan_json_prints_one_object(cell_yaml: Path, tmp_path: Path) -> None:
     summary = json.loads(r.stdout)  # the whole of stdout is one JSON object
     assert summary["stations"] >= 1 and summary["stations_proven"] is True
     assert summary["gap"] == 0 and summary["bound"] == summary["stations"]
-    assert {"cycle_time_s", "timings", "unreached", "cycle_time_proven", "station_sets_compared"} <= set(summary)
+    keys = {"cycle_time_s", "timings", "unreached", "cycle_time_proven", "station_sets_compared"}
+    assert keys <= set(summary)
     assert out.exists() and (tmp_path / "p.json").exists()
 
 
