@@ -12,7 +12,9 @@ Reported: the median wall time of the whole ``compute_visibility`` call (scene b
 cheap tests, ray casts, bookkeeping) over the repeats, its rays per second, and
 ``embree_ratio`` = that rate / the rate of one raw single-threaded Embree occlusion
 call over exactly the rays the computation cast (recorded in the same run).
-``embree_ratio_threaded`` compares with raw Embree split over all cores instead.
+``embree_ratio_threaded`` compares with raw Embree split over all cores instead. The raw
+figures are medians over ``--repeats`` raw runs; ``cpu_seconds`` is the median process CPU
+time of a cold run (all threads).
 ``seconds_warm`` / ``embree_ratio_warm``: the same cell computed again, its ray scenes
 kept from the previous call (what a Δ or sampling sweep pays per run).
 Targets (2-core machine): ≤ 3 s, embree_ratio ≥ 0.5.
@@ -117,13 +119,15 @@ def main(argv: list[str] | None = None) -> int:
     conf = grid(cell, z_step_mm=50.0 if args.quick else 10.0, theta_step_deg=10.0)
     build_s = time.perf_counter() - t0
     runs: list[float] = []
+    cpu: list[float] = []
     vis = None
     ray_log: list[tuple[Any, Any, Any, Any]] = []
     for k in range(max(1, args.repeats)):
         clear_scene_cache()  # cold: every run builds its ray scenes
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         vis = compute_visibility(cell, conf, engine=args.engine, ray_log=ray_log if k == 0 else None)
         runs.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     assert vis is not None
     seconds = statistics.median(runs)
     warm: list[float] = []
@@ -140,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         "points": int(vis.stats["points"]), "spheres": len(cell.spheres),
         "triangles": cell.n_triangles, "pairs": int(vis.stats["pairs"]), "rays": rays,
         "seconds": round(seconds, 4), "seconds_runs": [round(s, 4) for s in runs],
+        "cpu_seconds": round(statistics.median(cpu), 4),  # all threads: less sensitive to load
         "seconds_scene_build": round(float(vis.stats["seconds_build"]), 4),
         "seconds_cast": round(float(vis.stats["seconds_cast"]), 4),
         "rays_per_second": round(rays / seconds, 1),
@@ -150,8 +155,9 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": len(os.sched_getaffinity(0)), "load_average": [round(x, 2) for x in os.getloadavg()],
     }
     if embree_available() and ray_log and all(isinstance(c, EmbreeCaster) for c, *_ in ray_log):
-        raw1 = raw_embree(ray_log, threads=1)
-        rawn = raw_embree(ray_log, threads=None)
+        # Medians over as many raw runs as computation runs (the machine's load varies).
+        raw1 = statistics.median(raw_embree(ray_log, threads=1) for _ in range(max(1, args.repeats)))
+        rawn = statistics.median(raw_embree(ray_log, threads=None) for _ in range(max(1, args.repeats)))
         out.update({
             "raw_embree_seconds": round(raw1, 4), "raw_embree_threaded_seconds": round(rawn, 4),
             "raw_embree_rays_per_second": round(rays / raw1, 1),

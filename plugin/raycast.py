@@ -13,7 +13,14 @@ least ``edge_margin_mm`` (default: ~96 float32 ulps of the scene's half-size, at
 1 µm; ~0.03 mm for a 5 m cell). A ray through a shared edge or vertex then lies well
 inside a neighbouring triangle, so it is blocked; the price is that a ray grazing a
 silhouette edge within the margin counts as blocked too (conservative).
-``edge_margin_mm=0`` keeps the shared-vertex mesh as given (faster to build).
+``edge_margin_mm=0`` keeps the shared-vertex mesh as given. (Moving shared vertices
+instead would not do: triangles that still share an edge never overlap across it.)
+
+Embree scenes are built without copies: the dilated float32 triangles are handed to
+Embree as shared buffers, and the BVH is committed through ctypes (which releases the
+GIL, so a build in a background thread overlaps numpy work). embreex's own
+TriangleMesh copies vertex by vertex under the GIL (~1.1 s for 730k triangles); it
+remains the fallback when the library or the object layout is not the expected one.
 
 Precision: Embree works in float32, so the scene and the rays are translated so
 that ``centre`` (default: the bounding-box centre) is at the origin before casting;
@@ -22,8 +29,10 @@ that ``centre`` (default: the bounding-box centre) is at the origin before casti
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol, runtime_checkable
@@ -59,7 +68,11 @@ class Caster(Protocol):
 
     def occluded_raw(self, o32: NDArray[np.float32], d32: NDArray[np.float32],
                      t32: NDArray[np.float32], *, threads: int | None = None) -> BoolArray:
-        """Like :meth:`occluded` for float32 rays already in the caster's frame, max > 0."""
+        """Like :meth:`occluded` for float32 rays already in the caster's frame, max ≥ 0.
+
+        max = 0 is never blocked (marks a ray to skip); a negative max is not allowed
+        (embreex reports such rays as blocked).
+        """
         ...
 
 
@@ -90,39 +103,68 @@ def default_edge_margin_mm(vertices: FloatArray) -> float:
 
 
 def dilated_triangles(vertices: FloatArray, faces: NDArray[np.int64], margin_mm: float,
-                      dtype: type[np.floating[Any]] = np.float64) -> NDArray[Any]:
+                      dtype: type[np.floating[Any]] = np.float64,
+                      out: NDArray[Any] | None = None) -> NDArray[Any]:
     """Triangles (F,3,3) scaled about their centroids so every edge moves out by ≥ margin (mm).
 
     Degenerate (zero-area) triangles are dropped. The displacement of a vertex is capped
     at 20 margins, so slivers get a smaller edge margin (they cannot be dilated fully
     without growing far beyond themselves). Computed in ``dtype`` (float32 for Embree).
+    ``out``: a flat buffer of at least 9·F values of ``dtype`` to write the result into
+    (the returned array is then a view of it).
     """
-    v = np.asarray(vertices, dtype=dtype).reshape(-1, 3)
+    vt = np.ascontiguousarray(np.asarray(vertices, dtype=dtype).reshape(-1, 3).T)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) == 0:
         return np.zeros((0, 3, 3), dtype=dtype)
-    tri = v[f]  # (F, 3, 3)
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    ab, ac, bc = b - a, c - a, c - b
-    nx = ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1]
-    ny = ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2]
-    nz = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
+    # One pass per coordinate and corner over contiguous 1-D arrays (the (F,3,3) layout
+    # with einsum was ~5× slower at 700k triangles).
+    fc = [np.ascontiguousarray(f[:, k]) for k in range(3)]
+    corner = [[np.take(vt[j], fc[k]) for j in range(3)] for k in range(3)]  # [corner][coord]
+    a, b, c = corner
+    ab = [b[j] - a[j] for j in range(3)]
+    ac = [c[j] - a[j] for j in range(3)]
+    nx = ab[1] * ac[2] - ab[2] * ac[1]
+    ny = ab[2] * ac[0] - ab[0] * ac[2]
+    nz = ab[0] * ac[1] - ab[1] * ac[0]
     area2 = np.sqrt(nx * nx + ny * ny + nz * nz)  # twice the area
-    longest2 = np.maximum(np.maximum(_sq(ab), _sq(ac)), _sq(bc))
+    del nx, ny, nz
+    longest2 = np.maximum(_sq3(ab), _sq3(ac))
+    np.maximum(longest2, _sq3([c[j] - b[j] for j in range(3)]), out=longest2)
     keep = area2 > 1e-12 * np.maximum(1.0, longest2)
     if not keep.all():
-        tri, area2, longest2 = tri[keep], area2[keep], longest2[keep]
+        corner = [[x[keep] for x in row] for row in corner]
+        area2, longest2 = area2[keep], longest2[keep]
+    n = len(area2)
+    res = np.empty((n, 3, 3), dtype=dtype) if out is None else out[:9 * n].reshape(n, 3, 3)
     if margin_mm <= 0:
-        return np.ascontiguousarray(tri)
-    g = tri.mean(axis=1, keepdims=True)
-    tri -= g
+        for k in range(3):
+            for j in range(3):
+                res[:, k, j] = corner[k][j]
+        return res
+    third = dtype(1.0 / 3.0)
+    g = [(corner[0][j] + corner[1][j] + corner[2][j]) * third for j in range(3)]
+    rel = [[corner[k][j] - g[j] for j in range(3)] for k in range(3)]
+    reach2 = np.maximum(np.maximum(_sq3(rel[0]), _sq3(rel[1])), _sq3(rel[2]))
     # Distance from the centroid to an edge = (2·area)/(3·edge length): smallest at the longest edge.
-    h_min = area2 / (3.0 * np.sqrt(longest2))
-    reach = np.sqrt((tri * tri).sum(axis=2).max(axis=1))
-    grow = 1.0 + np.minimum(margin_mm / h_min, 20.0 * margin_mm / reach)
-    tri *= grow.astype(tri.dtype)[:, None, None]
-    tri += g
-    return tri
+    h_min = area2 / (dtype(3.0) * np.sqrt(longest2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        grow = np.minimum(dtype(margin_mm) / h_min, dtype(20.0 * margin_mm) / np.sqrt(reach2))
+    grow += dtype(1.0)
+    for k in range(3):
+        for j in range(3):
+            x = rel[k][j]
+            x *= grow
+            x += g[j]
+            res[:, k, j] = x
+    return res
+
+
+def _sq3(x: list[NDArray[Any]]) -> NDArray[Any]:
+    out = x[0] * x[0]
+    out += x[1] * x[1]
+    out += x[2] * x[2]
+    return out
 
 
 def _proper_faces(vertices: FloatArray, faces: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -153,44 +195,148 @@ def _prepare(origins: FloatArray, directions: FloatArray, max_distance: FloatArr
     return o, d, t
 
 
+class _EmbreeC:
+    """ctypes access to the libembree4 that embreex loaded, for zero-copy scene builds.
+
+    embreex copies every vertex into Embree with Python-level indexing while holding the
+    GIL (~1.1 s for 730k triangles) and commits with the GIL held too. Here the geometry
+    buffers are shared with numpy (no copy) and the commit runs through ctypes, which
+    releases the GIL, so a build in a background thread overlaps the caller's numpy work.
+    The scene is still created (and later cast) by embreex: its handle is read from the
+    EmbreeScene object after the memory layout is checked; any mismatch → embreex's path.
+    """
+
+    TRIANGLE, INDEX, VERTEX = 0, 0, 1
+    FLOAT3, UINT3 = 0x9003, 0x5003
+
+    def __init__(self, lib: ctypes.CDLL) -> None:
+        vp, u, i = ctypes.c_void_p, ctypes.c_uint, ctypes.c_int
+        sig: dict[str, tuple[Any, list[Any]]] = {
+            "rtcGetSceneDevice": (vp, [vp]), "rtcReleaseDevice": (None, [vp]),
+            "rtcNewGeometry": (vp, [vp, i]), "rtcCommitGeometry": (None, [vp]),
+            "rtcSetSharedGeometryBuffer": (None, [vp, i, u, i, vp, ctypes.c_size_t, ctypes.c_size_t,
+                                                  ctypes.c_size_t]),
+            "rtcAttachGeometry": (u, [vp, vp]), "rtcReleaseGeometry": (None, [vp]),
+            "rtcSetSceneBuildQuality": (None, [vp, i]), "rtcSetGeometryBuildQuality": (None, [vp, i]),
+            "rtcCommitScene": (None, [vp]),
+            "rtcGetDeviceError": (i, [vp]),
+        }
+        for name, (res, args) in sig.items():
+            fn = getattr(lib, name)
+            fn.restype, fn.argtypes = res, args
+        self.lib = lib
+
+    def handles(self, scene: Any, device: Any) -> tuple[int, int] | None:
+        """(RTCScene, RTCDevice) of an embreex EmbreeScene created with ``device``, or None."""
+        # EmbreeScene: PyObject head (16 bytes), RTCScene scene_i, int is_committed, device;
+        # EmbreeDevice: head, RTCDevice device (embreex 4.x, rtcore_scene.pxd / rtcore.pxd).
+        if (sys.implementation.name != "cpython" or type(scene).__basicsize__ != 40
+                or type(device).__basicsize__ != 24
+                or ctypes.c_void_p.from_address(id(scene) + 32).value != id(device)):
+            return None
+        scene_ptr = ctypes.c_void_p.from_address(id(scene) + 16).value
+        device_ptr = ctypes.c_void_p.from_address(id(device) + 16).value
+        if not scene_ptr or not device_ptr:
+            return None
+        got = self.lib.rtcGetSceneDevice(scene_ptr)  # takes a reference
+        if got:
+            self.lib.rtcReleaseDevice(got)
+        return (scene_ptr, device_ptr) if got == device_ptr else None
+
+    def build(self, scene_ptr: int, device_ptr: int, vertex_buffer: NDArray[np.float32], n_vertices: int,
+              index_buffer: NDArray[np.uint32], quality: int) -> None:
+        """Attach one shared triangle mesh and commit (BVH build, GIL released)."""
+        lib = self.lib
+        geom = lib.rtcNewGeometry(device_ptr, self.TRIANGLE)
+        lib.rtcSetGeometryBuildQuality(geom, quality)
+        lib.rtcSetSharedGeometryBuffer(geom, self.VERTEX, 0, self.FLOAT3, vertex_buffer.ctypes.data,
+                                       0, 12, n_vertices)
+        lib.rtcSetSharedGeometryBuffer(geom, self.INDEX, 0, self.UINT3, index_buffer.ctypes.data,
+                                       0, 12, len(index_buffer))
+        lib.rtcCommitGeometry(geom)
+        lib.rtcAttachGeometry(scene_ptr, geom)
+        lib.rtcReleaseGeometry(geom)
+        lib.rtcSetSceneBuildQuality(scene_ptr, quality)
+        lib.rtcCommitScene(scene_ptr)
+        err = lib.rtcGetDeviceError(device_ptr)
+        if err:
+            raise RuntimeError(f"Embree error {err} while building a scene")
+
+
+_EMBREE_C: list[_EmbreeC | None] = []
+
+
+def _embree_c() -> _EmbreeC | None:
+    """The ctypes handle on embreex's own libembree4 (None if it cannot be found)."""
+    if not _EMBREE_C:
+        import embreex.rtcore_scene  # noqa: F401  (loads the library)
+
+        lib: _EmbreeC | None = None
+        try:
+            with open("/proc/self/maps", encoding="utf-8") as maps:
+                paths = [line.split(maxsplit=5)[-1].strip() for line in maps if "libembree4" in line]
+            if paths:
+                lib = _EmbreeC(ctypes.CDLL(paths[0]))
+        except (OSError, AttributeError) as exc:  # not Linux, or an unexpected library
+            log.info("Embree scenes are built through embreex (%s)", exc)
+        _EMBREE_C.append(lib)
+    return _EMBREE_C[0]
+
+
 class EmbreeCaster:
     """Embree occlusion queries (embreex, robust scene flag, float32, several threads)."""
 
     engine = "embree"
+    # Embree's BVH build quality (0 low/Morton, 1 medium/SAH, 2 high).
+    BUILD_QUALITY = 1
 
     def __init__(self, vertices: FloatArray, faces: NDArray[np.int64], *,
                  edge_margin_mm: float | None = None, threads: int | None = None,
                  centre: FloatArray | None = None) -> None:
-        from embreex import rtcore_scene
+        from embreex import rtcore, rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         t0 = time.perf_counter()
         v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         margin = default_edge_margin_mm(v) if edge_margin_mm is None else float(edge_margin_mm)
         self.centre = scene_centre(v) if centre is None else np.asarray(centre, dtype=np.float64)
-        tri: NDArray[np.float32] | None = None
-        if margin > 0:  # a triangle soup (F,3,3): embreex copies it faster than indexed
-            tri = dilated_triangles(v - self.centre, faces, margin, np.float32)
-            self.n_triangles = int(len(tri))
-        else:  # shared vertices: a third of the vertices to copy into Embree
-            vert32 = np.ascontiguousarray(v - self.centre, dtype=np.float32)
-            idx32 = np.ascontiguousarray(_proper_faces(v, faces), dtype=np.int32)
-            self.n_triangles = int(len(idx32))
         self.edge_margin_mm = margin
         self.threads = threads or worker_threads()
-        self._scene = rtcore_scene.EmbreeScene(robust=True)
-        if self.n_triangles:
-            # Kept alive with the scene: Embree may share the vertex buffer.
-            if tri is not None:
-                self._mesh_data: tuple[NDArray[Any], ...] = (tri,)
-                TriangleMesh(self._scene, tri)
-            else:
-                self._mesh_data = (vert32, idx32)
-                TriangleMesh(self._scene, vert32, idx32)
-            # Commit now (Embree builds its BVH on the first query), in the building thread.
-            self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
-                            dists=np.ones(1, np.float32), query="OCCLUDED")
+        self._device = rtcore.EmbreeDevice()
+        self._scene = rtcore_scene.EmbreeScene(self._device, robust=True)
         self._pool: ThreadPoolExecutor | None = None
+        lib = _embree_c()
+        handles = lib.handles(self._scene, self._device) if lib is not None else None
+        # Vertex buffer padded by one float: Embree reads vertices with 16-byte loads.
+        if margin > 0:  # a triangle soup (dilated triangles share no vertices)
+            n_max = len(np.asarray(faces).reshape(-1, 3))
+            buf = np.zeros(9 * n_max + 4, np.float32)
+            tri = dilated_triangles(v - self.centre, faces, margin, np.float32, out=buf)
+            self.n_triangles = int(len(tri))
+            n_vertices = 3 * self.n_triangles
+            idx32 = np.arange(n_vertices, dtype=np.uint32).reshape(-1, 3)
+        else:  # shared vertices: a third of the vertices
+            buf = np.zeros(3 * len(v) + 4, np.float32)
+            buf[:3 * len(v)] = (v - self.centre).reshape(-1)
+            tri = buf[:3 * len(v)].reshape(-1, 3)
+            n_vertices = len(v)
+            idx32 = np.ascontiguousarray(_proper_faces(v, faces), dtype=np.uint32)
+            self.n_triangles = int(len(idx32))
+        self.zero_copy = handles is not None
+        # Kept alive with the scene: Embree reads these buffers at every query.
+        self._mesh_data: tuple[NDArray[Any], ...] = (buf, idx32)
+        if self.n_triangles:
+            if handles is not None:
+                lib.build(handles[0], handles[1], buf, n_vertices, idx32, self.BUILD_QUALITY)  # type: ignore[union-attr]
+                self._scene.is_committed = 1
+            else:
+                if margin > 0:
+                    TriangleMesh(self._scene, np.ascontiguousarray(tri))
+                else:
+                    TriangleMesh(self._scene, np.ascontiguousarray(tri), idx32.astype(np.int32))
+                # Commit now (Embree builds its BVH on the first query), in the building thread.
+                self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
+                                dists=np.ones(1, np.float32), query="OCCLUDED")
         self.build_seconds = time.perf_counter() - t0
 
     def _run(self, o: NDArray[np.float32], d: NDArray[np.float32], t: NDArray[np.float32]) -> BoolArray:
@@ -214,7 +360,7 @@ class EmbreeCaster:
 
     def occluded_raw(self, o32: NDArray[np.float32], d32: NDArray[np.float32],
                      t32: NDArray[np.float32], *, threads: int | None = None) -> BoolArray:
-        """Occlusion of float32 rays already in the scene's centred frame (no checks)."""
+        """Occlusion of float32 rays already in the scene's centred frame, max ≥ 0 (no checks)."""
         n = len(o32)
         nthreads = self.threads if threads is None else threads
         # Embree's calls release the GIL: split big batches over the cores.

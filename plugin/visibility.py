@@ -7,13 +7,18 @@ configurations × features and configurations × spheres, and what failed where.
 
 How (see compute_visibility): configurations are grouped by θ. For one θ the beam
 source moves on a line in the table frame, λ_t(z) = e + z·w, so range, incidence and
-head limits of all (z, point) pairs are a few float32 array operations. Only pairs
-that pass them are cast, as one batch per ~1M rays: the rotating meshes form ONE
-scene in the table frame (sources mapped by the inverse rotation); small static
-geometry is rotated into each θ's table frame (one tiny scene per θ), larger static
-geometry is one cell-frame scene. Tooling spheres are exact analytic obstacles. The
-scenes are built in a background thread while the first θ are tested, and casts run
-in the background too; scenes are kept for the next call on the same meshes.
+head limits of all (z, point) pairs are a few float32 array operations (point-major:
+a row is one point at all z of the group). Whole rows are decided from the z-range
+alone when the point faces away from the entire source segment and meets range and
+head limits everywhere (about half the rows in an industrial cell). Only pairs that
+pass are cast, in batches of ~1M rays: the rotating meshes form ONE scene in the table
+frame (sources mapped by the inverse rotation); small static geometry is rotated into
+each θ's table frame (one tiny scene per θ), larger static geometry is one cell-frame
+scene; a static scene is skipped when the bundle's box meets none of its triangles'
+boxes. Tooling spheres are exact analytic obstacles (culled per point and per sphere
+pair before per-ray tests). The scenes are built in a background thread while the
+first θ are tested; casts run in order on another thread, up to MAX_QUEUED batches
+ahead; scenes are kept for the next call on the same meshes.
 Precision: scene and rays are float32 relative to the rotating scene's centre; the
 casters dilate triangles by a few µm so rays through shared edges/vertices are blocked.
 """
@@ -98,6 +103,8 @@ F32 = np.float32
 PAIR_CHUNK = 1_500_000
 # Rays collected before a cast: casts run in the background while the next θ are tested.
 RAY_CHUNK = 1_000_000
+# Ray batches queued for the cast thread before the cheap tests wait (~40 MB each).
+MAX_QUEUED = 4
 
 
 def compute_visibility(cell: Cell, conf: Configurations, *, engine: str = "auto",
@@ -136,7 +143,7 @@ def clear_scene_cache() -> None:
 def _cached_caster(vertices: FloatArray, faces: IntArray, engine: str, margin_mm: float
                    ) -> tuple[Caster, bool]:
     """(caster, whether it came from the cache)."""
-    digest = hashlib.blake2b(digest_size=20)
+    digest = hashlib.sha256()  # the fastest hashlib digest here (SHA extensions)
     for arr in (np.ascontiguousarray(vertices, dtype=np.float64),
                 np.ascontiguousarray(faces, dtype=np.int64)):
         digest.update(str(arr.shape).encode())
@@ -182,6 +189,20 @@ def _ray_sphere_block(o: FloatArray, d: FloatArray, length: FloatArray,
     return np.asarray((c <= 0.0) | ((disc >= 0.0) & (b > 0.0) & (b - root < length)))
 
 
+def _rays_vs_balls(o: FloatArray, d: FloatArray, length: FloatArray, centres: FloatArray,
+                   radii: FloatArray) -> NDArray[np.bool_]:
+    """(R, S): segment r (o + t·d, 0 < t < length, mm) meets solid ball s; as _ray_sphere_block."""
+    # |c − o|² and (c − o)·d expanded into matrix products (no (R, S, 3) temporaries).
+    cd = d @ centres.T  # (R, S)
+    b = cd - np.einsum("ij,ij->i", o, d)[:, None]
+    c = o @ (-2.0 * centres.T)
+    c += np.einsum("ij,ij->i", o, o)[:, None]
+    c += (np.einsum("ij,ij->i", centres, centres) - radii * radii)[None, :]
+    disc = b * b - c
+    root = np.sqrt(np.maximum(disc, 0.0))
+    return np.asarray((c <= 0.0) | ((disc >= 0.0) & (b > 0.0) & (b - root < length[:, None])))
+
+
 def _rotate_rows(x: NDArray[Any], rot: FloatArray) -> NDArray[Any]:
     """Rows x (R,3) rotated by rot (3,3): x @ rot.T, by columns (matmul is slow for K = 3)."""
     r = rot.astype(x.dtype)
@@ -192,35 +213,32 @@ def _rotate_rows(x: NDArray[Any], rot: FloatArray) -> NDArray[Any]:
 
 
 class _Scene:
-    """A caster (built in the background) and its frame's centre and bounding box (mm)."""
+    """A caster (built in the background) and its frame's centre and bounding boxes (mm).
 
-    def __init__(self, vertices: FloatArray, faces: IntArray, engine: str, pool: ThreadPoolExecutor,
-                 margin_mm: float) -> None:
-        self.centre = scene_centre(vertices)  # the same as the caster's (same computation)
-        self.lo, self.hi = vertices.min(axis=0), vertices.max(axis=0)
+    ``boxes``: boxes of the scene's triangles (or of blocks of them), so that a ray bundle
+    whose box misses every one of them skips the scene (a static column right behind the
+    sensor fills the bundle's box but no ray comes near it).
+    """
+
+    BOX_TRIANGLES = 20_000  # above this, boxes of blocks of triangles
+    BOX_BLOCK = 64
+
+    def __init__(self, meshes: list[MeshPart], engine: str, pool: ThreadPoolExecutor | None,
+                 margin_mm: float, boxes: bool = False) -> None:
+        self.lo = np.min([m.vertices_mm.min(axis=0) for m in meshes], axis=0)
+        self.hi = np.max([m.vertices_mm.max(axis=0) for m in meshes], axis=0)
+        self.centre = 0.5 * (self.lo + self.hi)  # = scene_centre of all vertices, the caster's centre
+        self.boxes = _triangle_boxes(*_concat(meshes), self.BOX_TRIANGLES, self.BOX_BLOCK) if boxes else None
         # The casters dilate their triangles: rays through shared edges/vertices are blocked.
-        self._future: Future[tuple[Caster, bool]] | None = pool.submit(
-            _cached_caster, vertices, faces, engine, margin_mm)
+        self._future: Future[tuple[Caster, bool]] | None = None if pool is None else pool.submit(
+            lambda: _cached_caster(*_concat(meshes), engine, margin_mm))  # concatenated in the background
 
     @classmethod
-    def of(cls, meshes: list[MeshPart], engine: str, pool: ThreadPoolExecutor, margin_mm: float
-           ) -> _Scene | None:
+    def of(cls, meshes: list[MeshPart], engine: str, pool: ThreadPoolExecutor | None, margin_mm: float,
+           boxes: bool = False) -> _Scene | None:
+        """The scene of these meshes; ``pool`` None: frame and boxes only (casters built elsewhere)."""
         meshes = [m for m in meshes if m.n_triangles]
-        if not meshes:
-            return None
-        offsets = np.cumsum([0] + [len(m.vertices_mm) for m in meshes[:-1]])
-        v = np.concatenate([m.vertices_mm for m in meshes])
-        f = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
-        return cls(v, f, engine, pool, margin_mm)
-
-    @classmethod
-    def bounds_only(cls, vertices: FloatArray) -> _Scene:
-        """Frame and box of a scene whose casters are built elsewhere (per θ)."""
-        scene = cls.__new__(cls)
-        scene.centre = scene_centre(vertices)
-        scene.lo, scene.hi = vertices.min(axis=0), vertices.max(axis=0)
-        scene._future = None
-        return scene
+        return cls(meshes, engine, pool, margin_mm, boxes) if meshes else None
 
     @property
     def caster(self) -> Caster:
@@ -234,7 +252,35 @@ class _Scene:
     def may_hit(self, lo: FloatArray, hi: FloatArray) -> bool:
         """Can a segment inside the box [lo, hi] (scene frame, mm) meet the scene at all?"""
         pad = 1.0  # ≫ the dilation margin
-        return bool(np.all(lo <= self.hi + pad) and np.all(hi >= self.lo - pad))
+        if not (np.all(lo <= self.hi + pad) and np.all(hi >= self.lo - pad)):
+            return False
+        if self.boxes is None:
+            return True
+        b_lo, b_hi = self.boxes
+        return bool(np.any(np.all(b_lo <= hi + pad, axis=1) & np.all(b_hi >= lo - pad, axis=1)))
+
+
+def _concat(meshes: list[MeshPart]) -> tuple[FloatArray, IntArray]:
+    """Vertices and faces of several meshes as one."""
+    offsets = np.cumsum([0] + [len(m.vertices_mm) for m in meshes[:-1]])
+    v = np.concatenate([m.vertices_mm for m in meshes])
+    f = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
+    return v, f
+
+
+def _triangle_boxes(v: FloatArray, f: IntArray, max_single: int, block: int
+                    ) -> tuple[FloatArray, FloatArray]:
+    """Bounding boxes (lo, hi) of each triangle, or of blocks of triangles sorted along the
+    scene's longest axis when there are more than ``max_single`` (mm)."""
+    tri = v[f]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    if len(f) > max_single:
+        axis = int(np.argmax(np.ptp(v, axis=0)))
+        order = np.argsort(lo[:, axis] + hi[:, axis], kind="stable")
+        starts = np.arange(0, len(f), block)
+        lo = np.minimum.reduceat(lo[order], starts, axis=0)
+        hi = np.maximum.reduceat(hi[order], starts, axis=0)
+    return lo, hi
 
 
 class _StaticPerTheta:
@@ -276,6 +322,8 @@ class _VisibilityRun:
         self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if counts else \
             np.zeros(0, np.int64)
         self.single_point = self.n_points == self.n_feat
+        self.cos_delta_f = self.cos_delta[self.starts]  # Δ is per feature
+        self.n_pts_f = np.asarray(counts, dtype=np.int64)
         self.sph_c = (np.array([s.center_mm for s in cell.spheres], dtype=np.float64)
                       if cell.spheres else np.zeros((0, 3)))
         self.sph_r = np.array([s.radius_mm for s in cell.spheres], dtype=np.float64)
@@ -287,7 +335,10 @@ class _VisibilityRun:
         self.engine = resolve_engine(engine)
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="lrplan-visibility")
         # One dilation margin for all scenes, from the whole cell's extent.
-        margin = default_edge_margin_mm(np.concatenate([m.vertices_mm for m in cell.meshes]))
+        boxes = [(m.vertices_mm.min(axis=0), m.vertices_mm.max(axis=0))
+                 for m in cell.meshes if len(m.vertices_mm)]
+        margin = default_edge_margin_mm(np.array([np.min([b[0] for b in boxes], axis=0),
+                                                  np.max([b[1] for b in boxes], axis=0)])) if boxes else 1e-3
         self.rot = _Scene.of([m for m in cell.meshes if m.rotating], self.engine, self._pool, margin)
         static = [m for m in cell.meshes if not m.rotating and m.n_triangles]
         # The table-frame rays are float32 relative to this centre (Embree's precision).
@@ -296,13 +347,11 @@ class _VisibilityRun:
         self.sta: _Scene | None = None
         self.sta_theta: _StaticPerTheta | None = None
         if static and sum(m.n_triangles for m in static) <= _StaticPerTheta.MAX_TRIANGLES:
-            vs = np.concatenate([m.vertices_mm for m in static])
-            offsets = np.cumsum([0] + [len(m.vertices_mm) for m in static[:-1]])
-            fs = np.concatenate([m.faces + o for m, o in zip(static, offsets, strict=True)])
+            vs, fs = _concat(static)
             self.sta_theta = _StaticPerTheta(vs, fs, self.engine, cell.turntable, self.rot_centre, margin)
-            self.sta = _Scene.bounds_only(vs)
+            self.sta = _Scene.of(static, self.engine, None, margin, boxes=True)
         else:
-            self.sta = _Scene.of(static, self.engine, self._pool, margin)
+            self.sta = _Scene.of(static, self.engine, self._pool, margin, boxes=True)
         self.build_s = 0.0
         self.pts_local = (self.pts - self.rot_centre).astype(F32)
 
@@ -323,7 +372,11 @@ class _VisibilityRun:
         self.limit_az = se.azimuth_min_deg > -180.0 or se.azimuth_max_deg < 180.0
         self.sin_el = (F32(np.sin(np.radians(max(se.elevation_min_deg, -90.0)))),
                        F32(np.sin(np.radians(min(se.elevation_max_deg, 90.0)))))
-        self._inflight: Future[tuple[NDArray[Any], NDArray[Any], NDArray[Any]]] | None = None
+        # Casts run in order on one thread; up to MAX_QUEUED batches wait for it (the first ones
+        # for the scene build), so the cheap tests never stall on a build.
+        self._casts = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lrplan-cast")
+        self._inflight: list[Future[tuple[NDArray[Any], NDArray[Any], NDArray[Any]]]] = []
+        self._tests_done = False  # then casts may use every core
 
     # -- driver -------------------------------------------------------------------------
     def run(self) -> Visibility:
@@ -345,12 +398,14 @@ class _VisibilityRun:
                         self._submit()
                     if self.progress and done < n:
                         self.progress(done, n)
+            self._tests_done = True
             self._submit()
             self._collect()
             for scene in (self.rot, self.sta):
                 if scene is not None and scene._future is not None and not scene.from_cache:
                     self.build_s += float(getattr(scene.caster, "build_seconds", 0.0))
         finally:
+            self._casts.shutdown(wait=True)
             self._pool.shutdown(wait=True)
         self.feat_status[self.feat_blocked & (self.feat_status == VISIBLE)] = OCCLUDED
         self.sph_status[self.sph_blocked & (self.sph_status == VISIBLE)] = OCCLUDED
@@ -410,61 +465,117 @@ class _VisibilityRun:
                   w: FloatArray, lam_t: FloatArray, lam_c: FloatArray, head: FloatArray) -> None:
         se, opt = self.cell.sensor, self.opt
         pts, nrm = self.pts, self.nrm
-        # Per point (float64), then per pair (float32): d = p − λ_t = q − z·w.
+        # Per point (float64): d = p − λ_t = q − z·w, r² = (z − b)² + |q⊥|², n·(λ − p) = z·c − dn.
         q = pts - e
-        a_k = np.einsum("ij,ij->i", q, q).astype(F32)
-        b2_k = (2.0 * (q @ w)).astype(F32)
-        c_k, d_k = (nrm @ w).astype(F32), np.einsum("ij,ij->i", nrm, q).astype(F32)
-        z32 = z.astype(F32)[:, None]
-        # r = |λ − p| = sqrt(a − 2z·b + z²), in place to spare temporaries.
-        r = np.multiply(z32, b2_k)
-        np.subtract(a_k, r, out=r)
-        r += z32 * z32
-        np.maximum(r, F32(0.0), out=r)
-        np.sqrt(r, out=r)
-        ok_range = r >= F32(se.range_min_mm)
-        ok_range &= r <= F32(se.range_max_mm)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv_r = np.divide(F32(1.0), r)
-        cos = np.multiply(z32, c_k)  # n·(λ − p) = z·(n·w) − n·q, then / r
-        cos -= d_k
-        cos *= inv_r
-        ok_angle = cos >= self.cos_delta
+        b = q @ w
+        c, dn = nrm @ w, np.einsum("ij,ij->i", nrm, q)
+        perp2 = np.maximum(np.einsum("ij,ij->i", q, q) - b * b, 0.0)
+        zl, zh = float(z.min()), float(z.max())
+        n_z = len(z)
+        self.counts["pairs"] += n_z * self.n_points
+        # Whole rows (point × all z of the group) decided from the z-range alone:
+        # facing away everywhere (n·(λ − p) is linear in z), range and head limits met everywhere.
+        away = np.maximum(zl * c - dn, zh * c - dn) < -1e-6
+        r2_min = (np.clip(b, zl, zh) - b) ** 2 + perp2
+        r2_max = np.maximum((zl - b) ** 2, (zh - b) ** 2) + perp2
+        slack = 1e-5  # relative, ≫ float32 rounding of the per-pair tests
+        safe = ((r2_min >= (se.range_min_mm * (1 + slack)) ** 2)
+                & (r2_max <= (se.range_max_mm * (1 - slack)) ** 2))
         qh, wh = q @ head.T, head @ w
-        ok_head = None
-        if self.limit_el or self.limit_az:
-            dz = qh[:, 2].astype(F32) - z32 * F32(wh[2])
-            dxy = ((qh[:, 0].astype(F32) - z32 * F32(wh[0]), qh[:, 1].astype(F32) - z32 * F32(wh[1]))
-                   if self.limit_az else None)
-            ok_head = self._limits(dz, r, dxy)
-        code = np.where(ok_angle, np.uint8(VISIBLE), np.uint8(ANGLE))
-        if ok_head is not None:
-            code = np.where(ok_head, code, np.uint8(HEAD_LIMIT))
-        code = np.where(ok_range, code, np.uint8(RANGE))
+        if self.limit_az:
+            safe[:] = False
+        elif self.limit_el:
+            r_lo, r_hi = np.sqrt(r2_min), np.sqrt(r2_max)
+            dz_lo = np.minimum(qh[:, 2] - zl * wh[2], qh[:, 2] - zh * wh[2])
+            dz_hi = np.maximum(qh[:, 2] - zl * wh[2], qh[:, 2] - zh * wh[2])
+            s_lo, s_hi = float(self.sin_el[0]), float(self.sin_el[1])
+            pad = slack * r_hi
+            safe &= dz_hi <= np.minimum(r_lo * s_hi, r_hi * s_hi) - pad
+            safe &= dz_lo >= np.maximum(r_lo * s_lo, r_hi * s_lo) + pad
         if self.single_point:
-            fcode, worst = code, cos
+            skip_f = away & safe
         else:
-            # Feature status: the first test any of its points fails (lowest non-zero code).
-            fcode = np.minimum.reduceat(np.where(code == 0, np.uint8(255), code), self.starts, axis=1)
-            fcode[fcode == 255] = VISIBLE
-            worst = np.minimum.reduceat(cos, self.starts, axis=1)
-        self.feat_status[idx] = fcode
-        with np.errstate(invalid="ignore"):
-            self.incidence[idx] = np.where(worst >= 0.0, np.degrees(np.arccos(np.minimum(worst, F32(1.0)))),
-                                           np.nan)
-        self.counts["pairs"] += code.size
-
-        cand = fcode == VISIBLE
-        if not self.single_point:
-            cand = cand[:, self.owner]
-        ii, pp = np.nonzero(cand)
-        if len(ii) == 0:
+            skip_f = np.logical_or.reduceat(away, self.starts) & np.logical_and.reduceat(safe, self.starts)
+        # Features with a point facing away everywhere (and no range/head failure): ANGLE, NaN.
+        comp = np.flatnonzero(~skip_f)
+        fstat = np.full((self.n_feat, n_z), ANGLE, dtype=np.uint8)
+        finc = np.full((self.n_feat, n_z), np.nan, dtype=np.float32)
+        if len(comp) == 0:
+            self.feat_status[idx] = fstat.T
             return
+        if self.single_point:
+            rows, sub_starts = comp, None
+        else:
+            rows = np.flatnonzero(~skip_f[self.owner])
+            own = self.owner[rows]
+            sub_starts = np.flatnonzero(np.concatenate([[True], own[1:] != own[:-1]]))
+        # Per pair (float32, point-major: rows × z).
+        z_row = z.astype(F32)[None, :]
+        r = z_row - b[rows].astype(F32)[:, None]
+        r *= r
+        r += perp2[rows].astype(F32)[:, None]
+        np.sqrt(r, out=r)
+        cos = z_row * c[rows].astype(F32)[:, None]
+        cos -= dn[rows].astype(F32)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cos /= r
+        if sub_starts is None:
+            worst = cos
+        else:  # min over each feature's points: k-th points of the features that have them
+            worst = np.take(cos, sub_starts, axis=0)
+            n_pts = self.n_pts_f[comp]
+            for k in range(1, int(n_pts.max())):
+                have = np.flatnonzero(n_pts > k)
+                part = np.take(worst, have, axis=0)
+                np.minimum(part, np.take(cos, sub_starts[have] + k, axis=0), out=part)
+                worst[have] = part
+        code = np.where(worst >= self.cos_delta_f[comp][:, None], np.uint8(VISIBLE), np.uint8(ANGLE))
+        unsafe = np.flatnonzero(~safe[rows])
+        if len(unsafe):
+            # Range, then head limits, on the rows that may fail them; a feature takes the
+            # lowest failing code of its points.
+            ru = r[unsafe]
+            rh = np.where((ru >= F32(se.range_min_mm)) & (ru <= F32(se.range_max_mm)),
+                          np.uint8(255), np.uint8(RANGE))
+            if self.limit_el or self.limit_az:
+                pu = rows[unsafe]
+                dz = qh[pu, 2].astype(F32)[:, None] - z_row * F32(wh[2])
+                dxy = ((qh[pu, 0].astype(F32)[:, None] - z_row * F32(wh[0]),
+                        qh[pu, 1].astype(F32)[:, None] - z_row * F32(wh[1])) if self.limit_az else None)
+                ok_head = self._limits(dz, ru, dxy)
+                if ok_head is not None:
+                    rh = np.where(ok_head | (rh != 255), rh, np.uint8(HEAD_LIMIT))
+            # Row of each unsafe point in ``code`` (its feature among ``comp``).
+            frow = unsafe if sub_starts is None else np.searchsorted(sub_starts, unsafe, side="right") - 1
+            fail = np.full(code.shape, np.uint8(255))
+            np.minimum.at(fail, frow, rh)
+            # RANGE and HEAD_LIMIT (1, 2) come before ANGLE (3): they win where they occur.
+            code = np.where(fail != 255, fail, code)
+        fstat[comp] = code
+        self.feat_status[idx] = fstat.T
+        with np.errstate(invalid="ignore"):
+            inc = np.minimum(worst, F32(1.0))
+            np.arccos(inc, out=inc)
+            inc *= F32(180.0 / np.pi)
+            inc[~(worst >= 0.0)] = np.nan
+        finc[comp] = inc
+        self.incidence[idx] = finc.T
+
+        cand = code == VISIBLE
+        if sub_starts is not None:
+            cand = cand[np.repeat(np.arange(len(comp)), np.diff(np.append(sub_starts, len(rows))))]
+        rr, zz = np.nonzero(cand)
+        if len(rr) == 0:
+            return
+        pp, ii = np.take(rows, rr), zz
         lam_local = (lam_t - self.rot_centre).astype(F32)
-        o = lam_local[ii]
-        d = self.pts_local[pp] - o
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))
-        d /= length[:, None]
+        # np.take: ~8× faster than fancy indexing for row gathers.
+        o = np.take(lam_local, ii, axis=0)
+        d = np.take(self.pts_local, pp, axis=0)
+        d -= o
+        length = np.einsum("ij,ij->i", d, d)
+        np.sqrt(length, out=length)
+        d *= (F32(1.0) / length)[:, None]
         tol = F32(opt.target_tolerance_mm)
         origins, dirs, lens, ray_i, ray_p = o, d, length - tol, ii, pp
         if opt.robust and opt.robust_rays > 0:
@@ -475,7 +586,7 @@ class _VisibilityRun:
             lens = np.concatenate([lens, (jl - opt.target_tolerance_mm).astype(F32)])
             ray_i = np.concatenate([ii, np.repeat(ii, m)])
             ray_p = np.concatenate([pp, np.repeat(pp, m)])
-        blocked = self._feature_rays_vs_spheres(origins, dirs, lens, ray_p, q, w)
+        blocked = self._feature_rays_vs_spheres(origins, dirs, lens, ray_p, q, w, (zl, zh))
         # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it.
         static: bool | tuple[NDArray[Any], NDArray[Any]] = False
         if self.sta is not None:
@@ -486,7 +597,8 @@ class _VisibilityRun:
             if self.sta.may_hit(lo, hi):
                 static = True if self.sta_theta is not None else (
                     (lam_c - self.sta.centre).astype(F32)[ray_i], _rotate_rows(dirs, rot))
-        self._queue(idx[ray_i], self.owner[ray_p], origins, dirs, lens, blocked, 0, theta, static)
+        self._queue(np.take(idx, ray_i), np.take(self.owner, ray_p), origins, dirs, lens, blocked, 0, theta,
+                    static)
 
     def _feature_jitter(self, o: FloatArray, p: FloatArray, n: FloatArray
                         ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -509,7 +621,8 @@ class _VisibilityRun:
         return (np.repeat(o, m, axis=0), dj.reshape(-1, 3), lj.reshape(-1))
 
     def _feature_rays_vs_spheres(self, o: NDArray[Any], d: NDArray[Any], lens: NDArray[Any],
-                                 ray_p: IntArray, q: FloatArray, w: FloatArray) -> NDArray[np.bool_]:
+                                 ray_p: IntArray, q: FloatArray, w: FloatArray,
+                                 z_lo_hi: tuple[float, float]) -> NDArray[np.bool_]:
         """Tooling spheres are solid: analytic tests, only for spheres near each beam's plane."""
         blocked = np.zeros(len(o), dtype=bool)
         if len(self.sph_r) == 0:
@@ -520,10 +633,22 @@ class _VisibilityRun:
         plen = np.linalg.norm(plane, axis=1)
         slack = self.opt.robust_radius_mm if self.opt.robust else 0.0
         dist = np.abs(plane @ self.sph_c.T - np.einsum("kj,kj->k", plane, self.pts)[:, None])
-        near = (dist <= (self.sph_r[None, :] + slack + 1e-3) * plen[:, None]) | (plen[:, None] < 1e-9)
+        reach = self.sph_r + slack + 1e-3
+        near = (dist <= reach[None, :] * plen[:, None]) | (plen[:, None] < 1e-9)
+        # ... and they lie in the triangle (p_k, λ(z_lo), λ(z_hi)): its box, grown by R, must hold c.
+        ends = np.stack([np.zeros_like(q), z_lo_hi[0] * w - q, z_lo_hi[1] * w - q])  # (3, P, 3) from p_k
+        lo = self.pts + ends.min(axis=0)
+        hi = self.pts + ends.max(axis=0)
+        for s in range(len(self.sph_r)):
+            near[:, s] &= np.all((self.sph_c[s] >= lo - reach[s]) & (self.sph_c[s] <= hi + reach[s]), axis=1)
         centres = self.sph_c - self.rot_centre
+        near_any = near.any(axis=1)
+        if not near_any.any():
+            return blocked
+        cand = np.flatnonzero(near_any[ray_p])
+        cand_p = np.take(ray_p, cand)
         for j in np.flatnonzero(near.any(axis=0)):
-            sel = np.flatnonzero(near[ray_p, j] & ~blocked)
+            sel = cand[near[cand_p, j] & ~blocked[cand]]
             if len(sel):
                 blocked[sel] = _ray_sphere_block(o[sel], d[sel], lens[sel], centres[j], self.sph_r[j])
         return blocked
@@ -579,10 +704,22 @@ class _VisibilityRun:
         ro, rd, rl = np.concatenate(rays_o), np.concatenate(rays_d), np.concatenate(rays_l)
         ri, rj = np.concatenate(rays_i), np.concatenate(rays_j)
         blocked = np.concatenate(own_blocked)
-        for k in range(len(rad)):  # the other spheres are solid obstacles
-            sel = np.flatnonzero((rj != k) & ~blocked)
-            if len(sel):
-                blocked[sel] = _ray_sphere_block(ro[sel], rd[sel], rl[sel], c[k], rad[k])
+        # The other spheres are solid obstacles: all rays × all spheres at once.
+        free = np.flatnonzero(~blocked)
+        if len(free) and len(rad) > 1:
+            # Sphere k can block a ray from λ_i to sphere j only if it comes within R_k + R_j of
+            # the segment λ_i → c_j (every such ray stays within R_j of that segment).
+            rel = c[None, :, :] - lam_t[:, None, :]  # (n, S_k, 3) source → c_k
+            s_par = np.clip(np.einsum("njx,nkx->njk", to_c, rel) / (dist * dist)[:, :, None], 0.0, 1.0)
+            gap = rel[:, None, :, :] - s_par[:, :, :, None] * to_c[:, :, None, :]
+            reach = rad[:, None] + rad[None, :] + 1.0  # (S_j, S_k), 1 mm slack
+            near = np.einsum("njkx,njkx->njk", gap, gap) <= (reach * reach)[None]
+            near[:, np.arange(len(rad)), np.arange(len(rad))] = False
+            free = free[near.any(axis=2)[ri[free], rj[free]]]
+        if len(free):
+            hit = _rays_vs_balls(ro[free], rd[free], rl[free], c, rad)
+            hit[np.arange(len(free)), rj[free]] = False  # a target's own sphere is handled above
+            blocked[free] = hit.any(axis=1)
         static: bool | tuple[NDArray[Any], NDArray[Any]] = False
         if self.sta is not None:
             tgt_c = self.centre + _rotate_rows(c - self.centre, rot)
@@ -604,12 +741,11 @@ class _VisibilityRun:
         self.counts["rays_sphere_blocked"] += int(pre_blocked.sum())
         out = self.feat_blocked if kind == 0 else self.sph_blocked
         out[conf_idx[pre_blocked], target[pre_blocked]] = True
-        live = ~pre_blocked & (lens > 0)
-        if not live.all():
-            keep = np.flatnonzero(live)
-            conf_idx, target, o, d, lens = conf_idx[keep], target[keep], o[keep], d[keep], lens[keep]
-            if isinstance(static, tuple):
-                static = (static[0][keep], static[1][keep])
+        dead = pre_blocked | ~(lens > 0)
+        if dead.all():
+            return
+        if dead.any():  # marked, not compacted (a copy of every array): max = 0 is never blocked
+            lens[dead] = 0.0
         if len(o) == 0:
             return
         batch: dict[str, Any] = {
@@ -622,18 +758,20 @@ class _VisibilityRun:
         self.pending_rays += len(o)
 
     def _submit(self) -> None:
-        """Cast the pending rays in the background (after the previous batch is done)."""
+        """Queue the pending rays for casting in the background."""
         if not self.pending:
             return
         batches, self.pending, self.pending_rays = self.pending, [], 0
-        self._collect()
-        self._inflight = self._pool.submit(self._cast_batches, batches)
+        while len(self._inflight) >= MAX_QUEUED:
+            self._collect_one()
+        self._inflight.append(self._casts.submit(self._cast_batches, batches))
 
     def _collect(self) -> None:
-        if self._inflight is None:
-            return
-        conf_idx, target, kind = self._inflight.result()
-        self._inflight = None
+        while self._inflight:
+            self._collect_one()
+
+    def _collect_one(self) -> None:
+        conf_idx, target, kind = self._inflight.pop(0).result()
         f = kind == 0
         self.feat_blocked[conf_idx[f], target[f]] = True
         self.sph_blocked[conf_idx[~f], target[~f]] = True
@@ -641,12 +779,14 @@ class _VisibilityRun:
     def _cast(self, caster: Caster, key: str, o: NDArray[Any], d: NDArray[Any], t: NDArray[Any]
               ) -> NDArray[np.bool_]:
         t0 = time.perf_counter()
-        res = caster.occluded_raw(o, d, t)
+        # While the cheap tests run they have the other core; then casts take them all.
+        res = caster.occluded_raw(o, d, t, threads=None if self._tests_done else 1)
         dt = time.perf_counter() - t0
         self.cast_s += dt
         self.cast_split[f"seconds_cast_{key}"] = self.cast_split.get(f"seconds_cast_{key}", 0.0) + dt
-        self.counts[f"rays_{key}"] += len(o)
-        self.counts["rays"] += len(o)
+        live = int(np.count_nonzero(t > 0))  # rays marked dead (max = 0) cost Embree nothing
+        self.counts[f"rays_{key}"] += live
+        self.counts["rays"] += live
         if self.ray_log is not None:
             self.ray_log.append((caster, o, d, t))
         return res
@@ -676,9 +816,8 @@ class _VisibilityRun:
         if self.rot is not None:
             o, d, t = cat("o", batches), cat("d", batches), cat("len", batches)
             caster = self.rot.caster  # waits for the background build
-            if blocked.any():
-                free = np.flatnonzero(~blocked)
-                blocked[free] = self._cast(caster, "rotating", o[free], d[free], t[free])
+            if blocked.any():  # rays the static scene blocks need no second cast (max = 0)
+                blocked |= self._cast(caster, "rotating", o, d, np.where(blocked, F32(0.0), t))
             else:
                 blocked = self._cast(caster, "rotating", o, d, t)
         hit_idx = np.flatnonzero(blocked)

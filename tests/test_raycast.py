@@ -152,3 +152,51 @@ def test_bad_engine_is_a_user_error() -> None:
     v, f = grid_plate(0.0, 1.0, 1)
     with pytest.raises(LrplanError, match="unknown ray engine"):
         make_caster(v, f, "optix")
+
+
+@pytest.mark.skipif(not embree_available(), reason="embreex is not installed")
+@pytest.mark.parametrize("margin", [None, 0.0])
+def test_zero_copy_scene_equals_embreex_copied_scene(monkeypatch: pytest.MonkeyPatch,
+                                                     margin: float | None) -> None:
+    """The shared-buffer (ctypes) build gives the very answers of embreex's own copying build."""
+    import lrplan.raycast
+
+    rng = np.random.default_rng(21)
+    v = rng.uniform(-300, 300, (400, 3))
+    f = rng.integers(0, 400, (300, 3))
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    rays = rays_to(rng.uniform(-2000, 2000, (5000, 3)), rng.uniform(-300, 300, (5000, 3)),
+                   rng.uniform(-500, 500, 5000))
+    shared = EmbreeCaster(v, f, edge_margin_mm=margin)
+    assert shared.zero_copy
+    monkeypatch.setattr(lrplan.raycast, "_embree_c", lambda: None)
+    copied = EmbreeCaster(v, f, edge_margin_mm=margin)
+    assert not copied.zero_copy and copied.n_triangles == shared.n_triangles
+    a, b = shared.occluded(*rays), copied.occluded(*rays)
+    assert 0.2 < a.mean() < 0.95
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_zero_max_distance_is_never_blocked(engine: str) -> None:
+    """Visibility marks rays to skip with max = 0 (instead of copying the batch without them)."""
+    v, f = grid_plate(1000.0, 50.0, 2)
+    c = make_caster(v, f, engine)
+    o = (np.array([[0.0, 0.0, 0.0], [999.99, 0.0, 0.0], [0.0, 10.0, 0.0]]) - c.centre).astype(np.float32)
+    d = np.array([[1.0, 0, 0]] * 3, dtype=np.float32)
+    assert c.occluded_raw(o, d, np.array([0.0, 0.0, 2000.0], np.float32)).tolist() == [False, False, True]
+
+
+def test_dilated_triangles_into_a_buffer() -> None:
+    rng = np.random.default_rng(2)
+    v = rng.uniform(-100, 100, (50, 3))
+    f = np.concatenate([rng.integers(0, 50, (40, 3)), [[3, 3, 4], [5, 6, 5]]])  # two degenerate
+    f = f[(f[:, 0] != f[:, 1]) | (f[:, 1] != f[:, 2])]
+    for dtype in (np.float32, np.float64):
+        plain = dilated_triangles(v, f, 0.01, dtype)
+        buf = np.full(9 * len(f) + 4, -7.0, dtype=dtype)
+        into = dilated_triangles(v, f, 0.01, dtype, out=buf)
+        assert into.base is buf and into.dtype == dtype
+        np.testing.assert_array_equal(into, plain)
+        assert len(plain) <= len(f) - 2  # degenerate triangles dropped
+        assert np.all(buf[9 * len(plain):] == -7.0)  # nothing written past the triangles

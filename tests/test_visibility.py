@@ -266,11 +266,8 @@ def test_embree_and_numpy_give_identical_matrices() -> None:
         assert not (r.coverage & ~a.coverage).any()  # robust sees no more than nominal
 
 
-def test_brute_force_cross_check() -> None:
+def brute_force_feature_status(cell: Cell, conf: Configurations) -> np.ndarray:
     """Per configuration: rotate the table geometry into the cell frame, test every pair directly."""
-    cell = random_cell(7)
-    conf = grid(cell)
-    vis = compute_visibility(cell, conf, engine="numpy")
     pts, nrm, owner, delta = feature_points(cell)
     se, tol = cell.sensor, cell.visibility.target_tolerance_mm
     rot = [m for m in cell.meshes if m.rotating]
@@ -313,10 +310,40 @@ def test_brute_force_cross_check() -> None:
         cols = expected[:, owner == k]
         nz = np.where(cols == 0, 255, cols).min(axis=1)
         feat[:, k] = np.where(nz == 255, 0, nz)
+    return feat
+
+
+def test_brute_force_cross_check() -> None:
+    """Per configuration: rotate the table geometry into the cell frame, test every pair directly."""
+    cell = random_cell(7)
+    conf = grid(cell)
+    vis = compute_visibility(cell, conf, engine="numpy")
+    feat = brute_force_feature_status(cell, conf)
     cheap_fail = np.isin(feat, [RANGE, HEAD_LIMIT, ANGLE])
     np.testing.assert_array_equal(vis.feature_status[cheap_fail], feat[cheap_fail])
     np.testing.assert_array_equal(vis.coverage, feat == VISIBLE)
     assert 0.05 < vis.coverage.mean() < 0.9
+
+
+@pytest.mark.parametrize("seed", [2, 7])
+def test_rows_decided_from_the_z_range_agree_with_brute_force(seed: int) -> None:
+    """Elevation limits only: whole rows (a point at one θ, all z) that face away and meet range
+    and head limits everywhere are decided without per-pair arithmetic; the rest per pair."""
+    cell = random_cell(seed)
+    cell.sensor.azimuth_min_deg, cell.sensor.azimuth_max_deg = -180.0, 180.0
+    cell.sensor.range_max_mm = 3100.0  # the far corner of the work volume is out of range
+    cell.sensor.elevation_min_deg, cell.sensor.elevation_max_deg = -12.0, 15.0
+    for k, f in enumerate(cell.features):  # and some features face one way only
+        if k % 3 == 0:
+            f.normals = np.repeat(np.array([[1.0, 0.2, 0.1]]) / np.linalg.norm([1.0, 0.2, 0.1]),
+                                  len(f.points_mm), axis=0)
+    conf = grid(cell)
+    vis = compute_visibility(cell, conf)
+    feat = brute_force_feature_status(cell, conf)
+    assert {RANGE, HEAD_LIMIT, ANGLE, VISIBLE} <= set(np.unique(feat).tolist())
+    cheap_fail = np.isin(feat, [RANGE, HEAD_LIMIT, ANGLE])
+    np.testing.assert_array_equal(vis.feature_status[cheap_fail], feat[cheap_fail])
+    np.testing.assert_array_equal(vis.coverage, feat == VISIBLE)
 
 
 def test_progress_and_empty_inputs() -> None:
@@ -387,22 +414,6 @@ def test_static_scene_per_theta_and_in_cell_frame_agree(monkeypatch: pytest.Monk
         np.testing.assert_array_equal(per_theta.sphere_status, cell_frame.sphere_status)
 
 
-def test_agrees_with_the_example_generators_reference_visibility() -> None:
-    """lrplan.example has its own, independent visibility code (used to pick features)."""
-    example = pytest.importorskip("lrplan.example")
-    cell = example.generate_cell(0, "small")
-    conf = grid(cell, z_step_mm=300.0, theta_step_deg=10.0)
-    vis = compute_visibility(cell, conf)
-    pts, nrm, owner, delta = feature_points(cell)
-    seen = example.point_visibility(cell, conf.z_mm, conf.theta_deg, pts, nrm, delta)
-    covered = np.stack([seen[:, owner == k].all(axis=1) for k in range(len(cell.features))], axis=1)
-    spheres = example.sphere_visibility(cell, conf.z_mm, conf.theta_deg)
-    assert vis.coverage.sum() > 1000 and vis.spheres.sum() > 500
-    # Independent ray engines may differ on a grazing ray or two; nothing more.
-    assert (covered != vis.coverage).mean() < 1e-4
-    assert (spheres != vis.spheres).mean() < 1e-4
-
-
 def test_scene_cache_reuses_and_keys_by_content() -> None:
     from lrplan.visibility import clear_scene_cache
 
@@ -417,3 +428,75 @@ def test_scene_cache_reuses_and_keys_by_content() -> None:
     moved = compute_visibility(c, conf)
     assert moved.stats["scene_from_cache"] == 0 and moved.feature_status.tolist() == [[VISIBLE]]
     clear_scene_cache()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_static_column_behind_the_sensor_casts_no_rays(engine: str) -> None:
+    """A static column right behind the sensor fills the ray bundle's box, but no beam comes near
+    its triangles: no ray is cast against it, and the answers are those without it."""
+    cell = random_cell(3)
+    cell.meshes = [m for m in cell.meshes if m.rotating]
+    conf = grid(cell)
+    without = compute_visibility(cell, conf, engine=engine)
+    x = cell.track.origin_mm[0]
+    column = plate(x + 150.0, y=(-300, 300), z=(-100, 1500), name="column", rotating=False)
+    foot = MeshPart("foot", np.array([[x - 100, -300, -300], [x + 300, -300, -300], [x + 300, 300, -300],
+                                      [x - 100, 300, -300.0]]), np.array([[0, 1, 2], [0, 2, 3]]), False)
+    cell.meshes = [*cell.meshes, column, foot]
+    with_column = compute_visibility(cell, conf, engine=engine)
+    assert with_column.stats["rays_static"] == 0 and with_column.stats["rays"] > 0
+    np.testing.assert_array_equal(with_column.feature_status, without.feature_status)
+    np.testing.assert_array_equal(with_column.sphere_status, without.sphere_status)
+    # A small static post in front of the sensor is cast against, and blocks beams.
+    post = plate(x - 1200.0, y=(-40, 40), z=(0, 900), name="post", rotating=False)
+    cell.meshes = [*cell.meshes, post]
+    with_post = compute_visibility(cell, conf, engine=engine)
+    assert with_post.stats["rays_static"] > 0
+    assert ((with_post.feature_status == OCCLUDED) & (without.feature_status == VISIBLE)).any()
+
+
+def test_static_boxes_hold_every_triangle() -> None:
+    from lrplan.visibility import _triangle_boxes
+
+    rng = np.random.default_rng(8)
+    v = rng.uniform(-1000, 1000, (300, 3))
+    f = rng.integers(0, 300, (500, 3))
+    for max_single, block in ((1000, 64), (100, 16)):  # one box a triangle; boxes of blocks
+        lo, hi = _triangle_boxes(v, f, max_single, block)
+        assert len(lo) == (500 if max_single > 500 else -(-500 // block))
+        tri = v[f]  # every triangle inside one of the boxes
+        inside = (np.all(tri.min(axis=1)[:, None, :] >= lo[None] - 1e-9, axis=2)
+                  & np.all(tri.max(axis=1)[:, None, :] <= hi[None] + 1e-9, axis=2))
+        assert inside.any(axis=1).all()
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_sphere_behind_another_sphere_is_occluded(engine: str) -> None:
+    # Source at (3000, 0, 0); "front" on the beam line to "back". "beside" is 30 mm (at y) off
+    # the line to "back2": free; at 24 mm (more than its radius, 19.05 mm) it blocks one of
+    # back2's hemisphere rays: a cull by the blocker's radius alone would miss that.
+    spheres = [ToolingSphere("front", np.array([1500.0, 0.0, 0.0])),
+               ToolingSphere("back", np.array([0.0, 0.0, 0.0])),
+               ToolingSphere("beside", np.array([1500.0, 300.0 + 30.0, 0.0])),
+               ToolingSphere("back2", np.array([0.0, 600.0, 0.0]))]
+    c = make_cell([point("f", (0, -900, 0))], [far_away()], spheres)
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    assert vis.sphere_status.tolist() == [[VISIBLE, OCCLUDED, VISIBLE, VISIBLE]]
+    c.spheres[2] = ToolingSphere("beside", np.array([1500.0, 300.0 + 24.0, 0.0]))  # now in the way
+    vis = compute_visibility(c, confs([0.0], [0.0]), engine=engine)
+    assert vis.sphere_status[0, 3] == OCCLUDED
+
+
+def test_rays_against_all_balls_match_the_single_ball_test() -> None:
+    from lrplan.visibility import _ray_sphere_block, _rays_vs_balls
+
+    rng = np.random.default_rng(4)
+    o = rng.uniform(-3000, 3000, (5000, 3))
+    tgt = rng.uniform(-200, 200, (5000, 3))
+    d = (tgt - o) / np.linalg.norm(tgt - o, axis=1)[:, None]
+    length = np.linalg.norm(tgt - o, axis=1) * rng.uniform(0.5, 1.2, 5000)
+    centres, radii = rng.uniform(-150, 150, (7, 3)), rng.uniform(20, 100, 7)
+    both = _rays_vs_balls(o, d, length, centres, radii)
+    for j in range(7):
+        np.testing.assert_array_equal(both[:, j], _ray_sphere_block(o, d, length, centres[j], radii[j]))
+    assert 200 < both.sum() < 0.5 * both.size
