@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from lrplan.cell import FEATURE_KINDS, Feature, ToolingSphere
 from lrplan.errors import FormatError
-from lrplan.io import write_text_atomic
+from lrplan.io import read_text, write_text_atomic
 
 from . import Format, register_format
 from .mesh import unit_scale_mm
@@ -48,15 +48,7 @@ def _uncommented(text: str) -> Iterator[str]:
 
 def _rows(path: Path, required: tuple[str, ...], known: tuple[str, ...]) -> Iterator[_Row]:
     where = str(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise FormatError("file not found", where=where) from None
-    except UnicodeDecodeError as exc:
-        raise FormatError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", where=where,
-                          hint="save the CSV as UTF-8") from None
-    except OSError as exc:
-        raise FormatError(f"cannot read: {exc.strerror}", where=where) from None
+    text = read_text(path, hint="save the CSV as UTF-8")
     reader = csv.reader(_uncommented(text))
     header: list[str] | None = None
     try:

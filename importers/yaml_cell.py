@@ -63,7 +63,7 @@ from lrplan.cell import (
     validate_cell,
 )
 from lrplan.errors import FormatError, LrplanError
-from lrplan.io import check_not_input, write_text_atomic
+from lrplan.io import check_not_input, read_text, write_text_atomic
 
 from . import Format, register_format
 from .csv_features import read_features_csv_located, read_spheres_csv_located, write_features_csv
@@ -199,27 +199,12 @@ def _index_nodes(root: yaml.Node, file: str) -> dict[Path_, int]:
     return lines
 
 
-def _read_text(path: Path) -> str:
-    where = str(path)
-    try:
-        return path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise FormatError("file not found", where=where) from None
-    except IsADirectoryError:
-        raise FormatError("is a folder, not a file", where=where) from None
-    except UnicodeDecodeError as exc:
-        raise FormatError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", where=where,
-                          hint="save it as UTF-8") from None
-    except OSError as exc:
-        raise FormatError(f"cannot read: {exc.strerror}", where=where) from None
-
-
 def load_yaml(path: str | os.PathLike[str], text: str | None = None) -> _Doc:
     """Safely load one YAML document, keeping line numbers; FormatError on bad YAML."""
     p = Path(path)
     file = str(p)
     if text is None:
-        text = _read_text(p)
+        text = read_text(p)
     loader: _Loader | None = None
     try:
         loader = _Loader(text)

@@ -55,6 +55,22 @@ def atomic_path(path: str | os.PathLike[str], inputs: tuple[str, ...] | list[str
         raise
 
 
+def read_text(path: str | os.PathLike[str], hint: str = "save it as UTF-8") -> str:
+    """A UTF-8 text file (a BOM is dropped), or a FormatError naming the file and the cause."""
+    where = str(path)
+    try:
+        return Path(path).read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise FormatError("file not found", where=where) from None
+    except IsADirectoryError:
+        raise FormatError("is a folder, not a file", where=where) from None
+    except UnicodeDecodeError as exc:
+        raise FormatError(f"is not UTF-8 text ({exc.reason} at byte {exc.start})", where=where,
+                          hint=hint) from None
+    except OSError as exc:
+        raise FormatError(f"cannot read: {exc.strerror}", where=where) from None
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str,
                       inputs: tuple[str, ...] | list[str] = ()) -> None:
     with atomic_path(path, inputs) as tmp:
