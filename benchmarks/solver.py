@@ -1,28 +1,39 @@
 """Benchmark of the exact methods: the paper's computational study rebuilt.
 
-Instances: the example cell generator (``lrplan.example.generate_cell(seed, "custom",
-features=388 + extra)``) with 388 base features plus 233, 388 or 543 more (621, 776, 931
-features; a new seed is a new random panel and feature set), six tooling spheres,
-N_z × N_θ = 20 × 20 sampling, visibility by ``lrplan.visibility.compute_visibility``.
-When those modules are not importable, a synthetic random geometric model stands in
+Instances (``--family paper``, the default): the example cell generator with shielded
+spheres (``lrplan.example.generate_cell(seed, "custom", features=388 + extra,
+sphere_shields=True)``: a guard plate behind each sphere, so each is seen over a limited
+θ window, a station sees typically 3 of the 6, and the set cover often cannot be ordered
+under the N_s rule, as in the paper's industrial cell) with 388 base features plus 233,
+388 or 543 more (621, 776, 931 features; a new seed is a new random panel and feature
+set), N_z × N_θ = 20 × 20 sampling, visibility by ``lrplan.visibility.compute_visibility``.
+``--family open``: the same cells without shields (every station sees 4-6 spheres: the
+rule never binds). ``--family hard``: :func:`hard_instance` (random visibility windows).
+When the generator is not importable, a synthetic random geometric model stands in
 (:func:`synthetic_instance`, documented there) and the JSON says ``"instances":
 "synthetic"``.
 
-Each method starts where the paper's flow hands over: the reachable, pruned matrices and
-the set-cover bound (shared, timed apart). "chains" is timed with its incumbent (the set
-cover when it is N_s-feasible, else the greedy program); the paper's models get none.
-Each timing is the median of ``--runs`` runs.
+Shared and excluded from every method's time: building the cell, visibility, and
+:func:`prepare` (the largest sphere chain's configurations and dominance pruning; the
+flow does these once for any method). Inside each method's time: everything it needs to
+prove optimality from those matrices. ``--start none`` (default): the method gets the
+matrices only (the slot models compute their set-cover bound and run the paper's slot
+strategy; "chains" enumerates or falls back to its bound and cuts). ``--start greedy``:
+the set cover and the greedy program are computed inside each method's clock and handed
+to it (the same start for all). Each timing is the median of ``--runs`` runs.
 
     python benchmarks/solver.py [--json] [--quick] [--runs 3] [--limit 300]
                                 [--methods chains active_after active_once]
+                                [--family paper|open|hard] [--start none|greedy]
                                 [--no-prune] [--tradeoff]
 
-``--quick``: 3 instances (one per size), 60 s limit. ``--family hard``: the same sizes on
-:func:`hard_instance` (where the set cover often violates the N_s rule). ``--tradeoff``: stations and
+``--quick``: 3 instances (one per size), 60 s limit. ``--tradeoff``: stations and
 computing time vs samples per axis (10, 20, 30, 40) and vs Δ (30°, 35°, 40°, 45°) with
 the default method. ``--no-prune`` hands the methods the unpruned reachable matrices
 (a harder test of the models). Targets: "chains" proves every instance optimal in
-≤ 60 s and its median time is ≥ 10× below ActiveAfter's.
+≤ 60 s and its median time is ≥ 10× below ActiveAfter's. The JSON's
+``set_cover_not_feasible`` summarises the instances where the set cover cannot be
+ordered (where a method has more to do than confirm the set-cover bound).
 """
 
 from __future__ import annotations
@@ -158,13 +169,18 @@ def hard_instance(seed: int, n_features: int, n_axis: int = 20, n_spheres: int =
 
 
 def generated_instance(seed: int, n_features: int, n_axis: int = 20,
-                       delta_deg: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
-    """Coverage and spheres of the example cell generator (raises ImportError if absent)."""
+                       delta_deg: float | None = None, shields: bool = False
+                       ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Coverage and spheres of the example cell generator (raises ImportError if absent).
+
+    ``shields``: the generator's ``sphere_shields`` option (guard plates behind the
+    spheres, so each is seen over a limited θ window and the N_s rule binds).
+    """
     from lrplan.example import generate_cell
     from lrplan.kinematics import grid
     from lrplan.visibility import compute_visibility
 
-    cell = generate_cell(seed, "custom", features=n_features)
+    cell = generate_cell(seed, "custom", features=n_features, sphere_shields=shields)
     if delta_deg is not None:
         cell = dataclasses.replace(cell, features=[
             dataclasses.replace(f, max_incidence_deg=float(delta_deg)) for f in cell.features])
@@ -175,8 +191,8 @@ def generated_instance(seed: int, n_features: int, n_axis: int = 20,
 
 def make_instance(kind: str, seed: int, n_features: int, n_axis: int = 20,
                   delta_deg: float | None = None) -> tuple[np.ndarray, np.ndarray, int]:
-    if kind == "generated":
-        return generated_instance(seed, n_features, n_axis, delta_deg)
+    if kind in ("generated", "shielded"):
+        return generated_instance(seed, n_features, n_axis, delta_deg, kind == "shielded")
     if kind == "hard":
         cov, sph = hard_instance(seed, n_features, n_axis)
         return cov, sph, N_S
@@ -220,19 +236,30 @@ def prepare(cov: np.ndarray, sph: np.ndarray, n_s: int, prune: bool
     return c, s, info
 
 
-def run_method(name: str, c: np.ndarray, s: np.ndarray, n_s: int, cover: Any,
-               limit_s: float) -> tuple[float, Any]:
+def run_method(name: str, c: np.ndarray, s: np.ndarray, n_s: int, limit_s: float,
+               start: str = "none") -> tuple[float, Any]:
+    """One timed run from the pruned matrices, all of the method's work inside the clock.
+
+    start "none": the method gets the matrices only and computes whatever it uses itself
+    (the slot models their set-cover bound and slot strategy, "chains" its enumeration or
+    its bound and cuts). start "greedy": the set cover and the greedy program are computed
+    inside the clock and handed to the method (the same start for every method).
+    """
     t = time.perf_counter()
-    inc = methods.initial_program(c, s, n_s, cover) if name == "chains" else None
-    res = methods.get(name)(c, s, n_s, time_limit_s=limit_s, cover=cover, incumbent=inc)
+    cover, inc = None, None
+    if start == "greedy":
+        cover = set_cover(c, time_limit_s=limit_s)
+        inc = methods.initial_program(c, s, n_s, cover)
+    left = max(limit_s - (time.perf_counter() - t), 0.01)
+    res = methods.get(name)(c, s, n_s, time_limit_s=left, cover=cover, incumbent=inc)
     return time.perf_counter() - t, res
 
 
-def timed(name: str, c: np.ndarray, s: np.ndarray, n_s: int, cover: Any, limit_s: float,
-          runs: int) -> tuple[float, Any]:
+def timed(name: str, c: np.ndarray, s: np.ndarray, n_s: int, limit_s: float,
+          runs: int, start: str = "none") -> tuple[float, Any]:
     times, res = [], None
     for r in range(runs):
-        dt, res = run_method(name, c, s, n_s, cover, limit_s)
+        dt, res = run_method(name, c, s, n_s, limit_s, start)
         times.append(dt)
         if r == 0 and dt > 5.0:  # slow: one run is representative enough
             break
@@ -255,7 +282,7 @@ def study(args: argparse.Namespace, kind: str) -> dict[str, Any]:
                                    "set_cover_feasible": bool(
                                        len(cover.chosen) and is_feasible(s[cover.chosen], n_s))}
             for m in args.methods:
-                sec, res = timed(m, c, s, n_s, cover, args.limit, args.runs)
+                sec, res = timed(m, c, s, n_s, args.limit, args.runs, args.start)
                 rec = {"seconds": sec, "stations": res.value, "bound": res.bound,
                        "proven": res.proven, "status": res.status}
                 per[m].append(rec)
@@ -283,7 +310,7 @@ def study(args: argparse.Namespace, kind: str) -> dict[str, Any]:
     # the instances where the set cover cannot be ordered under the N_s rule: the only
     # ones where a method has more to do than confirm the set-cover bound
     hard = [i for i, r in enumerate(rows) if not r["set_cover_feasible"]]
-    needing: dict[str, Any] = {"instances": len(hard)}
+    needing: dict[str, Any] = {"instances": len(hard), "share": len(hard) / max(len(rows), 1)}
     if hard:
         for m in per:
             needing[m] = {"median_s": statistics.median(per[m][i]["seconds"] for i in hard),
@@ -338,8 +365,12 @@ def main() -> int:
     ap.add_argument("--no-prune", action="store_true", help="methods get unpruned matrices")
     ap.add_argument("--tradeoff", action="store_true", help="sampling and Δ trade-off studies")
     ap.add_argument("--synthetic", action="store_true", help="force the synthetic model")
-    ap.add_argument("--family", choices=["paper", "hard"], default="paper",
-                    help="paper: the study above; hard: random windows where the N_s rule binds")
+    ap.add_argument("--start", choices=["none", "greedy"], default="none",
+                    help="none: each method from the matrices alone; greedy: the set cover "
+                         "and greedy program, timed, handed to every method")
+    ap.add_argument("--family", choices=["paper", "open", "hard"], default="paper",
+                    help="paper: generated cells with shielded spheres (the N_s rule binds); "
+                         "open: the same cells without shields; hard: random windows")
     args = ap.parse_args()
     if args.limit is None:
         args.limit = 60.0 if args.quick else 300.0
@@ -347,8 +378,11 @@ def main() -> int:
                         format="%(message)s", stream=sys.stderr)
     kind = "hard" if args.family == "hard" else (
         "synthetic" if args.synthetic else instance_kind())
+    if kind == "generated" and args.family == "paper":
+        kind = "shielded"
     t0 = time.perf_counter()
-    result: dict[str, Any] = {"benchmark": "solver", "instances": kind, "quick": args.quick,
+    result: dict[str, Any] = {"benchmark": "solver", "instances": kind, "family": args.family,
+                              "start": args.start, "quick": args.quick,
                               "limit_s": args.limit, "runs": args.runs,
                               "pruned": not args.no_prune, "baseline_sort_s": baseline_s()}
     if args.tradeoff:
@@ -360,14 +394,15 @@ def main() -> int:
         print(json.dumps(result))
     else:
         for m, s in result.get("methods", {}).items():
-            print(f"{m:13s} {s['proven']}/{s['instances']} proven, median {s['median_s']:.3f} s,"
-                  f" mean {s['mean_s']:.3f} s, max {s['max_s']:.3f} s"
+            print(f"{m:13s} {s['proven']}/{s['instances']} proven, median {s['median_s']:.4f} s,"
+                  f" mean {s['mean_s']:.4f} s, max {s['max_s']:.4f} s"
                   + (f", speedup vs active_after {s['speedup_vs_active_after']:.1f}×"
                      if "speedup_vs_active_after" in s else ""))
         hard = result.get("set_cover_not_feasible")
         if hard:
             print(f"set cover not N_s-feasible on {hard['instances']} instances: " + ", ".join(
-                f"{m} median {v['median_s']:.3f} s" for m, v in hard.items() if m != "instances"))
+                f"{m} median {v['median_s']:.4f} s" for m, v in hard.items()
+                if isinstance(v, dict)))
         if "tradeoff" in result:
             for k, pts in result["tradeoff"].items():
                 for p in pts:

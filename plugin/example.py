@@ -27,6 +27,14 @@ largest maximal feasible set of :func:`lrplan.feasibility.closures`); that grid 
 of the 10 mm × 10° grid, so all features are reachable under the shipped samplings too.
 Visibility is the project's engine, :func:`lrplan.visibility.compute_visibility`, run once
 on a candidate cell holding all candidate features (Δ reduced by the 0.5° margin).
+
+``sphere_shields=True`` adds a curved guard plate behind each tooling sphere (open towards
+the outside of the table, top a little above the sphere): each sphere is seen over a
+θ window of about 140–200° at a given track height (wider from high up, over the plate),
+a station sees typically 3 spheres, and the N_s = 3 rule binds as in the paper's
+industrial cell. The shield layout is redrawn (own random stream, at most SHIELD_TRIES)
+until one sphere chain holds ≥ SHIELD_MIN_CHAIN of the configurations, and the selection
+rule above is then also required on the 20 × 20 grid of the computational study.
 """
 
 from __future__ import annotations
@@ -80,6 +88,14 @@ SLOT_MM = 80.0                # lattice pitch for holes and brackets inside the 
 REACH_Z_STEP_MM = 100.0       # coarse grid of the reachability filter (subset of 10 mm)
 REACH_THETA_STEP_DEG = 10.0
 ANGLE_MARGIN_DEG = 0.5
+# sphere shields (option): opening half-angle range (deg, seen from the sphere), sizes (mm)
+SHIELD_OPEN_DEG = (95.0, 135.0)
+SHIELD_CHECK_AXES = (20,)     # with shields, reachability holds on the 20 × 20 grid too
+SHIELD_TRIES = 8
+SHIELD_MIN_CHAIN = 0.55       # share of configurations on the largest sphere chain
+SHIELD_RADIUS_MM = 50.0
+SHIELD_THICKNESS_MM = 4.0
+SHIELD_TOP_ABOVE_MM = (6.0, 32.0)    # range: high stations look over the lower ones
 
 KIND_SHARES = (("surface_point", 0.70), ("hole", 0.25), ("plane", 0.05))
 
@@ -493,10 +509,15 @@ class _Selector:
     configurations of the coarse 100 mm × 10° grid that lie on one sphere chain.
     """
 
-    def __init__(self, cell: Cell) -> None:
+    def __init__(self, cell: Cell, also_axes: tuple[int, ...] = (), n_axis: int | None = None
+                 ) -> None:
         self.cell = cell
-        self.conf = grid(cell, z_step_mm=REACH_Z_STEP_MM, theta_step_deg=REACH_THETA_STEP_DEG)
+        self.conf = grid(cell, z_step_mm=REACH_Z_STEP_MM, theta_step_deg=REACH_THETA_STEP_DEG) \
+            if n_axis is None else grid(cell, n_z=n_axis, n_theta=n_axis)
         self.usable: np.ndarray | None = None
+        # further N × N grids on which the rule must hold too (shielded spheres: a sparse
+        # grid can miss the few bridge stations, so the study's grid is checked as well)
+        self.others = [_Selector(cell, n_axis=n) for n in also_axes]
 
     def keep(self, groups: list[tuple[list[FloatArray], list[FloatArray], FloatArray]]
              ) -> list[np.ndarray]:
@@ -510,11 +531,62 @@ class _Selector:
         if self.usable is None:
             self.usable = _one_chain(vis.spheres, self.cell.n_s)
         ok = vis.coverage[self.usable].sum(0) >= 2
+        for o in self.others:
+            ok &= np.concatenate(o.keep(groups))
         bounds = np.cumsum([0] + [len(pts) for pts, _, _ in groups])
         return [ok[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 # --------------------------------------------------------------------------- the cell
+
+
+def _sphere_shields(spheres: list[ToolingSphere], rng: np.random.Generator) -> MeshPart:
+    """Curved guard plates behind the tooling spheres (``generate_cell(sphere_shields=True)``).
+
+    Each is a vertical cylindrical shell piece (radii SHIELD_RADIUS_MM − thickness ..
+    SHIELD_RADIUS_MM about the sphere's vertical axis) from the plate to
+    SHIELD_TOP_ABOVE_MM above the centre, open towards the outside of the table over a
+    half-angle drawn from SHIELD_OPEN_DEG: the sphere is seen only while the radar lies in
+    that opening (a θ window of about 140–200° at one track height) or, from high up,
+    looks over the plate's top.
+    """
+    verts, faces = [], []
+    n_off = 0
+    for s in spheres:
+        c = np.asarray(s.center_mm, dtype=np.float64)
+        out = math.atan2(c[1], c[0])           # the opening faces away from the table axis
+        half = math.radians(float(rng.uniform(*SHIELD_OPEN_DEG)))
+        phi = np.linspace(out + half, out + 2 * math.pi - half, 17)
+        z = np.array([PLATE_TOP_MM, c[2] + float(rng.uniform(*SHIELD_TOP_ABOVE_MM))])
+        v, f = _closed_shell(c[:2], SHIELD_RADIUS_MM, SHIELD_RADIUS_MM - SHIELD_THICKNESS_MM,
+                             phi, z, np.ones((16, 1), dtype=bool))
+        verts.append(v)
+        faces.append(f + n_off)
+        n_off += len(v)
+    return MeshPart("sphere_shields", np.concatenate(verts), np.concatenate(faces))
+
+
+def _shield_layout(cell: Cell, rng: np.random.Generator) -> MeshPart:
+    """Shields whose sphere chain spans most of the cell: the first of SHIELD_TRIES draws
+    whose largest chain holds ≥ SHIELD_MIN_CHAIN of the configurations on the coarse grid
+    and on each SHIELD_CHECK_AXES grid (else the best draw), so that features all round
+    the panel stay reachable while a station sees only some spheres."""
+    grids = [grid(cell, z_step_mm=REACH_Z_STEP_MM, theta_step_deg=REACH_THETA_STEP_DEG)]
+    grids += [grid(cell, n_z=n, n_theta=n) for n in SHIELD_CHECK_AXES]
+    best, best_share = None, -1.0
+    for attempt in range(SHIELD_TRIES):
+        part = _sphere_shields(cell.spheres, rng)
+        trial = replace(cell, features=[], meshes=[*cell.meshes, part])
+        share = min(float(_one_chain(compute_visibility(trial, g).spheres, cell.n_s).mean())
+                    for g in grids)
+        log.debug("shield draw %d: largest chain holds %.0f %% of the configurations",
+                  attempt, 100 * share)
+        if share > best_share:
+            best, best_share = part, share
+        if share >= SHIELD_MIN_CHAIN:
+            break
+    assert best is not None
+    return best
 
 
 def _fixture_meshes(rng: np.random.Generator) -> tuple[list[MeshPart], list[ToolingSphere]]:
@@ -549,10 +621,14 @@ def _shares(n: int, n_holes: int, n_planes: int) -> dict[str, int]:
 
 def generate_cell(seed: int = 0, size: str = "small", *, triangles: int | None = None,
                   features: int | None = None, z_step_mm: float | None = None,
-                  theta_step_deg: float | None = None) -> Cell:
+                  theta_step_deg: float | None = None, sphere_shields: bool = False) -> Cell:
     """Build the example cell for ``seed`` and ``size`` (see the module docstring).
 
     ``triangles`` is a target (±10 %), ``features`` exact; both override the size.
+    ``sphere_shields`` adds a curved guard plate behind each tooling sphere (its own
+    random stream, so the panel and spheres are those of the open cell), as when the part
+    and fixture hide the spheres: each is seen over a limited θ window and most stations
+    see 3 or 4 (some 2 or 5), so the N_s rule binds. Off: the cell is exactly the open one.
     Raises :class:`CellError` for an unknown size or impossible counts.
     """
     t0 = time.perf_counter()
@@ -570,20 +646,23 @@ def generate_cell(seed: int = 0, size: str = "small", *, triangles: int | None =
     share = dict(KIND_SHARES)
     panel = _design_panel(rng, n_tri, n_holes=int(math.ceil(1.6 * share["hole"] * n_feat)) + 4,
                           n_brackets=int(math.ceil(2.5 * share["plane"] * n_feat)) + 4)
+    meshes = fixture + _panel_meshes(panel) + _static_meshes()
     cell = Cell(
-        name=f"example-{size}-seed{seed}",
+        name=f"example-{size}-seed{seed}" + ("-shielded" if sphere_shields else ""),
         turntable=Turntable(speed_deg_s=7.5),
         track=Track(origin_mm=np.array([3500.0, 0.0, 0.0]), z_max_mm=3000.0, speed_mm_s=80.0),
         sensor=Sensor(offset_mm=np.array([-120.0, 0.0, 180.0]), range_min_mm=1000.0,
                       range_max_mm=12000.0, elevation_min_deg=-60.0, elevation_max_deg=60.0,
                       time_per_sphere_s=8.0, time_per_point_s=0.7),
         features=[], spheres=spheres,
-        meshes=fixture + _panel_meshes(panel) + _static_meshes(),
+        meshes=meshes,
         sampling=Sampling(z_step_mm=z_step_mm if z_step_mm is not None else base[2],
                           theta_step_deg=theta_step_deg if theta_step_deg is not None else base[3]),
         source="",
     )
-    selector = _Selector(cell)
+    if sphere_shields:
+        cell.meshes.insert(len(fixture), _shield_layout(cell, np.random.default_rng([seed, 7])))
+    selector = _Selector(cell, SHIELD_CHECK_AXES if sphere_shields else ())
     holes_p, holes_n = _hole_candidates(rng, panel)
     planes_p, planes_n = _plane_candidates(rng, panel)
     d_holes = rng.integers(30, 46, len(holes_p)).astype(float)

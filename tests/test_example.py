@@ -417,3 +417,68 @@ def _greedy_chain(coverage: np.ndarray, spheres: np.ndarray, n_s: int) -> int:
         union |= spheres[i]
         count += 1
     return count
+
+
+# --------------------------------------------------------------------------- shielded spheres
+
+
+@pytest.fixture(scope="module")
+def shielded() -> Cell:
+    return generate_cell(233000, "custom", features=621, sphere_shields=True)
+
+
+def test_shields_off_by_default_and_the_rest_of_the_cell_unchanged(small: Cell,
+                                                                   shielded: Cell) -> None:
+    assert "sphere_shields" not in [m.name for m in small.meshes]
+    open_cell = generate_cell(233000, "custom", features=621)
+    names = [m.name for m in shielded.meshes]
+    assert names == [m.name for m in open_cell.meshes[:3]] + ["sphere_shields"] + \
+        [m.name for m in open_cell.meshes[3:]]
+    # same panel, fixture and spheres (the shields draw from their own stream)
+    others = [m for m in shielded.meshes if m.name != "sphere_shields"]
+    for a, b in zip(others, open_cell.meshes, strict=True):
+        assert np.array_equal(a.vertices_mm, b.vertices_mm) and np.array_equal(a.faces, b.faces)
+    for a, b in zip(shielded.spheres, open_cell.spheres, strict=True):
+        assert np.array_equal(a.center_mm, b.center_mm)
+    assert shielded.name.endswith("-shielded") and not open_cell.name.endswith("-shielded")
+    again = generate_cell(233000, "custom", features=621, sphere_shields=True)
+    assert again.feature_names == shielded.feature_names
+    assert all(np.array_equal(x, y) for x, y in zip(_arrays(again), _arrays(shielded), strict=True))
+
+
+def test_shields_limit_each_sphere_to_a_window_and_keep_every_feature_reachable(
+        shielded: Cell) -> None:
+    validate_cell(shielded)
+    assert len(shielded.features) == 621
+    kinds = shielded.summary()["feature_kinds"]
+    assert isinstance(kinds, dict) and kinds["hole"] > 100 and kinds["surface_point"] > 400
+    conf = grid(shielded, n_z=20, n_theta=20)
+    vis = compute_visibility(shielded, conf)
+    counts = vis.spheres.sum(axis=1)
+    assert np.median(counts) in (3, 4) and np.isin(counts, [3, 4]).mean() > 0.6
+    assert counts.max() <= 5                               # no station sees all six
+    # θ window of each sphere at each track height: about 140–200° (18° samples)
+    per_z = vis.spheres.reshape(conf.n_z, conf.n_theta, -1).sum(axis=1) * 18.0
+    assert (np.median(per_z, axis=0) >= 90).all() and (np.median(per_z, axis=0) <= 220).all()
+    # the open cell sees 4–6 spheres almost everywhere
+    open_vis = compute_visibility(generate_cell(233000, "custom", features=20), conf)
+    assert np.median(open_vis.spheres.sum(axis=1)) >= 4
+    # every feature stays covered by ≥ 2 configurations of one sphere chain, on the
+    # generator's coarse grid and on the 20 × 20 study grid
+    for g in (conf, grid(shielded, z_step_mm=REACH_Z_STEP_MM, theta_step_deg=REACH_THETA_STEP_DEG)):
+        v = compute_visibility(shielded, g)
+        chain = _one_chain(v.spheres, shielded.n_s)
+        assert (v.coverage[chain].sum(axis=0) >= 2).all()
+
+
+def test_shields_make_the_set_cover_unorderable(shielded: Cell) -> None:
+    """On this cell the plain set cover violates the N_s rule (a bridge is needed)."""
+    from lrplan.bounds import set_cover
+    from lrplan.feasibility import is_feasible
+    from lrplan.reduce import reduce
+
+    vis = compute_visibility(shielded, grid(shielded, n_z=20, n_theta=20))
+    chain = _one_chain(vis.spheres, shielded.n_s)
+    prob = reduce(vis.coverage[chain], vis.spheres[chain])
+    cover = set_cover(prob.coverage, time_limit_s=30.0)
+    assert cover.proven and not is_feasible(prob.spheres[cover.chosen], shielded.n_s)

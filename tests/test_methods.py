@@ -176,6 +176,7 @@ def test_lazy_chain_cuts_match_brute_force(seed: int, monkeypatch: pytest.Monkey
     import lrplan.methods.chains as chains_mod
 
     monkeypatch.setattr(chains_mod, "MAX_UPFRONT_CUTS", 0)
+    monkeypatch.setattr(chains_mod, "MAX_ENUM_FREE", -1)   # the MIP path, not enumeration
     rng = np.random.default_rng(4000 + seed)
     rounds = 0
     for _ in range(15):
@@ -193,3 +194,57 @@ def test_lazy_chain_cuts_match_brute_force(seed: int, monkeypatch: pytest.Monkey
     status, sol, bound, st = chains_mod.solve_chains(cov[:3], sph[:3], 3, time_limit_s=10.0)
     assert status == "optimal" and sol is not None and sorted(sol.tolist()) == [0, 1, 2]
     assert st["rounds"] == 2 and st["cuts"] >= 1 and bound == pytest.approx(3.0)
+
+
+def test_type_set_feasibility_matches_algorithm_2() -> None:
+    """The enumeration's table over sets of sphere sets against Algorithm 2, every subset."""
+    import lrplan.methods.chains as chains_mod
+
+    rng = np.random.default_rng(77)
+    for _ in range(6):
+        n_sph = int(rng.integers(4, 8))
+        types = np.unique(rng.random((9, n_sph)) < 0.6, axis=0)
+        n_s = int(rng.integers(2, 4))
+        bits = (types.astype(np.int64) << np.arange(n_sph)).sum(axis=1)
+        table = chains_mod.type_set_feasibility(bits, n_s)
+        u = len(types)
+        for q in range(1 << u):
+            members = [k for k in range(u) if q >> k & 1]
+            assert table[q] == is_feasible(types[members], n_s), (q, types, n_s)
+
+
+@pytest.mark.parametrize("seed", [901, 903, 904])
+def test_enumeration_agrees_with_the_mip_path_and_active_after(
+        seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Pruned instances where the N_s rule binds: enumeration = chain-cut MIP = ActiveAfter."""
+    import lrplan.methods.chains as chains_mod
+    from lrplan.reduce import reduce
+
+    bench = _bench_module()
+    cov, sph = bench.hard_instance(seed, 160)
+    c, s, _ = bench.prepare(cov, sph, 3, False)
+    p = reduce(c, s)
+    c, s = p.coverage, p.spheres
+    enum = methods.get("chains")(c, s, 3, time_limit_s=30.0)
+    assert enum.stats["proof"] == "enumeration of every covering subset"
+    assert enum.stats["free"] >= 1
+    ref = methods.get("active_after")(c, s, 3, time_limit_s=60.0)
+    monkeypatch.setattr(chains_mod, "MAX_ENUM_FREE", -1)
+    mip = methods.get("chains")(c, s, 3, time_limit_s=30.0)
+    assert enum.proven and mip.proven and ref.proven
+    assert enum.value == mip.value == ref.value == len(enum.chosen) == enum.bound
+    assert c[enum.chosen].any(axis=0).all() and is_feasible(s[enum.chosen], 3)
+
+
+def test_chains_prunes_unpruned_input_before_enumerating() -> None:
+    bench = _bench_module()
+    cov, sph, n_s = bench.make_instance("shielded", 233_000, 621)   # the study's first cell
+    c, s, _ = bench.prepare(cov, sph, n_s, False)
+    assert c.shape[0] > 100
+    r = methods.get("chains")(c, s, 3, time_limit_s=30.0)
+    assert r.proven and r.stats["proof"] == "enumeration of every covering subset"
+    assert r.stats["pruned_to"] < c.shape[0]
+    assert c[r.chosen].any(axis=0).all() and is_feasible(s[r.chosen], 3)
+    ref = methods.get("active_after")(*bench.prepare(cov, sph, 3, True)[:2], 3,
+                                      time_limit_s=60.0)
+    assert ref.proven and ref.value == r.value

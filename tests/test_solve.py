@@ -203,3 +203,23 @@ def test_real_ctrl_c_during_a_mip(shared) -> None:  # type: ignore[no-untyped-de
     assert sol.status == INTERRUPTED and not sol.stations_proven
     assert sol.covered.all() and sol.n_stations >= 60 and sol.station_lower_bound <= 60
     _check_program(sol, cov, sph, 3)
+
+
+def test_shielded_example_cell_chains_and_active_after_agree() -> None:
+    """A generated cell with shielded spheres (the N_s rule binds) through the whole flow."""
+    from lrplan.example import generate_cell
+    from lrplan.kinematics import grid
+    from lrplan.visibility import compute_visibility
+
+    cell = generate_cell(233_000, "custom", features=200, sphere_shields=True)
+    conf = grid(cell, n_z=20, n_theta=20)
+    vis = compute_visibility(cell, conf)
+    motion = Motion(conf.z_mm, conf.theta_deg, time_per_sphere_s=8.0, time_per_point_s=0.7)
+    sols = {m: solve(vis.coverage, vis.spheres, cell.n_s, motion, method=m, time_limit_s=60.0,
+                     alternatives_time_s=0.5)
+            for m in ("chains", "active_after")}
+    for sol in sols.values():
+        assert sol.stations_proven and not sol.partial
+        _check_program(sol, vis.coverage, vis.spheres, cell.n_s)
+    assert len(sols["chains"].stations) == len(sols["active_after"].stations)
+    assert sols["chains"].station_lower_bound == len(sols["chains"].stations)

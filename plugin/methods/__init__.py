@@ -7,7 +7,8 @@ row indices:
            cover: CoverResult | None, incumbent: int array | None, progress) -> MethodResult
 
 ``incumbent`` is a known feasible program (rows), ``cover`` the set-cover bound.
-Methods: "chains" (default, lazy sphere-chain cuts), "active_after" and "active_once"
+Methods: "chains" (default: exact enumeration when small after forcing, else set cover
+with sphere-chain cuts), "active_after" and "active_once"
 (the paper's slot models).
 """
 

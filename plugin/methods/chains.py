@@ -1,4 +1,12 @@
-"""The default exact method "chains": set cover plus lazy sphere-chain cuts.
+"""The default exact method "chains": exact enumeration when small, else set cover plus
+lazy sphere-chain cuts.
+
+Enumeration (:func:`enumerate_exact`, the usual case after pruning): a feature that one
+configuration alone covers forces it; every subset of the remaining useful configurations
+is then checked at once with numpy (covering by bit words; feasibility by a table over
+the sets of distinct sphere sets, since feasibility depends only on those: 2^u entries for
+u distinct sets). Bounded by MAX_ENUM_FREE / MAX_ENUM_TYPES (a few ms at most), no MIP.
+Unpruned input is pruned first (dominance keeps the optimum). Otherwise the MIP below.
 
 No slots. Variables x_i (station), y_i (first station), and one z_W ∈ [0, 1] per cut.
 For a sphere set W let In(W) = {i : S(i) ⊆ W} and B(W) = {i : S(i) ⊄ W, |S(i) ∩ W| ≥ N_s}.
@@ -193,26 +201,174 @@ def solve_chains(cov: BoolArray, sph: BoolArray, n_s: int, *, time_limit_s: floa
     return "time_limit", None, bound, stats
 
 
+# ----------------------------------------------------------------- exact enumeration
+
+MAX_ENUM_FREE = 20      # free configurations after forcing: 2^20 subsets at most
+MAX_ENUM_TYPES = 16     # distinct sphere sets: a 2^16 feasibility table at most
+
+
+_BYTE_BITS = np.array([bin(i).count("1") for i in range(256)], dtype=np.int64)
+
+
+def _popcount(a: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Set bits of each int64 (numpy ≥ 2 has a ufunc; 1.26 counts per byte)."""
+    u = np.ascontiguousarray(a, dtype=np.int64).astype(np.uint64)
+    if hasattr(np, "bitwise_count"):
+        return np.asarray(np.bitwise_count(u), dtype=np.int64)
+    return _BYTE_BITS[u.view(np.uint8).reshape(*u.shape, 8)].sum(axis=-1)
+
+
+def _subset_or(words: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(2^k, W): for each subset mask q of the k rows, the OR of the rows in q (doubling)."""
+    k, w = words.shape
+    out = np.zeros((1 << k, w), dtype=np.int64)
+    for b in range(k):  # one vectorized step per row, not per subset
+        out[1 << b:1 << (b + 1)] = out[:1 << b] | words[b]
+    return out
+
+
+def type_set_feasibility(type_bits: NDArray[np.int64], n_s: int) -> BoolArray:
+    """(2^u,) bool: can stations with exactly the sphere sets of mask q be ordered under
+    the N_s rule? ``type_bits`` (u,) are the sphere sets as bit masks. A set is feasible
+    when some member can be added last to a feasible rest (MODEL.md's rule: ≥ n_s
+    spheres shared with the union so far; the first station sees ≥ n_s)."""
+    u = type_bits.size
+    union = _subset_or(type_bits[:, None])[:, 0]
+    union[0] = -1                     # the empty union: a first station needs |S| ≥ n_s
+    feas = np.zeros(1 << u, dtype=bool)
+    feas[0] = True
+    # Sweeps over the bits until nothing changes: each sweep adds members in bit order, so
+    # a set whose feasible order needs p additions is found within p sweeps.
+    for _ in range(u + 1):
+        before = int(feas.sum())
+        for b in range(u):
+            f = feas.reshape(-1, 2, 1 << b)
+            un = union.reshape(-1, 2, 1 << b)[:, 0]
+            ok = _popcount(un & type_bits[b]) >= n_s
+            f[:, 1] |= f[:, 0] & ok
+        if int(feas.sum()) == before:
+            break
+    return feas
+
+
+def _bits(rows: BoolArray) -> NDArray[np.int64]:
+    """(n, b) bool → (n, ⌈b/63⌉) int64 bit words."""
+    n, b = rows.shape
+    w = max(1, -(-b // 63))
+    pad = np.zeros((n, w * 63), dtype=np.int64)
+    pad[:, :b] = rows
+    return (pad.reshape(n, w, 63) << np.arange(63, dtype=np.int64)).sum(axis=2)
+
+
+def enumerate_exact(cov: BoolArray, sph: BoolArray, n_s: int) -> tuple[IntArray, dict[str, Any]] | None:
+    """The exact optimum by enumeration when the problem is small after forcing, else None.
+
+    Stations that alone cover some feature are forced; every subset of the other useful
+    configurations (those covering a feature the forced ones miss, and one bridge per
+    new sphere set) is checked at once with numpy: covering, and feasible by a table over
+    sets of distinct sphere sets (feasibility depends only on those). Returns the rows of
+    an optimal program and stats, or None (too large, or no feasible program: the MIP
+    path reports those).
+    """
+    n, f = cov.shape
+    if sph.shape[1] > 62 or n == 0:
+        return None
+    usable = sph.sum(axis=1) >= n_s
+    c_u = cov & usable[:, None]
+    counts = c_u.sum(axis=0)
+    if (counts == 0).any():
+        return None
+    forced = np.zeros(n, dtype=bool)
+    forced[np.argmax(c_u[:, counts == 1], axis=0)] = True
+    residual = ~cov[forced].any(axis=0)
+    tb_all = _bits(sph)[:, 0]
+    types, type_of = np.unique(tb_all, return_inverse=True)
+    type_of = type_of.reshape(-1)
+    forced_types = np.zeros(types.size, dtype=bool)
+    forced_types[type_of[forced]] = True
+    coverers = np.flatnonzero(usable & ~forced & c_u[:, residual].any(axis=1))
+    bridge = usable & ~forced & ~np.isin(np.arange(n), coverers) & ~forced_types[type_of]
+    _, first = np.unique(type_of[bridge], return_index=True)
+    bridges = np.flatnonzero(bridge)[first]
+    free = np.concatenate([coverers, bridges])
+    # only the sphere sets that can occur enter the feasibility table
+    used_types = np.unique(type_of[np.concatenate([np.flatnonzero(forced), free])])
+    if free.size > MAX_ENUM_FREE or used_types.size > MAX_ENUM_TYPES:
+        return None
+    local = np.full(types.size, -1, dtype=np.int64)
+    local[used_types] = np.arange(used_types.size)
+    feas = type_set_feasibility(types[used_types], n_s)
+    one = np.int64(1)
+    forced_mask = np.bitwise_or.reduce(one << local[type_of[forced]]) if forced.any() else 0
+    free_types = (one << local[type_of[free]])[:, None]
+    cover_words = _bits(cov[free][:, residual]) if residual.any() else np.zeros((free.size, 1), np.int64)
+    full = _bits(np.ones((1, int(residual.sum())), dtype=bool))[0] if residual.any() else \
+        np.zeros(1, np.int64)
+    covered = (_subset_or(cover_words) == full[None]).all(axis=1)
+    tmask = _subset_or(free_types)[:, 0] | forced_mask
+    size = _popcount(np.arange(1 << free.size, dtype=np.int64))
+    valid = covered & feas[tmask]
+    if not valid.any():
+        return None
+    best = int(np.argmin(np.where(valid, size, n + 1)))
+    m = int(size[best])
+    chosen = np.sort(np.concatenate([np.flatnonzero(forced),
+                                     free[(best >> np.arange(free.size)) & 1 == 1]]))
+    # covers smaller than the optimum that the N_s rule excludes (the chain cuts' work)
+    cut = int((covered & (size < m)).sum())
+    return chosen.astype(np.int64), {"forced": int(forced.sum()), "free": int(free.size),
+                                     "types": int(used_types.size), "cuts": cut, "rounds": 0}
+
+
 @register("chains")
 def chains(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
            time_limit_s: float = 300.0, cover: Any = None,
            incumbent: IntArray | None = None,
            progress: Callable[[int, int], None] | None = None) -> MethodResult:
-    """Minimal station count by set cover + lazy sphere-chain cuts (see the module text)."""
+    """Minimal station count: cheap proofs from a given cover/incumbent, else enumeration
+    when small, else set cover + sphere-chain cuts (see the module text)."""
     cov = np.asarray(coverage, dtype=bool)
     sph = np.asarray(spheres, dtype=bool)
     deadline = Deadline(time_limit_s)
     n, f = cov.shape
     if f == 0:
         return MethodResult(np.zeros(0, dtype=np.int64), 0, 0, True, "optimal")
+    best = None if incumbent is None else np.sort(np.asarray(incumbent, dtype=np.int64))
+    stats: dict[str, Any] = {"rounds": 0, "cuts": 0}
+    # cheap proofs from what the caller already has (an incumbent is checked against the
+    # set-cover bound, as the flow computes that bound anyway)
+    if best is not None and cover is None:
+        cover = set_cover(cov, time_limit_s=deadline.left())
+    if cover is not None:
+        stats["set_cover_bound"] = cover.bound_int
+        if best is not None and len(best) <= cover.bound_int:
+            stats["proof"] = "incumbent meets the set-cover bound"
+            return MethodResult(best, len(best), cover.bound_int, True, "optimal", stats)
+        if cover.proven and len(cover.chosen) and is_feasible(sph[cover.chosen], n_s):
+            stats["proof"] = "the set cover is feasible under the N_s rule"
+            return MethodResult(np.sort(cover.chosen), len(cover.chosen), len(cover.chosen),
+                                True, "optimal", stats)
+    # small after forcing (the usual pruned case): exact enumeration, no MIP at all
+    exact = enumerate_exact(cov, sph, n_s)
+    if exact is None and n > MAX_ENUM_FREE:
+        # unpruned input: dominance pruning keeps the optimum (MODEL.md step 2)
+        from ..reduce import reduce
+
+        prob = reduce(cov, sph)
+        if prob.n_conf < n and not len(prob.uncoverable):
+            exact = enumerate_exact(prob.coverage, prob.spheres, n_s)
+            if exact is not None:
+                exact = (np.sort(prob.conf_index[exact[0]]).astype(np.int64),
+                         {**exact[1], "pruned_to": prob.n_conf})
+    if exact is not None:
+        chosen, st = exact
+        stats.update(st)
+        stats["proof"] = "enumeration of every covering subset"
+        return MethodResult(chosen, len(chosen), len(chosen), True, "optimal", stats)
     if cover is None:
         cover = set_cover(cov, time_limit_s=deadline.left())
     lb = cover.bound_int
-    best = None if incumbent is None else np.sort(np.asarray(incumbent, dtype=np.int64))
-    stats: dict[str, Any] = {"set_cover_bound": lb, "rounds": 0, "cuts": 0}
-    if best is not None and len(best) <= lb:
-        stats["proof"] = "incumbent meets the set-cover bound"
-        return MethodResult(best, len(best), lb, True, "optimal", stats)
+    stats["set_cover_bound"] = lb
     if cover.proven and len(cover.chosen) and is_feasible(sph[cover.chosen], n_s):
         stats["proof"] = "the set cover is feasible under the N_s rule"
         return MethodResult(np.sort(cover.chosen), len(cover.chosen), len(cover.chosen), True,
