@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from lrplan.example import example_cell, example_cell_path
 from lrplan.importers import read_cell
 from lrplan.importers.usd import write_cell
@@ -24,7 +23,8 @@ def test_yaml_and_usd_paths_agree(tmp_path: Path) -> None:
             assert np.array_equal(a.points_mm, b.points_mm) and np.array_equal(a.normals, b.normals)
             assert a.kind == b.kind and a.max_incidence_deg == b.max_incidence_deg
         for a, b in zip(from_usd.spheres, from_yaml.spheres, strict=True):
-            assert a.name == b.name and np.array_equal(a.center_mm, b.center_mm) and a.radius_mm == b.radius_mm
+            assert a.name == b.name and a.radius_mm == b.radius_mm
+            assert np.array_equal(a.center_mm, b.center_mm)
         assert from_usd.n_triangles == from_yaml.n_triangles
         conf = grid(from_yaml)
         v_yaml, v_usd = compute_visibility(from_yaml, conf), compute_visibility(from_usd, grid(from_usd))
