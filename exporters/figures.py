@@ -328,6 +328,9 @@ def _tradeoff_panel(ax: Any, rows: Sequence[Mapping[str, Any]], x_key: str, grou
             filled = bool(r["proven"])
             ax.plot(xv, r["stations"], "o", ms=7, color=color, mfc=color if filled else "white", mew=1.5)
             ax_t.plot(xv, float(r["seconds"]), "^", ms=5, color=color, alpha=0.7)
+            if r.get("unreached"):  # fewer stations may only mean fewer features: say so
+                ax.annotate(f"−{r['unreached']}", (xv, r["stations"]), textcoords="offset points",
+                            xytext=(5, 5), fontsize=7, color=color)
     if seconds and min(seconds) > 0 and max(seconds) / min(seconds) > 20:
         ax_t.set_yscale("log")
     ax.set_xlabel(x_label)
@@ -349,7 +352,8 @@ def plot_tradeoff(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike[str
                   title: str = "", dpi: int = 110) -> None:
     """Stations and computing time against samples per axis and against Δ (PNG, atomic).
 
-    rows: dicts with samples_per_axis, delta_deg (degrees), stations, seconds (s), proven;
+    rows: dicts with samples_per_axis, delta_deg (degrees), stations, seconds (s), proven,
+    and optionally unreached (features that run cannot measure, marked −k on its point);
     ``None`` for samples_per_axis/delta_deg means the cell's own setting.
     """
     where = str(path)
@@ -362,8 +366,10 @@ def plot_tradeoff(rows: Sequence[Mapping[str, Any]], path: str | os.PathLike[str
         _tradeoff_panel(ax2, rows, "delta_deg", "samples_per_axis", "max incidence Δ (°)", "samples/axis")
         ax2.set_title("stations and time against Δ (paper Fig. 8)")
         proven = sum(bool(r["proven"]) for r in rows)
+        missed = " · −k: k features no configuration of that run can measure" if any(
+            r.get("unreached") for r in rows) else ""
         fig.suptitle(f"{title + ': ' if title else ''}trade-off over {len(rows)} runs "
-                     f"({proven} proven optimal)", fontsize=12, fontweight="bold")
+                     f"({proven} proven optimal){missed}", fontsize=12, fontweight="bold")
         _save(fig, path, [], dpi)
     log.info("wrote %s (%d runs)", path, len(rows))
 

@@ -296,25 +296,22 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         plot_tradeoff(rows, args.output)
     if args.json:
         print(json.dumps({"rows": rows, "plot": args.output}))
-    else:
+    elif not args.quiet:
+        from rich import box
         from rich.table import Table
 
-        t = Table(title="trade-off")
-        cols = (
-            "delta_deg",
-            "samples_per_axis",
-            "configurations",
-            "stations",
-            "bound",
-            "proven",
-            "cycle_s",
-            "visibility_s",
-            "solve_s",
-        )
-        for c in cols:
-            t.add_column(c, justify="right")
+        t = Table(title="trade-off: incidence tolerance and sampling against stations and time",
+                  box=box.SIMPLE_HEAD, pad_edge=False)
+        cols = {  # row key → short header, so the table fits a terminal
+            "delta_deg": "Δ °", "samples_per_axis": "n/axis", "configurations": "configs",
+            "stations": "stations", "bound": "bound", "proven": "proven", "unreached": "missed",
+            "cycle_s": "cycle s", "seconds": "time s",
+        }
+        for header in cols.values():
+            t.add_column(header, justify="right", no_wrap=True, min_width=len(header))
         for r in rows:
-            t.add_row(*[f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in cols])
+            t.add_row(*["—" if r[c] is None else f"{r[c]:.1f}" if isinstance(r[c], float) else str(r[c])
+                        for c in cols])
         _console().print(t)
         if args.output:
             _console().print(f"wrote {args.output}")
