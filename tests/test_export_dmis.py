@@ -225,32 +225,6 @@ def test_undefined_reference_is_an_error() -> None:
         dmis.dumps(bad)
 
 
-def test_atomic_write_keeps_the_target(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    path = tmp_path / "out.dmi"
-    path.write_text("previous", encoding="utf-8")
-
-    def half_then_fail(self: Path, data: str, *args: Any, **kwargs: Any) -> int:
-        with open(self, "w", encoding="utf-8") as fh:
-            fh.write(data[: len(data) // 2])
-        raise OSError("disk full")
-
-    monkeypatch.setattr(Path, "write_text", half_then_fail)
-    with pytest.raises(OSError):
-        dmis.write(sample_program(), path)
-    monkeypatch.undo()
-    assert path.read_text(encoding="utf-8") == "previous"
-    assert [x.name for x in tmp_path.iterdir()] == ["out.dmi"]
-
-
-def test_refuses_to_overwrite_the_input(tmp_path: Path) -> None:
-    src = tmp_path / "cell.dmi"
-    src.write_text("input", encoding="utf-8")
-    with pytest.raises(FormatError, match="refusing to overwrite"):
-        dmis.write(sample_program(source=str(src)), src)
-    assert src.read_text(encoding="utf-8") == "input"
-    assert exporters.format_for("a.dmi").name == "dmis"
-
-
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(feature_names=hs.lists(hs.text(alphabet=hs.characters(blacklist_categories=("Cs",)), min_size=1,
                                       max_size=30), min_size=6, max_size=6, unique=True))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import pathlib
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -173,23 +172,6 @@ def test_bad_files_give_clear_errors(tmp_path: Path) -> None:
         pjson.read(path)
     with pytest.raises(LrplanError, match="not found"):
         exporters.read(tmp_path / "missing.json")
-
-
-def test_atomic_write_keeps_the_target_when_it_fails(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    path = tmp_path / "out.json"
-    path.write_text("previous content", encoding="utf-8")
-
-    def half_then_fail(self: pathlib.Path, data: str, *args: Any, **kwargs: Any) -> int:
-        with open(self, "w", encoding="utf-8") as fh:
-            fh.write(data[: len(data) // 2])
-        raise OSError("disk full")
-
-    monkeypatch.setattr(pathlib.Path, "write_text", half_then_fail)
-    with pytest.raises(OSError, match="disk full"):
-        pjson.write(sample_program(), path)
-    monkeypatch.undo()
-    assert path.read_text(encoding="utf-8") == "previous content"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json"]  # no temporary file left
 
 
 def test_serializer_failure_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

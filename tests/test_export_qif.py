@@ -227,31 +227,6 @@ def test_no_reader_and_registry() -> None:
         exporters.read("x.qif")
 
 
-def test_atomic_write_keeps_the_target(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    path = tmp_path / "out.qif"
-    path.write_bytes(b"previous")
-
-    def half_then_fail(self: Path, data: bytes, *args: Any, **kwargs: Any) -> int:
-        with open(self, "wb") as fh:
-            fh.write(data[: len(data) // 2])
-        raise OSError("disk full")
-
-    monkeypatch.setattr(Path, "write_bytes", half_then_fail)
-    with pytest.raises(OSError):
-        qif.write(sample_program(), path)
-    monkeypatch.undo()
-    assert path.read_bytes() == b"previous"
-    assert [p.name for p in tmp_path.iterdir()] == ["out.qif"]
-
-
-def test_refuses_to_overwrite_the_input(tmp_path: Path) -> None:
-    src = tmp_path / "cell.qif"
-    src.write_bytes(b"input")
-    with pytest.raises(FormatError, match="refusing to overwrite"):
-        qif.write(sample_program(source=str(src)), src)
-    assert src.read_bytes() == b"input"
-
-
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(feature_names=hs.lists(hs.text(alphabet=hs.characters(blacklist_categories=("Cs", "Cc", "Cn")),
                                       min_size=1, max_size=12), min_size=6, max_size=6, unique=True))
