@@ -177,9 +177,23 @@ def _write_all(planned: Any, outputs: Sequence[str]) -> list[str]:
     return written
 
 
+def _check_outputs(outputs: Sequence[str], inputs: Sequence[str]) -> None:
+    """Fail before planning, not after: a known format, an existing folder, not an input."""
+    from . import exporters
+    from .errors import FormatError
+    from .io import check_not_input
+
+    for out in outputs:
+        exporters.format_for(out)
+        if not Path(out).resolve().parent.is_dir():
+            raise FormatError("the output folder does not exist", where=out)
+        check_not_input(out, list(inputs))
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     from .pipeline import load, run
 
+    _check_outputs(args.output or [], [args.cell])
     cell = load(args.cell)
     with _Progress(not args.json and not args.quiet) as progress:
         planned = run(cell, progress=progress, **_plan_options(args))

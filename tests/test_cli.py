@@ -156,3 +156,10 @@ def test_exit_codes_follow_the_program_status() -> None:
     assert _exit_code(dataclasses.replace(p, status="interrupted")) == EXIT_LIMIT
     assert _exit_code(sample_program(partial=True)) in (EXIT_PARTIAL, EXIT_LIMIT)
     assert _exit_code(dataclasses.replace(sample_program(partial=True), status="optimal")) == EXIT_PARTIAL
+
+
+def test_bad_outputs_fail_before_planning(cell_yaml: Path, tmp_path: Path) -> None:
+    missing = tmp_path / "no such folder" / "p.json"
+    assert main(["plan", str(cell_yaml), "-o", str(missing), "-q"]) == 1
+    assert main(["plan", str(cell_yaml), "-o", str(tmp_path / "p.json"), "-o", str(cell_yaml), "-q"]) == 1
+    assert not (tmp_path / "p.json").exists()  # nothing planned, nothing written
