@@ -67,6 +67,8 @@ def run(cell: Cell, *, method: str | None = None, time_limit_s: float = 300.0,
 
     vis = compute_visibility(cell, conf, engine=engine, progress=vis_progress)
     timings["visibility_s"] = time.perf_counter() - t0
+    log.info("visibility done in %.2f s: %d of %d features covered by some configuration; solving",
+             timings["visibility_s"], int(vis.coverage.any(axis=0).sum()), vis.coverage.shape[1])
     t1 = time.perf_counter()
 
     def solve_progress(done: int, total: int) -> None:

@@ -163,3 +163,31 @@ def test_bad_outputs_fail_before_planning(cell_yaml: Path, tmp_path: Path) -> No
     assert main(["plan", str(cell_yaml), "-o", str(missing), "-q"]) == 1
     assert main(["plan", str(cell_yaml), "-o", str(tmp_path / "p.json"), "-o", str(cell_yaml), "-q"]) == 1
     assert not (tmp_path / "p.json").exists()  # nothing planned, nothing written
+
+
+def test_ctrl_c_while_solving_writes_the_best_program(tmp_path: Path) -> None:
+    """Ctrl-C during the solve: exit 3 and the best program so far, written with its gap."""
+    import signal
+    import time
+
+    from lrplan.example import generate_cell
+    from lrplan.importers.yaml_cell import write_cell
+
+    path = write_cell(generate_cell(0, "industrial"), tmp_path)  # a solve of several seconds
+    out = tmp_path / "best.json"
+    proc = subprocess.Popen([sys.executable, "-m", "lrplan.cli", "plan", str(path), "-o", str(out), "-v"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    for line in proc.stderr:  # wait for the solver to start
+        if "visibility done" in line:
+            break
+    time.sleep(3.5)  # past pruning and the first program, inside the 5 s cycle-time search
+    proc.send_signal(signal.SIGINT)
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 3, err
+    assert "Traceback" not in err
+    from lrplan import exporters
+
+    program = exporters.read(out)
+    assert program.status == "interrupted" and program.n_stations > 0
+    assert program.station_lower_bound <= program.n_stations
