@@ -188,15 +188,20 @@ class Mip:
                 again.seconds = time.perf_counter() - t0
                 return again
         bound = float(info.mip_dual_bound) if self.is_mip else value
-        if status == hs.HighsModelStatus.kOptimal:
+        if interrupted:
+            # Ctrl-C wins even when HiGHS finished in the same instant: the caller must stop
+            # (an optimal result keeps its proof in the bound)
+            name = "interrupted"
+            if status == hs.HighsModelStatus.kOptimal:
+                bound = value
+        elif status == hs.HighsModelStatus.kOptimal:
             name = "optimal"
             bound = value
         elif status == hs.HighsModelStatus.kInfeasible:
             name, bound = "infeasible", INF
         elif status == hs.HighsModelStatus.kTimeLimit:
             name = "time_limit"
-        elif status in (hs.HighsModelStatus.kInterrupt, hs.HighsModelStatus.kHighsInterrupt) \
-                or interrupted:
+        elif status in (hs.HighsModelStatus.kInterrupt, hs.HighsModelStatus.kHighsInterrupt):
             name = "interrupted"
         else:
             name = "other"
