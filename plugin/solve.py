@@ -298,6 +298,8 @@ def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,
         t = tick(4, "exact", t)
 
         # 5. cycle time among minimal station sets
+        log.info("%d stations (bound %d%s); looking for the shortest cycle", len(best), lower,
+                 ", proven" if proven else "")
         program = _sequence(best, sph, n_s, motion, order_fn, measuring, min(10.0, left()))
         if status != INTERRUPTED:
             budget = alternatives_time_s if alternatives_time_s is not None \

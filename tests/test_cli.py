@@ -178,10 +178,10 @@ def test_ctrl_c_while_solving_writes_the_best_program(tmp_path: Path) -> None:
     proc = subprocess.Popen([sys.executable, "-m", "lrplan.cli", "plan", str(path), "-o", str(out), "-v"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     assert proc.stderr is not None
-    for line in proc.stderr:  # wait for the solver to start
-        if "visibility done" in line:
+    for line in proc.stderr:  # wait for the first program: then the cycle-time search runs ~5 s
+        if "looking for the shortest cycle" in line:
             break
-    time.sleep(3.5)  # past pruning and the first program, inside the 5 s cycle-time search
+    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 3, err
