@@ -237,11 +237,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from .feasibility import reachable_configurations
+    from .feasibility import unreachable_features
     from .kinematics import grid
     from .pipeline import load
+    from .program import explain_unreached
     from .visibility import compute_visibility
 
     cell = load(args.cell)
@@ -249,15 +248,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     if not args.no_visibility:
         conf = grid(cell)
         vis = compute_visibility(cell, conf, engine=args.engine)
-        reach = reachable_configurations(vis.spheres, cell.n_s)
-        reachable_cov = np.asarray(vis.coverage[np.asarray(reach, dtype=bool)].any(axis=0))
-        unseen = vis.unseen_features()
-        unreachable: dict[str, str] = {cell.features[k].name: r for k, r in unseen.items()}
-        for k in range(len(cell.features)):
-            if k not in unseen and not reachable_cov[k]:
-                unreachable[cell.features[k].name] = (
-                    "seen only from configurations that no sphere chain can reach"
-                )
+        reasons = explain_unreached(unreachable_features(vis.coverage, vis.spheres, cell.n_s), vis)
+        unreachable = {cell.features[k].name: r for k, r in sorted(reasons.items())}
         summary.update(
             {
                 "configurations": len(conf),

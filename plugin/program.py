@@ -191,6 +191,12 @@ def quality_of(incidence_deg: float) -> float:
     return math.cos(math.radians(incidence_deg))
 
 
+def explain_unreached(reasons: dict[int, str], visibility: Visibility) -> dict[int, str]:
+    """Feature index → reason, with the failing test added for features no configuration covers."""
+    why_unseen = visibility.unseen_features()
+    return {k: f"{r}: {why_unseen[k]}" if k in why_unseen else r for k, r in reasons.items()}
+
+
 def cell_info(cell: Cell) -> CellInfo:
     tt, tr, se = cell.turntable, cell.track, cell.sensor
     return CellInfo(
@@ -271,10 +277,8 @@ def assemble(cell: Cell, visibility: Visibility, solution: Solution) -> Program:
             measuring_s=float(n_points * cell.sensor.time_per_point_s),
         ))
 
-    why_unseen = visibility.unseen_features()  # the failing test, for features nobody covers
-    unreached = [Unreached(cell.features[k].name, "feature",
-                           f"{reason}: {why_unseen[k]}" if k in why_unseen else reason)
-                 for k, reason in sorted(solution.unreachable.items())]
+    unreached = [Unreached(cell.features[k].name, "feature", reason)
+                 for k, reason in sorted(explain_unreached(solution.unreachable, visibility).items())]
     unreached += [Unreached(cell.spheres[j].name, "sphere", reason)
                   for j, reason in sorted(visibility.unseen_spheres().items())]
     travel_s = float(legs.sum()) + back
