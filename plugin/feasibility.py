@@ -8,6 +8,8 @@ so rows are deduplicated first and all starts are grown at once (one row each).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -190,12 +192,49 @@ def greedy_order(spheres_of_set: BoolArray, n_s: int) -> IntArray | None:
     return None
 
 
+@dataclass
+class Reach:
+    """What sphere chains allow: the configurations a program may use and the features it
+    must cover, with the reason for every feature it cannot cover."""
+
+    allowed: BoolArray          # (N,) configurations of the chosen chain(s)
+    target: BoolArray           # (F,) features to cover
+    unreachable: dict[int, str]
+    closures: int                # how many maximal chains there are
+    reachable_configurations: int  # configurations in some chain
+
+
+def reach(coverage: BoolArray, spheres: BoolArray, n_s: int) -> Reach:
+    """The maximal sphere chains (closures) and what they can cover.
+
+    A program lies within one chain's closure. If no single chain sees every feature that
+    some chain sees, the chain that sees the most is kept and the rest are reported as
+    SEPARATE_CHAIN.
+    """
+    cov = np.asarray(coverage, dtype=bool)
+    n_conf, n_feat = cov.shape
+    seen = cov.any(axis=0)
+    unreachable = {int(k): SEEN_BY_NONE for k in np.flatnonzero(~seen)}
+    cl = closures(spheres, n_s)
+    if cl.shape[0] == 0:
+        unreachable.update({int(k): UNREACHABLE for k in np.flatnonzero(seen)})
+        return Reach(np.zeros(n_conf, dtype=bool), np.zeros(n_feat, dtype=bool),
+                     dict(sorted(unreachable.items())), 0, 0)
+    by_chain = (cl.astype(np.int32) @ cov.astype(np.int32)) > 0            # (K, F)
+    reach_feat = by_chain.any(axis=0)
+    unreachable.update({int(k): UNREACHABLE for k in np.flatnonzero(seen & ~reach_feat)})
+    full = by_chain[:, reach_feat].all(axis=1)
+    if full.any():
+        allowed = cl[full].any(axis=0)
+    else:  # no single chain sees everything: keep the chain that sees most
+        k = int(np.argmax(by_chain.sum(axis=1)))
+        allowed = cl[(by_chain == by_chain[k]).all(axis=1)].any(axis=0)
+        unreachable.update({int(f): SEPARATE_CHAIN for f in np.flatnonzero(reach_feat & ~by_chain[k])})
+    target = np.asarray(cov[allowed].any(axis=0), dtype=bool)
+    return Reach(np.asarray(allowed, dtype=bool), target, dict(sorted(unreachable.items())),
+                 int(cl.shape[0]), int(cl.any(axis=0).sum()))
+
+
 def unreachable_features(coverage: BoolArray, spheres: BoolArray, n_s: int) -> dict[int, str]:
     """Feature index → reason, for features no feasible program can cover."""
-    cov = np.asarray(coverage, dtype=bool)
-    reach = reachable_configurations(spheres, n_s)
-    seen = cov.any(axis=0)
-    seen_reach = cov[reach].any(axis=0)
-    out = {int(k): SEEN_BY_NONE for k in np.flatnonzero(~seen)}
-    out.update({int(k): UNREACHABLE for k in np.flatnonzero(seen & ~seen_reach)})
-    return out
+    return reach(coverage, spheres, n_s).unreachable

@@ -18,14 +18,7 @@ from numpy.typing import NDArray
 
 from .bounds import CoverResult, set_cover
 from .errors import SolverError
-from .feasibility import (
-    SEEN_BY_NONE,
-    SEPARATE_CHAIN,
-    UNREACHABLE,
-    closures,
-    greedy_order,
-    is_feasible,
-)
+from .feasibility import greedy_order, is_feasible, reach
 from .kinematics import Motion, theta_distance_deg
 from .reduce import reduce
 
@@ -226,27 +219,12 @@ def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,
     try:
         # 1. reachability: the maximal sphere chains (closures)
         t = time.perf_counter()
-        seen = cov.any(axis=0)
-        unreachable = {int(k): SEEN_BY_NONE for k in np.flatnonzero(~seen)}
-        cl = closures(sph, n_s)
-        if cl.shape[0] == 0:
-            unreachable.update({int(k): UNREACHABLE for k in np.flatnonzero(seen)})
-            stats["closures"] = 0
+        r = reach(cov, sph, n_s)
+        unreachable, allowed, target = r.unreachable, r.allowed, r.target
+        stats["closures"] = r.closures
+        if r.closures == 0:
             return _empty(n_feat, unreachable, method, stats)
-        by_chain = (cl.astype(np.int32) @ cov.astype(np.int32)) > 0            # (K, F)
-        reach_feat = by_chain.any(axis=0)
-        unreachable.update({int(k): UNREACHABLE for k in np.flatnonzero(seen & ~reach_feat)})
-        full = by_chain[:, reach_feat].all(axis=1)
-        if full.any():
-            allowed = cl[full].any(axis=0)
-        else:  # no single chain sees everything: keep the chain that sees most
-            k = int(np.argmax(by_chain.sum(axis=1)))
-            allowed = cl[(by_chain == by_chain[k]).all(axis=1)].any(axis=0)
-            unreachable.update({int(f): SEPARATE_CHAIN
-                                for f in np.flatnonzero(reach_feat & ~by_chain[k])})
-        target = np.asarray(cov[allowed].any(axis=0), dtype=bool)
-        stats["closures"] = int(cl.shape[0])
-        stats["reachable_configurations"] = int(cl.any(axis=0).sum())
+        stats["reachable_configurations"] = r.reachable_configurations
         measuring = float(target.sum()) * motion.time_per_point_s
         t = tick(1, "reachability", t)
         if not target.any():
