@@ -246,6 +246,8 @@ def _station(emit: Any, program: Program, st: Station, theta_from: float, labels
         what = "common spheres" if st.index > 1 else "spheres (first station sets the frame)"
         emit(f"$$ REGISTRATION station {st.index}: {len(reg)} {what} (N_s = {c.n_s}): "
              + ", ".join(sphere_label[n] for n in reg))
+        emit(f"$$ registration triangle area {_num(st.registration_area_mm2)} mm2, "
+             f"chain depth {int(st.registration_depth)}")
         if len(reg) >= 3:
             centres = np.array([spheres[n].center_mm for n in reg], dtype=np.float64)
             centroid, normal = _plane(centres, c.table_axis_direction)

@@ -5,7 +5,8 @@ shaded by the number of features each configuration covers, with contours of the
 number of tooling spheres seen (needs the :class:`~lrplan.visibility.Visibility`, which
 a Program does not carry; without it the panel is skipped and the title says so);
 (b) the stations and the path home → 1 → 2 … → home on the (θ, z) plane; (c) the
-per-station table and the totals/proof line. :func:`plot_tradeoff` draws the paper's
+per-station table (with each station's registration triangle area and chain depth) and
+the totals/proof line. :func:`plot_tradeoff` draws the paper's
 Figures 7 and 8: stations and computing time against samples per axis and against Δ.
 """
 
@@ -177,8 +178,15 @@ def plot_path(program: Program, ax: Any) -> None:
     ax.set_ylabel("track height z (mm)")
 
 
+def area_cm2(area_mm2: float) -> str:
+    """A registration triangle area (mm²) as cm² text: whole cm² from 100 cm², else one decimal."""
+    cm2 = area_mm2 / 100.0
+    return f"{cm2:.0f}" if abs(cm2) >= 100.0 else f"{cm2:.1f}"
+
+
 def station_rows(program: Program) -> list[list[str]]:
-    """The per-station table as text: station, z, θ, spheres, common, features, travel, time."""
+    """The per-station table as text: station, z, θ, spheres, common, features, travel, time,
+    registration triangle area (cm²) and chain depth."""
     rows = []
     for st in program.stations:
         spheres = [m.sphere for m in st.spheres]
@@ -187,12 +195,14 @@ def station_rows(program: Program) -> list[list[str]]:
                      f"{len(spheres)}: {_short(spheres)}",
                      f"{len(common)}: {_short(common)}" if st.index > 1 else "— (sets the frame)",
                      str(len(st.features)), f"{st.travel_s:.1f}",
-                     f"{st.travel_s + st.calibration_s + st.measuring_s:.1f}"])
+                     f"{st.travel_s + st.calibration_s + st.measuring_s:.1f}",
+                     area_cm2(st.registration_area_mm2), str(st.registration_depth)])
     return rows
 
 
 TABLE_HEADER = ["station", "z (mm)", "θ (°)", "spheres measured", "common spheres", "features",
-                "travel (s)", "time (s)"]
+                "travel (s)", "time (s)", "reg. area (cm²)", "reg. depth"]
+COLUMN_WIDTHS = [0.06, 0.07, 0.06, 0.22, 0.22, 0.07, 0.07, 0.07, 0.09, 0.07]  # axes fractions, sum 1
 
 
 def totals_line(program: Program) -> str:
@@ -231,10 +241,11 @@ def plot_station_table(program: Program, ax: Any, text_fraction: float = 0.25) -
     rows = station_rows(program)
     if len(rows) > MAX_TABLE_ROWS:
         hidden = len(rows) - MAX_TABLE_ROWS + 1
-        rows = rows[: MAX_TABLE_ROWS - 1] + [["…", "", "", f"{hidden} more stations", "", "", "", ""]]
+        more = ["…", "", "", f"{hidden} more stations"]
+        rows = rows[: MAX_TABLE_ROWS - 1] + [more + [""] * (len(TABLE_HEADER) - len(more))]
     if rows:
         table = ax.table(cellText=rows, colLabels=TABLE_HEADER, cellLoc="center",
-                         colWidths=[0.07, 0.09, 0.08, 0.25, 0.25, 0.08, 0.09, 0.09],
+                         colWidths=COLUMN_WIDTHS,
                          bbox=[0.0, text_fraction, 1.0, 1.0 - text_fraction])
         table.auto_set_font_size(False)
         table.set_fontsize(8)

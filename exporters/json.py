@@ -9,6 +9,8 @@ written as ``null`` and read back as :data:`math.nan` — the same object each t
 equality compares tuples, which short-cut on identity); :func:`programs_equal`
 compares NaN-aware in every case. ±∞ are written as the strings ``"Infinity"`` /
 ``"-Infinity"``. The JSON Schema is ``lrplan/schemas/program.schema.json`` (draft 2020-12).
+Keys with a default in lrplan.program (e.g. a station's ``registration_area_mm2`` and
+``registration_depth``) are optional: files written before them read with the defaults.
 """
 
 from __future__ import annotations

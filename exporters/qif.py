@@ -16,7 +16,9 @@ Structure (QIF 3.0.0, namespace http://qifstandards.org/xsd/qif3; see FORMATS.md
   with an AttributeStr "unreached" = reason and get no item.
 - Plan: an OrderedPlanRoot, per station an OrderedActionGroup (SETUP_USAGE_GROUP) whose
   TextInstruction carries the move (AttributeD1 turntableAngleDeg / verticalAxisMm /
-  travelTimeS); step 1 MeasureSpecifiedFeatures on the sphere items, step 2 on the point items.
+  travelTimeS) and the registration (AttributeI1 commonSpheres / registrationDepth,
+  AttributeD1 registrationAreaMm2); step 1 MeasureSpecifiedFeatures on the sphere items,
+  step 2 on the point items.
 
 What the XSD does not check is checked by :func:`check_document` before writing: every
 @n equals its child count, idMax ≥ every id, Normal/direction vectors are unit length, and
@@ -348,7 +350,9 @@ def _plan(b: _Builder, root: etree._Element, program: Program, laser_id: int, me
                           ("AttributeD1", "turntableAngleDeg", fmt(st.theta_deg)),
                           ("AttributeD1", "verticalAxisMm", fmt(st.z_mm)),
                           ("AttributeD1", "travelTimeS", fmt(st.travel_s)),
-                          ("AttributeI1", "commonSpheres", str(len(st.common_spheres)))])
+                          ("AttributeI1", "commonSpheres", str(len(st.common_spheres))),
+                          ("AttributeD1", "registrationAreaMm2", fmt(st.registration_area_mm2)),
+                          ("AttributeI1", "registrationDepth", str(int(st.registration_depth)))])
         b.sub(ti, "TextInstruction",
               f"Station {st.index}: turn the table to {st.theta_deg!r} deg and move the laser radar to "
               f"z = {st.z_mm!r} mm; measure the tooling spheres and register "

@@ -14,12 +14,12 @@ What is authored, under ``<defaultPrim or /Cell>/InspectionPlan`` (a Scope):
 * ``Station_001`` … in visiting order: Xforms translated to the beam source λ(z)
   (cell frame), with ``inspection:station:*`` attributes (index, configuration,
   zMm, thetaDeg, sourceMm, travel/calibration/measuringSeconds, spheresMeasured,
-  commonSpheres, features). Each has two BasisCurves (linear, one curve per beam,
-  sphere beams first): ``Beams`` in the **cell frame** (the real beam at that station)
-  and ``BeamsTable`` in the **table frame** at θ = 0, the frame of the stage's part
-  geometry, so these are the ones that land on the part in a viewer. Both carry
-  absolute positions (``!resetXformStack!``), and the ``inspection:beamTargets``
-  primvar names each curve's target.
+  commonSpheres, features, registrationAreaMm2 (mm²), registrationDepth). Each has two
+  BasisCurves (linear, one curve per beam, sphere beams first): ``Beams`` in the **cell
+  frame** (the real beam at that station) and ``BeamsTable`` in the **table frame** at
+  θ = 0, the frame of the stage's part geometry, so these are the ones that land on the
+  part in a viewer. Both carry absolute positions (``!resetXformStack!``), and the
+  ``inspection:beamTargets`` primvar names each curve's target.
 * Per feature ``inspection:plan:*`` overs on the feature's prim when the stage has one
   (a prim with the LrInspectionFeatureAPI schema or ``inspection:`` attributes, matched
   by ``inspection:name`` or prim name); otherwise ``Features/<name>`` Points prims under
@@ -273,6 +273,7 @@ def summary(program: Program) -> dict[str, Any]:
         "stationsProven": bool(program.stations_proven),
         "sequenceProven": bool(program.sequence_proven),
         "unreachedFeatures": sum(1 for u in program.unreached if u.what == "feature"),
+        "minRegistrationAreaMm2": float(program.min_registration_area_mm2),
     }
 
 
@@ -338,6 +339,7 @@ def _author_summary(program: Program, scope: Any) -> None:
     _set(scope, "inspection:plan:partial", T.Bool, s["partial"])
     _set(scope, "inspection:plan:stationsProven", T.Bool, s["stationsProven"])
     _set(scope, "inspection:plan:sequenceProven", T.Bool, s["sequenceProven"])
+    _set(scope, "inspection:plan:minRegistrationAreaMm2", T.Double, s["minRegistrationAreaMm2"])
     _set(scope, "inspection:plan:unreachedNames", T.StringArray,
          Vt.StringArray([u.name for u in program.unreached]))
     _set(scope, "inspection:plan:unreachedKinds", T.StringArray,
@@ -392,6 +394,8 @@ def _author_station(program: Program, stage: Any, path: Any, st: Station, frame:
     _set(prim, "inspection:station:commonSpheres", T.StringArray, Vt.StringArray(list(st.common_spheres)))
     _set(prim, "inspection:station:features", T.StringArray,
          Vt.StringArray([f.feature for f in st.features]))
+    _set(prim, "inspection:station:registrationAreaMm2", T.Double, float(st.registration_area_mm2))
+    _set(prim, "inspection:station:registrationDepth", T.Int, int(st.registration_depth))
     targets, beams, is_sphere = _station_beams(st)
     src = np.tile(np.asarray(st.source_mm, dtype=np.float64), (len(beams), 1))
     tgt = np.array([b.target_mm for b in beams], dtype=np.float64).reshape(-1, 3)
@@ -680,12 +684,19 @@ def check_prims(stage: Any, program: Program) -> list[str]:
         elif not _same(got, want):
             problems.append(f"{prim.GetPath()}.{name} is {got!r}, the program says {want!r}")
 
+    def expect_added(prim: Any, name: str, want: Any, default: Any) -> None:
+        # an attribute added after the first release: a plan written before it has neither
+        # the attribute nor the field (the stored program reads with the default)
+        if prim.GetAttribute(name) or not _same(want, default):
+            expect(prim, name, want)
+
     s = summary(program)
     expect(scope, "inspection:plan:stationCount", s["stations"])
     expect(scope, "inspection:plan:lowerBound", s["lowerBound"])
     expect(scope, "inspection:plan:cycleSeconds", s["cycleSeconds"])
     expect(scope, "inspection:plan:status", s["status"])
     expect(scope, "inspection:plan:method", s["method"])
+    expect_added(scope, "inspection:plan:minRegistrationAreaMm2", s["minRegistrationAreaMm2"], 0.0)
     # all prims: in a plan layer opened alone the parent is an over, not a definition
     stations = [c for c in scope.GetFilteredChildren(Usd.PrimAllPrimsPredicate)
                 if c.GetName().startswith("Station_")]
@@ -714,6 +725,8 @@ def check_prims(stage: Any, program: Program) -> list[str]:
         expect(prim, "inspection:station:spheresMeasured", [m.sphere for m in st.spheres])
         expect(prim, "inspection:station:commonSpheres", list(st.common_spheres))
         expect(prim, "inspection:station:features", [f.feature for f in st.features])
+        expect_added(prim, "inspection:station:registrationAreaMm2", st.registration_area_mm2, 0.0)
+        expect_added(prim, "inspection:station:registrationDepth", st.registration_depth, 0)
         pos = np.array(xcache.GetLocalToWorldTransform(prim).ExtractTranslation())
         want = frame.points(np.array(st.source_mm))[0]
         if not np.allclose(pos, want, rtol=ATTR_TOLERANCE, atol=ATTR_TOLERANCE * frame.length_scale):

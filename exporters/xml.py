@@ -3,8 +3,10 @@
 Namespace ``urn:lrplan:program:1``; schema ``lrplan/schemas/program.xsd``. Order: Units
 (mm, degree, s), Cell (turntable, track, sensor), Spheres and Features (nominals, table
 frame), Stations in visiting order (Move z/θ/travel time, Registration with the spheres
-measured — the ≥ N_s common ones ``common="true"`` — and Measurements with one Beam per
-point), Totals, Proof (status, method, bounds, gap, stats) and Unreached items.
+measured — the ≥ N_s common ones ``common="true"`` — its ``triangleArea`` (mm²) and chain
+``depth`` (optional, default 0; see lrplan.program.registration_geometry), and
+Measurements with one Beam per point), Totals, Proof (status, method, bounds, gap, stats)
+and Unreached items.
 
 Floats are written with ``repr`` (exact round trip); NaN as ``NaN``, ±∞ as ``INF``/``-INF``
 (xs:double), read back as :data:`math.nan` (see lrplan.exporters.json on NaN equality).
@@ -133,7 +135,8 @@ def to_element(program: Program) -> etree._Element:
         _sub(se, "Move", z=fmt_double(st.z_mm), theta=fmt_double(st.theta_deg),
              travelTime=fmt_double(st.travel_s), source=_vec(st.source_mm))
         reg = _sub(se, "Registration", calibrationTime=fmt_double(st.calibration_s),
-                   commonSpheres=str(len(st.common_spheres)))
+                   commonSpheres=str(len(st.common_spheres)),
+                   triangleArea=fmt_double(st.registration_area_mm2), depth=str(int(st.registration_depth)))
         for sm in st.spheres:
             _beam(_sub(reg, "SphereMeasurement", sphere=sm.sphere, common=_bool(sm.common)), sm.beam)
         meas = _sub(se, "Measurements", measuringTime=fmt_double(st.measuring_s))
@@ -225,8 +228,12 @@ class _Reader:
     def at(self, el: etree._Element) -> str:
         return f"{self.where}:{el.sourceline}"
 
-    def d(self, el: etree._Element, key: str) -> float:
-        return parse_double(el.get(key, ""), f"{self.at(el)} @{key}")
+    def d(self, el: etree._Element, key: str, default: float | None = None) -> float:
+        """The double @key; ``default`` when given and the (optional) attribute is absent."""
+        text = el.get(key)
+        if text is None and default is not None:
+            return default
+        return parse_double(text or "", f"{self.at(el)} @{key}")
 
     def v3(self, el: etree._Element, key: str) -> Vec3:
         parts = el.get(key, "").split()
@@ -298,7 +305,9 @@ def from_element(root: etree._Element, where: str) -> Program:
                                 z_mm=r.d(move, "z"), theta_deg=r.d(move, "theta"),
                                 source_mm=r.v3(move, "source"), spheres=sph, features=fms,
                                 travel_s=r.d(move, "travelTime"), calibration_s=r.d(reg, "calibrationTime"),
-                                measuring_s=r.d(meas, "measuringTime")))
+                                measuring_s=r.d(meas, "measuringTime"),
+                                registration_area_mm2=r.d(reg, "triangleArea", 0.0),
+                                registration_depth=int(reg.get("depth", "0"))))
     totals, proof = _one(root, "Totals"), _one(root, "Proof")
     unreached = tuple(Unreached(name=u.get("name", ""), what=etree.QName(u).localname.lower(),
                                 reason=u.get("reason", ""))

@@ -95,6 +95,7 @@ def _summary(program: Any, timings: dict[str, float]) -> dict[str, Any]:
         "calibration_s": num(program.calibration_s),
         "measuring_s": num(program.measuring_s),
         "quality": num(program.quality),
+        "min_registration_area_mm2": num(program.min_registration_area_mm2),
         "features": len(program.features),
         "unreached": [{"name": u.name, "what": u.what, "reason": u.reason} for u in program.unreached],
         "timings": {k: round(v, 3) for k, v in timings.items()},
@@ -106,9 +107,12 @@ def _print_table(program: Any, timings: dict[str, float], cycle: dict[str, Any])
 
     con = _console()
     t = Table(title=f"lrplan: {program.cell.name}", title_justify="left")
-    for col in ("#", "z mm", "θ °", "spheres", "common", "features", "travel s", "station s"):
+    # "meas s": calibration + measuring at the station; "reg cm²": its registration
+    # triangle area (small = nearly collinear spheres); 9 columns fit 80 characters
+    for col in ("#", "z mm", "θ °", "spheres", "common", "feats", "travel s", "meas s", "reg cm²"):
         t.add_column(col, justify="right")
     for s in program.stations:
+        cm2 = s.registration_area_mm2 / 100.0
         t.add_row(
             str(s.index),
             f"{s.z_mm:.0f}",
@@ -118,6 +122,7 @@ def _print_table(program: Any, timings: dict[str, float], cycle: dict[str, Any])
             str(len(s.features)),
             f"{s.travel_s:.1f}",
             f"{s.calibration_s + s.measuring_s:.1f}",
+            f"{cm2:.0f}" if abs(cm2) >= 100.0 else f"{cm2:.1f}",
         )
     con.print(t)
     proof = (

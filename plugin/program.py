@@ -8,9 +8,12 @@ nominal features and spheres are in the table frame (θ = 0).
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .cell import Cell, feature_points
 from .kinematics import Motion, beam_angles, beam_sources, rotation_matrices, table_to_cell
@@ -78,7 +81,14 @@ class FeatureMeasurement:
 
 @dataclass(frozen=True)
 class Station:
-    """One station of the program, in visiting order (``index`` 1-based)."""
+    """One station of the program, in visiting order (``index`` 1-based).
+
+    Registration quality (see :func:`registration_geometry`): ``registration_area_mm2``
+    is the largest triangle area (mm², table frame, nominal centres) over the triples of
+    the spheres this station registers on (station 1: all it measures; later: the common
+    ones), ~0 for nearly collinear spheres; ``registration_depth`` is the number of
+    re-registrations between this station's frame and station 1's (0 at station 1).
+    """
 
     index: int
     configuration: int
@@ -90,6 +100,8 @@ class Station:
     travel_s: float
     calibration_s: float
     measuring_s: float
+    registration_area_mm2: float = 0.0
+    registration_depth: int = 0
 
     @property
     def common_spheres(self) -> tuple[str, ...]:
@@ -170,6 +182,55 @@ class Program:
         n = self.n_stations
         return 0.0 if n == 0 else max(0.0, (n - self.station_lower_bound) / n)
 
+    @property
+    def min_registration_area_mm2(self) -> float:
+        """The worst station's registration triangle area (mm²); 0 without stations."""
+        return min((st.registration_area_mm2 for st in self.stations), default=0.0)
+
+
+# ---------------------------------------------------------------------------
+# Registration geometry
+
+
+def registration_geometry(centres_mm: ArrayLike,
+                          measured: Sequence[Sequence[int]]) -> tuple[list[float], list[int]]:
+    """Per station (visiting order): registration triangle area (mm²) and chain depth.
+
+    ``centres_mm``: (S, 3) nominal sphere centres, table frame; ``measured[t]``: indices
+    of the spheres measured at station t+1. Station t registers on R_t: station 1 on all
+    it measures (they set up the frame), station t ≥ 2 on the common spheres (measured
+    at an earlier station). The area is max over triples {a, b, c} ⊆ R_t of
+    ½·|(b − a) × (c − a)|, 0 when |R_t| < 3. With first(j) the first station measuring
+    sphere j, the depth is d_1 = 0 and d_t = 1 + min over j ∈ R_t of d_first(j): the
+    fewest re-registrations linking the frame of station t to station 1's through the
+    spheres it is registered on. A later station with no common sphere cannot be
+    registered and starts its own frame: d_t = 0.
+    """
+    centres = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 3)
+    n_spheres, m = len(centres), len(measured)
+    if m == 0:
+        return [], []
+    member = np.zeros((m, n_spheres), dtype=bool)
+    for t, idx in enumerate(measured):
+        member[t, np.asarray(list(idx), dtype=np.int64)] = True
+    seen_before = np.zeros_like(member)
+    seen_before[1:] = np.logical_or.accumulate(member[:-1], axis=0)
+    registers = member & seen_before
+    registers[0] = member[0]
+    # every triple of the spheres any station registers on, areas from one cross product
+    used = np.flatnonzero(registers.any(axis=0))
+    triples = np.array(list(itertools.combinations(used.tolist(), 3)), dtype=np.int64).reshape(-1, 3)
+    a, b, c = (centres[triples[:, k]] for k in range(3))
+    tri_area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    valid = registers[:, triples].all(axis=2)  # (stations, triples)
+    areas = np.where(valid, tri_area[None, :], 0.0).max(axis=1, initial=0.0)
+    first = np.where(member.any(axis=0), np.argmax(member, axis=0), -1)
+    depths: list[int] = []
+    for t in range(m):  # sequential by definition: a station's depth needs the earlier ones
+        stations_of = first[registers[t]]
+        depths.append(0 if t == 0 or stations_of.size == 0 else 1 + min(depths[s] for s in stations_of))
+    return [float(x) for x in areas], depths
+
 
 # ---------------------------------------------------------------------------
 # Assembly: Cell + Visibility + Solution → Program
@@ -239,7 +300,9 @@ def assemble(cell: Cell, visibility: Visibility, solution: Solution) -> Program:
         covered = np.zeros(len(cell.features), dtype=bool)
 
     pts, nrm, owner, _ = feature_points(cell)
-    sphere_centres = np.array([s.center_mm for s in cell.spheres]).reshape(-1, 3)
+    sphere_centres = np.array([s.center_mm for s in cell.spheres], dtype=np.float64).reshape(-1, 3)
+    reg_area, reg_depth = registration_geometry(
+        sphere_centres, [np.flatnonzero(visibility.spheres[c]).tolist() for c in order])
     stations: list[Station] = []
     seen_before = np.zeros(len(cell.spheres), dtype=bool)
     for t, c in enumerate(order):
@@ -275,6 +338,7 @@ def assemble(cell: Cell, visibility: Visibility, solution: Solution) -> Program:
             spheres=spheres, features=tuple(measurements), travel_s=float(legs[t]),
             calibration_s=float(len(measured) * cell.sensor.time_per_sphere_s),
             measuring_s=float(n_points * cell.sensor.time_per_point_s),
+            registration_area_mm2=reg_area[t], registration_depth=reg_depth[t],
         ))
 
     unreached = [Unreached(cell.features[k].name, "feature", reason)
@@ -311,7 +375,8 @@ def check_program(program: Program) -> list[str]:
     """Independent checks of a program's invariants; returns the problems found (empty = ok).
 
     The N_s rule with the union of all spheres measured so far, every feature measured
-    at most once, and the totals adding up.
+    at most once, the stations' registration area/depth matching their spheres, and the
+    totals adding up.
     """
     problems: list[str] = []
     n_s = program.cell.n_s
@@ -333,6 +398,17 @@ def check_program(program: Program) -> list[str]:
             if fm.feature in measured:
                 problems.append(f"feature {fm.feature!r} measured twice")
             measured.add(fm.feature)
+    index = {s.name: j for j, s in enumerate(program.spheres)}
+    if all(sm.sphere in index for st in program.stations for sm in st.spheres):
+        areas, depths = registration_geometry(
+            [s.center_mm for s in program.spheres],
+            [[index[sm.sphere] for sm in st.spheres] for st in program.stations])
+        for st, area, depth in zip(program.stations, areas, depths, strict=True):
+            if abs(st.registration_area_mm2 - area) > 1e-9 * max(1.0, area) or st.registration_depth != depth:
+                problems.append(f"station {st.index}: registration area/depth {st.registration_area_mm2}/"
+                                f"{st.registration_depth}, the spheres give {area}/{depth}")
+    else:
+        problems.append("a station measures a sphere that is not defined")
     total = program.travel_s + program.calibration_s + program.measuring_s
     if abs(total - program.cycle_s) > 1e-6 * max(1.0, total):
         problems.append("cycle time is not travel + calibration + measuring")

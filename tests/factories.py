@@ -4,11 +4,13 @@ The geometry is real (not arbitrary numbers): the table axis is the cell z axis
 through the origin, the track is vertical at x = 2000 mm, features sit on a
 cylinder of radius 300 mm facing outwards, and every station turns the table so
 that its features face the sensor. Beams, ranges, incidences and times are computed
-from that geometry, so totals add up and targets are the rotated nominals.
+from that geometry, so totals add up and targets are the rotated nominals; the
+stations' registration area and depth come from :func:`lrplan.program.registration_geometry`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from lrplan.program import (
@@ -22,6 +24,7 @@ from lrplan.program import (
     Station,
     Unreached,
     Vec3,
+    registration_geometry,
 )
 
 N_S = 3
@@ -196,6 +199,12 @@ def sample_program(n_stations: int = 3, n_features: int = 6, *, unicode_names: b
                                 travel_s=travel, calibration_s=len(sph_meas) * cell.time_per_sphere_s,
                                 measuring_s=n_points * cell.time_per_point_s))
         z_prev, t_prev = z, theta
+    # registration quality exactly as lrplan.program.assemble computes it
+    sphere_index = {s.name: k for k, s in enumerate(spheres)}
+    areas, depths = registration_geometry([s.center_mm for s in spheres],
+                                          [[sphere_index[m.sphere] for m in st.spheres] for st in stations])
+    stations = [dataclasses.replace(st, registration_area_mm2=a, registration_depth=d)
+                for st, a, d in zip(stations, areas, depths, strict=True)]
     if partial:
         for s in spheres:
             if s.name not in measured_before:
@@ -232,8 +241,6 @@ VARIANTS: dict[str, dict[str, bool]] = {
 def renamed(program: Program, feature_names: list[str] | None = None,
             sphere_names: list[str] | None = None) -> Program:
     """The same program with its features/spheres renamed (every reference follows)."""
-    import dataclasses
-
     fmap = {f.name: n for f, n in zip(program.features, feature_names or [], strict=False)}
     smap = {s.name: n for s, n in zip(program.spheres, sphere_names or [], strict=False)}
     features = tuple(dataclasses.replace(f, name=fmap.get(f.name, f.name)) for f in program.features)
