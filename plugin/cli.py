@@ -107,9 +107,9 @@ def _print_table(program: Any, timings: dict[str, float], cycle: dict[str, Any])
 
     con = _console()
     t = Table(title=f"lrplan: {program.cell.name}", title_justify="left")
-    # "meas s": calibration + measuring at the station; "reg cm²": its registration
+    # "work s": calibration + measuring at the station; "reg cm²": its registration
     # triangle area (small = nearly collinear spheres); 9 columns fit 80 characters
-    for col in ("#", "z mm", "θ °", "spheres", "common", "feats", "travel s", "meas s", "reg cm²"):
+    for col in ("#", "z mm", "θ °", "spheres", "common", "feats", "travel s", "work s", "reg cm²"):
         t.add_column(col, justify="right")
     for s in program.stations:
         cm2 = s.registration_area_mm2 / 100.0
