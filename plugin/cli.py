@@ -237,8 +237,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     plan_layer, root, _ = usd_export.output_paths(out / "cell_plan.usda")
     usd_export.write(planned.program, plan_layer, stage_path=str(stage))
-    written += [str(stage), f"{plan_layer} (the plan layer)", f"{root} (open this: plan over the cell)"]
-    return _report(planned, written, args)
+    written += [str(stage), str(plan_layer), str(root)]
+    code = _report(planned, written, args)
+    if not (args.json or args.quiet):
+        _console().print(f"open {root} in a USD viewer: the plan layer over the untouched cell stage")
+    return code
 
 
 def cmd_check(args: argparse.Namespace) -> int:

@@ -191,3 +191,10 @@ def test_ctrl_c_while_solving_writes_the_best_program(tmp_path: Path) -> None:
     program = exporters.read(out)
     assert program.status == "interrupted" and program.n_stations > 0
     assert program.station_lower_bound <= program.n_stations
+
+
+def test_json_outputs_are_plain_paths(tmp_path: Path) -> None:
+    r = run_cli("demo", "-o", str(tmp_path), "--json")
+    assert r.returncode == 0, r.stderr
+    for out in json.loads(r.stdout)["outputs"]:
+        assert Path(out).is_file(), out  # machine-readable: every entry is a file that exists
