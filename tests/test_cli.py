@@ -106,6 +106,7 @@ def test_demo_writes_every_export(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["stations"] >= 2 and s["features"] >= 300
+    assert all(Path(p).is_file() for p in s["outputs"])  # machine-readable: plain paths
     for name in (*DEMO_OUTPUTS, "cell.usda", "cell_plan.usda", "cell_plan_root.usda"):
         assert (out / name).stat().st_size > 0, name
     from lrplan import exporters
@@ -192,9 +193,3 @@ def test_ctrl_c_while_solving_writes_the_best_program(tmp_path: Path) -> None:
     assert program.status == "interrupted" and program.n_stations > 0
     assert program.station_lower_bound <= program.n_stations
 
-
-def test_json_outputs_are_plain_paths(tmp_path: Path) -> None:
-    r = run_cli("demo", "-o", str(tmp_path), "--json")
-    assert r.returncode == 0, r.stderr
-    for out in json.loads(r.stdout)["outputs"]:
-        assert Path(out).is_file(), out  # machine-readable: every entry is a file that exists
