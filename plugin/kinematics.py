@@ -122,15 +122,20 @@ def theta_distance_deg(theta_a: FloatArray, theta_b: FloatArray, continuous: boo
     return d
 
 
+def pairwise_travel(z_a: FloatArray, theta_a: FloatArray, z_b: FloatArray, theta_b: FloatArray, *,
+                    speed_mm_s: float, speed_deg_s: float, continuous: bool) -> FloatArray:
+    """d(i, k) = max(|Δθ|/ω, |Δz|/v) in seconds, for all pairs: (len(a), len(b))."""
+    dt = theta_distance_deg(np.asarray(theta_a)[:, None], np.asarray(theta_b)[None, :], continuous)
+    dz = np.abs(np.asarray(z_a, dtype=np.float64)[:, None] - np.asarray(z_b, dtype=np.float64)[None, :])
+    return np.maximum(dt / speed_deg_s, dz / speed_mm_s)
+
+
 def travel_times(
     cell: Cell, z_a: FloatArray, theta_a: FloatArray, z_b: FloatArray, theta_b: FloatArray
 ) -> FloatArray:
-    """d(i, k) = max(|Δθ|/ω, |Δz|/v) in seconds, for all pairs: (len(a), len(b))."""
-    dt = theta_distance_deg(
-        np.asarray(theta_a)[:, None], np.asarray(theta_b)[None, :], cell.turntable.continuous
-    )
-    dz = np.abs(np.asarray(z_a, dtype=np.float64)[:, None] - np.asarray(z_b, dtype=np.float64)[None, :])
-    return np.maximum(dt / cell.turntable.speed_deg_s, dz / cell.track.speed_mm_s)
+    """d(i, k) between configurations a and b of a cell, in seconds: (len(a), len(b))."""
+    return pairwise_travel(z_a, theta_a, z_b, theta_b, speed_mm_s=cell.track.speed_mm_s,
+                           speed_deg_s=cell.turntable.speed_deg_s, continuous=cell.turntable.continuous)
 
 
 @dataclass
@@ -170,6 +175,5 @@ class Motion:
         idx = np.asarray(index, dtype=np.int64)
         z = np.concatenate([[self.home_z_mm], self.z_mm[idx]])
         t = np.concatenate([[self.home_theta_deg], self.theta_deg[idx]])
-        dt = theta_distance_deg(t[:, None], t[None, :], self.continuous)
-        dz = np.abs(z[:, None] - z[None, :])
-        return np.maximum(dt / self.speed_deg_s, dz / self.speed_mm_s)
+        return pairwise_travel(z, t, z, t, speed_mm_s=self.speed_mm_s, speed_deg_s=self.speed_deg_s,
+                               continuous=self.continuous)
