@@ -143,13 +143,16 @@ def point_tests(cell: Cell, ln: _Lines, cos_delta: FloatArray, z: FloatArray) ->
     return np.asarray(ok)
 
 
-def _breakpoints(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> FloatArray:
-    """z values (R, 12) where one of a point's tests can switch (NaN: no root); cos Δ (R,)."""
+def _breakpoints(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[FloatArray, BoolArray]:
+    """z values where one of a point's tests can switch inside the track's open range
+    (z_min, z_max), and which of them are there: (R, C) values and mask, cos Δ (R,). Of the
+    12 candidates per row (5 quadratics, 2 linear; NaN where no root) only the C columns
+    with a root inside for some row are kept: a root outside, or none, switches nothing."""
     se = cell.sensor
-    ones = np.ones_like(ln.aw)
+    zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
     out: list[FloatArray] = []
     for rr in (se.range_min_mm, se.range_max_mm):  # |a + z w|² = r²
-        out += _quadratic_roots(ones, 2.0 * ln.aw, ln.aa - rr * rr)
+        out += _quadratic_roots(np.ones_like(ln.aw), 2.0 * ln.aw, ln.aa - rr * rr)
     s_lo, s_hi = _sin_limits(cell)
     for va, vw, k2 in ((ln.na, ln.nw, cos_delta ** 2), (ln.ua, ln.uw, s_lo * s_lo),
                        (ln.ua, ln.uw, s_hi * s_hi)):  # (v·(a + z w))² = k² |a + z w|²
@@ -157,12 +160,43 @@ def _breakpoints(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> FloatArray:
     with np.errstate(divide="ignore", invalid="ignore"):
         for va, vw in ((ln.na, ln.nw), (ln.ua, ln.uw)):  # v·(a + z w) = 0
             out.append(np.where(np.abs(vw) > 1e-12, -va / vw, np.nan))
-    return np.stack(out, axis=-1)
+    inner = [(x > zmin) & (x < zmax) for x in out]  # NaN compares False
+    keep = [k for k, m in enumerate(inner) if m.any()]
+    if not keep:
+        return np.zeros((len(ln.aw), 0)), np.zeros((len(ln.aw), 0), dtype=bool)
+    return np.stack([out[k] for k in keep], axis=-1), np.stack([inner[k] for k in keep], axis=-1)
+
+
+def _row_runs(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Where each row passes: (row, z_lo, z_hi) per run, rows ascending, z ascending in a row.
+
+    The pieces between z_min, a row's sorted breakpoints inside (z_min, z_max) and z_max are
+    tested at their midpoints (empty pieces fail), adjacent passing ones merged. Rows are
+    taken by their number k of breakpoints inside (a few widths; most rows have 0–2), so a
+    row costs k + 1 tests, not one per candidate breakpoint.
+    """
+    zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
+    bp, inner = _breakpoints(cell, ln, cos_delta)
+    count = inner.sum(axis=1)
+    parts: list[tuple[IntArray, FloatArray, FloatArray]] = []
+    for k in np.unique(count):  # one pass per width k, each over all rows of that width
+        rows = np.flatnonzero(count == k)
+        inside = np.sort(bp[rows][inner[rows]].reshape(len(rows), int(k)), axis=1)
+        b = np.concatenate([np.full((len(rows), 1), zmin), inside, np.full((len(rows), 1), zmax)], axis=1)
+        mid = 0.5 * (b[:, 1:] + b[:, :-1])
+        ok = point_tests(cell, ln.select(rows), cos_delta[rows, None], mid) & (b[:, 1:] > b[:, :-1])
+        parts.append(_merge_pieces(rows, b, ok))
+    if not parts:
+        return np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0)
+    row, lo, hi = (np.concatenate([p[j] for p in parts]) for j in range(3))
+    order = np.argsort(row, kind="stable")  # each part is row-sorted: a merge of sorted runs
+    return row[order], lo[order], hi[order]
 
 
 def point_runs(cell: Cell, points: IntArray, theta_deg: FloatArray) -> WindowRuns:
     """Where each measured point (index into :func:`lrplan.cell.feature_points`) passes the
-    range, incidence and elevation tests: runs with ``group`` = the point index.
+    range, incidence and elevation tests: runs with ``group`` = the point index, ordered by
+    (point as given, θ as given, z).
 
     Rows (point, θ) whose point faces away from the whole source segment (n·(λ − p) is
     linear in z) are dropped first: about half of them.
@@ -179,29 +213,21 @@ def point_runs(cell: Cell, points: IntArray, theta_deg: FloatArray) -> WindowRun
         idx = idx_all[c0:c0 + chunk]
         ln = _Lines.of(e[None, :, :] - pts[idx][:, None, :], w, up, nrm[idx])
         live = np.flatnonzero(np.maximum(ln.na + zmin * ln.nw, ln.na + zmax * ln.nw) > 0.0)
-        ln = ln.select(live)
-        point, theta = idx[live // len(th)], th[live % len(th)]
-        cd = cosd[point]
-        bp = _breakpoints(cell, ln, cd)
-        bp = np.where(np.isfinite(bp), np.clip(bp, zmin, zmax), zmin)
-        ends = np.full((len(live), 1), zmin), np.full((len(live), 1), zmax)
-        bp = np.sort(np.concatenate([bp, *ends], axis=1), axis=1)  # (R, 14)
-        mid = 0.5 * (bp[:, 1:] + bp[:, :-1])
-        ok = point_tests(cell, ln, cd[:, None], mid) & (bp[:, 1:] > bp[:, :-1])
-        parts.append(_merge_pieces(point, theta, bp, ok))
+        row, lo, hi = _row_runs(cell, ln.select(live), cosd[idx[live // len(th)]])
+        parts.append((idx[live[row] // len(th)], th[live[row] % len(th)], lo, hi))
     if not parts:
         return _empty()
     return WindowRuns(*(np.concatenate([p[k] for p in parts]) for k in range(4)))
 
 
-def _merge_pieces(point: IntArray, theta_deg: FloatArray, bp: FloatArray, ok: BoolArray
-                  ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
-    """Adjacent passing pieces of each row merged → (point, θ, z_lo, z_hi) per run."""
+def _merge_pieces(rows: IntArray, bp: FloatArray, ok: BoolArray) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Adjacent passing pieces of each row merged → (row, z_lo, z_hi) per run; piece j of
+    row i is [bp[i, j], bp[i, j + 1]]."""
     pad = np.zeros((len(ok), 1), dtype=np.int8)
     edge = np.diff(np.concatenate([pad, ok.astype(np.int8), pad], axis=1), axis=1)
-    rows, begin = np.nonzero(edge == 1)
+    at, begin = np.nonzero(edge == 1)
     end = np.nonzero(edge == -1)[1]  # same row-major order: pairs with the starts
-    return point[rows].astype(np.int64), theta_deg[rows], bp[rows, begin], bp[rows, end]
+    return rows[at].astype(np.int64), bp[at, begin], bp[at, end]
 
 
 def intersect_runs(runs: WindowRuns, need: IntArray) -> WindowRuns:
