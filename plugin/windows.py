@@ -88,6 +88,16 @@ def _quadratic_roots(a: FloatArray, b: FloatArray, c: FloatArray) -> tuple[Float
     return r1, r2
 
 
+def _monic_roots(h: FloatArray, c: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`_quadratic_roots` of z² + 2h z + c, bit for bit, with fewer operations: with
+    a = 1 and b = 2h every factor of 2 is exact, so disc = 4(h² − c), √disc = 2√(h² − c),
+    q = −(h ± √(h² − c)), r1 = q / 1; the linear case needs |h| > 5·10¹¹ mm, beyond any cell."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = h * h - c
+        q = -(h + np.copysign(np.sqrt(np.where(disc >= 0.0, disc, np.nan)), h))
+        return q, c / q
+
+
 def source_lines(cell: Cell, theta_deg: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Per θ: the source line λ_t(z) = e + z·w in the table frame and the sensor's up axis u
     there (the beam d has elevation asin(u·d / |d|)): e, w, u, each (T, 3)."""
@@ -152,16 +162,18 @@ def _breakpoints(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[FloatAr
     zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
     out: list[FloatArray] = []
     for rr in (se.range_min_mm, se.range_max_mm):  # |a + z w|² = r²
-        out += _quadratic_roots(np.ones_like(ln.aw), 2.0 * ln.aw, ln.aa - rr * rr)
+        out += _monic_roots(ln.aw, ln.aa - rr * rr)
     s_lo, s_hi = _sin_limits(cell)
-    for va, vw, k2 in ((ln.na, ln.nw, cos_delta ** 2), (ln.ua, ln.uw, s_lo * s_lo),
-                       (ln.ua, ln.uw, s_hi * s_hi)):  # (v·(a + z w))² = k² |a + z w|²
+    quads = [(ln.na, ln.nw, cos_delta ** 2), (ln.ua, ln.uw, s_lo * s_lo)]
+    if s_hi * s_hi != s_lo * s_lo:  # symmetric elevation limits give one quadratic
+        quads.append((ln.ua, ln.uw, s_hi * s_hi))
+    for va, vw, k2 in quads:  # (v·(a + z w))² = k² |a + z w|²
         out += _quadratic_roots(vw * vw - k2, 2.0 * (va * vw - k2 * ln.aw), va * va - k2 * ln.aa)
     with np.errstate(divide="ignore", invalid="ignore"):
         for va, vw in ((ln.na, ln.nw), (ln.ua, ln.uw)):  # v·(a + z w) = 0
             out.append(np.where(np.abs(vw) > 1e-12, -va / vw, np.nan))
     inner = [(x > zmin) & (x < zmax) for x in out]  # NaN compares False
-    keep = [k for k, m in enumerate(inner) if m.any()]
+    keep = [k for k, m in enumerate(inner) if np.count_nonzero(m)]
     if not keep:
         return np.zeros((len(ln.aw), 0)), np.zeros((len(ln.aw), 0), dtype=bool)
     return np.stack([out[k] for k in keep], axis=-1), np.stack([inner[k] for k in keep], axis=-1)
@@ -177,12 +189,14 @@ def _row_runs(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[IntArray, 
     """
     zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
     bp, inner = _breakpoints(cell, ln, cos_delta)
-    count = inner.sum(axis=1)
+    count = np.count_nonzero(inner, axis=1)
     parts: list[tuple[IntArray, FloatArray, FloatArray]] = []
-    for k in np.unique(count):  # one pass per width k, each over all rows of that width
+    for k in np.flatnonzero(np.bincount(count)):  # one pass per width k, over all rows of that width
         rows = np.flatnonzero(count == k)
-        inside = np.sort(bp[rows][inner[rows]].reshape(len(rows), int(k)), axis=1)
-        b = np.concatenate([np.full((len(rows), 1), zmin), inside, np.full((len(rows), 1), zmax)], axis=1)
+        inside = (np.zeros((len(rows), 0)) if k == 0 else
+                  np.sort(bp[rows][inner[rows]].reshape(len(rows), int(k)), axis=1))
+        b = np.empty((len(rows), int(k) + 2))
+        b[:, 0], b[:, 1:-1], b[:, -1] = zmin, inside, zmax
         mid = 0.5 * (b[:, 1:] + b[:, :-1])
         ok = point_tests(cell, ln.select(rows), cos_delta[rows, None], mid) & (b[:, 1:] > b[:, :-1])
         parts.append(_merge_pieces(rows, b, ok))
@@ -254,15 +268,27 @@ def intersect_runs(runs: WindowRuns, need: IntArray) -> WindowRuns:
 
 
 def feature_windows(cell: Cell, features: IntArray, theta_deg: FloatArray) -> WindowRuns:
-    """Windows of ``features`` (group = feature index): where all their points pass."""
+    """Windows of ``features`` (group = feature index): where all their points pass; runs
+    ordered by (feature, θ, z). θ samples are taken once each, ascending.
+
+    A one-point feature's window is its point's runs as they are (disjoint, sorted, each
+    with positive length: exactly what :func:`intersect_runs` would give), so only the
+    multi-point features go through the event sweep.
+    """
     _, _, owner, _ = feature_points(cell)
     pts = np.flatnonzero(np.isin(owner, np.asarray(features, dtype=np.int64)))
     if len(pts) == 0:
         return _empty()
-    runs = point_runs(cell, pts, theta_deg)
+    runs = point_runs(cell, pts, np.unique(np.asarray(theta_deg, dtype=np.float64)))
     need = np.bincount(owner, minlength=len(cell.features))
-    return intersect_runs(WindowRuns(owner[runs.group], runs.theta_deg, runs.z_lo_mm, runs.z_hi_mm),
-                          need)
+    group = owner[runs.group]  # owner ascends with the point index: runs by (feature, θ, z)
+    one = need[group] == 1
+    many = intersect_runs(WindowRuns(group[~one], runs.theta_deg[~one], runs.z_lo_mm[~one],
+                                     runs.z_hi_mm[~one]), need)
+    out = WindowRuns(np.concatenate([group[one], many.group]),
+                     *(np.concatenate([getattr(runs, k)[one], getattr(many, k)])
+                       for k in ("theta_deg", "z_lo_mm", "z_hi_mm")))
+    return out.select(np.argsort(out.group, kind="stable"))  # a merge of two sorted runs
 
 
 def window_candidates(runs: WindowRuns, attempt: IntArray, entries: int, z_min_mm: float,
