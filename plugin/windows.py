@@ -366,6 +366,14 @@ def window_hull(runs: WindowRuns, theta_deg: FloatArray, n_features: int,
     return WindowHull(th, lo, hi)
 
 
+def _ranks(lo: FloatArray, hi: FloatArray) -> tuple[IntArray, IntArray]:
+    """lo, hi replaced by their ranks among all their values (ties equal): every ≤ between
+    them holds as before, and small integers compare several times faster than floats."""
+    inv = np.unique(np.concatenate([lo.ravel(), hi.ravel()]), return_inverse=True)[1]
+    inv = inv.astype(np.int16 if inv.size <= np.iinfo(np.int16).max else np.int64)
+    return inv[:lo.size].reshape(lo.shape), inv[lo.size:].reshape(hi.shape)
+
+
 def overlap_graph(hull: WindowHull) -> BoolArray:
     """(F, F) bool: the two features' hulls meet at some θ sample, i.e. one configuration
     could see both (diagonal: the feature has a window). Chunks of θ, each over the features
@@ -379,11 +387,11 @@ def overlap_graph(hull: WindowHull) -> BoolArray:
         feats = np.flatnonzero(present[:, a:a + chunk].any(axis=1))
         if len(feats) == 0:
             continue
-        lo, hi = hull.z_lo_mm[feats, a:a + chunk].T, hull.z_hi_mm[feats, a:a + chunk].T  # (t, m)
+        lo, hi = _ranks(hull.z_lo_mm[feats, a:a + chunk].T, hull.z_hi_mm[feats, a:a + chunk].T)  # (t, m)
         # [lo_i, hi_i] meets [lo_j, hi_j] ⇔ lo_i ≤ hi_j and lo_j ≤ hi_i (an empty one, +inf/−inf,
         # fails both): two comparisons, no max/min temporaries
         meet = lo[:, :, None] <= hi[:, None, :]
-        meet &= np.swapaxes(meet, 1, 2)
+        meet &= hi[:, :, None] >= lo[:, None, :]
         adj[np.ix_(feats, feats)] |= meet.any(axis=0)
     return adj
 
