@@ -156,15 +156,17 @@ def point_tests(cell: Cell, ln: _Lines, cos_delta: FloatArray, z: FloatArray) ->
 def _breakpoints(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[FloatArray, BoolArray]:
     """z values where one of a point's tests can switch inside the track's open range
     (z_min, z_max), and which of them are there: (R, C) values and mask, cos Δ (R,). Of the
-    12 candidates per row (5 quadratics, 2 linear; NaN where no root) only the C columns
-    with a root inside for some row are kept: a root outside, or none, switches nothing."""
+    12 candidates per row (5 quadratics, 2 linear; NaN where no root; 10 when the elevation
+    limits are symmetric) only the C columns with a root inside for some row are kept: a
+    root outside, or none, switches nothing."""
     se = cell.sensor
     zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
     out: list[FloatArray] = []
     for rr in (se.range_min_mm, se.range_max_mm):  # |a + z w|² = r²
         out += _monic_roots(ln.aw, ln.aa - rr * rr)
     s_lo, s_hi = _sin_limits(cell)
-    quads = [(ln.na, ln.nw, cos_delta ** 2), (ln.ua, ln.uw, s_lo * s_lo)]
+    quads: list[tuple[FloatArray, FloatArray, FloatArray | float]] = [
+        (ln.na, ln.nw, cos_delta ** 2), (ln.ua, ln.uw, s_lo * s_lo)]
     if s_hi * s_hi != s_lo * s_lo:  # symmetric elevation limits give one quadratic
         quads.append((ln.ua, ln.uw, s_hi * s_hi))
     for va, vw, k2 in quads:  # (v·(a + z w))² = k² |a + z w|²
