@@ -130,12 +130,20 @@ class _Lines:
     uw: FloatArray
 
     @classmethod
-    def of(cls, a: FloatArray, w: FloatArray, up: FloatArray, nrm: FloatArray) -> _Lines:
-        """a (Q, T, 3) = e − p; w, up (T, 3); nrm (Q, 3) → rows in (Q, T) order."""
-        uw = np.broadcast_to(np.einsum("tj,tj->t", w, up)[None], a.shape[:2])
-        return cls(*(np.ascontiguousarray(x).reshape(-1) for x in (
-            np.einsum("qtj,tj->qt", a, w), np.einsum("qtj,qtj->qt", a, a), np.einsum("qtj,qj->qt", a, nrm),
-            np.einsum("tj,qj->qt", w, nrm), np.einsum("qtj,tj->qt", a, up), uw)))
+    def facing(cls, a: FloatArray, w: FloatArray, up: FloatArray, nrm: FloatArray, z_min_mm: float,
+               z_max_mm: float) -> tuple[_Lines, IntArray]:
+        """a (Q, T, 3) = e − p; w, up (T, 3); nrm (Q, 3) → the rows (in (Q, T) order) whose
+        point faces some of the source segment z ∈ [z_min, z_max] (n·(λ − p) > 0 at an end;
+        it is linear in z), and their indices q·T + t. The other dot products are formed
+        for those rows only (about half)."""
+        n_t = a.shape[1]
+        na = np.einsum("qtj,qj->qt", a, nrm).reshape(-1)
+        nw = np.einsum("tj,qj->qt", w, nrm).reshape(-1)
+        live = np.flatnonzero(np.maximum(na + z_min_mm * nw, na + z_max_mm * nw) > 0.0)
+        t = live % n_t
+        al = a.reshape(-1, 3)[live]
+        return cls(np.einsum("rj,rj->r", al, w[t]), np.einsum("rj,rj->r", al, al), na[live], nw[live],
+                   np.einsum("rj,rj->r", al, up[t]), np.einsum("tj,tj->t", w, up)[t]), live
 
     def select(self, rows: IntArray) -> _Lines:
         return _Lines(*(x[rows] for x in (self.aw, self.aa, self.na, self.nw, self.ua, self.uw)))
@@ -209,6 +217,27 @@ def _row_runs(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[IntArray, 
     return row[order], lo[order], hi[order]
 
 
+def _point_rows(cell: Cell, points: IntArray, theta_deg: FloatArray
+                ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """:func:`point_runs` as (point, θ index, z_lo, z_hi) per run."""
+    pts, nrm, _, delta = feature_points(cell)
+    cosd = np.cos(np.radians(delta))
+    th = np.asarray(theta_deg, dtype=np.float64)
+    e, w, up = source_lines(cell, th)
+    zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
+    idx_all = np.asarray(points, dtype=np.int64)
+    chunk = max(1, _ROWS // max(1, len(th)))
+    parts = [(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))]
+    for c0 in range(0, len(idx_all), chunk):
+        idx = idx_all[c0:c0 + chunk]
+        ln, live = _Lines.facing(e[None, :, :] - pts[idx][:, None, :], w, up, nrm[idx], zmin, zmax)
+        row, lo, hi = _row_runs(cell, ln, cosd[idx[live // len(th)]])
+        q, t = np.divmod(live[row], len(th))
+        parts.append((idx[q], t, lo, hi))
+    point, t, lo, hi = (np.concatenate([p[k] for p in parts]) for k in range(4))
+    return point, t, lo, hi
+
+
 def point_runs(cell: Cell, points: IntArray, theta_deg: FloatArray) -> WindowRuns:
     """Where each measured point (index into :func:`lrplan.cell.feature_points`) passes the
     range, incidence and elevation tests: runs with ``group`` = the point index, ordered by
@@ -217,28 +246,17 @@ def point_runs(cell: Cell, points: IntArray, theta_deg: FloatArray) -> WindowRun
     Rows (point, θ) whose point faces away from the whole source segment (n·(λ − p) is
     linear in z) are dropped first: about half of them.
     """
-    pts, nrm, _, delta = feature_points(cell)
-    cosd = np.cos(np.radians(delta))
     th = np.asarray(theta_deg, dtype=np.float64)
-    e, w, up = source_lines(cell, th)
-    zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
-    idx_all = np.asarray(points, dtype=np.int64)
-    chunk = max(1, _ROWS // max(1, len(th)))
-    parts = []
-    for c0 in range(0, len(idx_all), chunk):
-        idx = idx_all[c0:c0 + chunk]
-        ln = _Lines.of(e[None, :, :] - pts[idx][:, None, :], w, up, nrm[idx])
-        live = np.flatnonzero(np.maximum(ln.na + zmin * ln.nw, ln.na + zmax * ln.nw) > 0.0)
-        row, lo, hi = _row_runs(cell, ln.select(live), cosd[idx[live // len(th)]])
-        parts.append((idx[live[row] // len(th)], th[live[row] % len(th)], lo, hi))
-    if not parts:
-        return _empty()
-    return WindowRuns(*(np.concatenate([p[k] for p in parts]) for k in range(4)))
+    point, t, lo, hi = _point_rows(cell, points, th)
+    return WindowRuns(point, th[t], lo, hi)
 
 
 def _merge_pieces(rows: IntArray, bp: FloatArray, ok: BoolArray) -> tuple[IntArray, FloatArray, FloatArray]:
     """Adjacent passing pieces of each row merged → (row, z_lo, z_hi) per run; piece j of
     row i is [bp[i, j], bp[i, j + 1]]."""
+    if ok.shape[1] == 1:  # one piece per row (most rows: no breakpoint inside)
+        at = np.flatnonzero(ok[:, 0])
+        return rows[at].astype(np.int64), bp[at, 0], bp[at, 1]
     pad = np.zeros((len(ok), 1), dtype=np.int8)
     edge = np.diff(np.concatenate([pad, ok.astype(np.int8), pad], axis=1), axis=1)
     at, begin = np.nonzero(edge == 1)
@@ -274,23 +292,62 @@ def feature_windows(cell: Cell, features: IntArray, theta_deg: FloatArray) -> Wi
     ordered by (feature, θ, z). θ samples are taken once each, ascending.
 
     A one-point feature's window is its point's runs as they are (disjoint, sorted, each
-    with positive length: exactly what :func:`intersect_runs` would give), so only the
-    multi-point features go through the event sweep.
+    with positive length: exactly what :func:`intersect_runs` would give); multi-point
+    features go through :func:`_joint_runs`.
     """
     _, _, owner, _ = feature_points(cell)
     pts = np.flatnonzero(np.isin(owner, np.asarray(features, dtype=np.int64)))
     if len(pts) == 0:
         return _empty()
-    runs = point_runs(cell, pts, np.unique(np.asarray(theta_deg, dtype=np.float64)))
+    th = np.unique(np.asarray(theta_deg, dtype=np.float64))
+    point, t, lo, hi = _point_rows(cell, pts, th)
     need = np.bincount(owner, minlength=len(cell.features))
-    group = owner[runs.group]  # owner ascends with the point index: runs by (feature, θ, z)
-    one = need[group] == 1
-    many = intersect_runs(WindowRuns(group[~one], runs.theta_deg[~one], runs.z_lo_mm[~one],
-                                     runs.z_hi_mm[~one]), need)
-    out = WindowRuns(np.concatenate([group[one], many.group]),
-                     *(np.concatenate([getattr(runs, k)[one], getattr(many, k)])
-                       for k in ("theta_deg", "z_lo_mm", "z_hi_mm")))
-    return out.select(np.argsort(out.group, kind="stable"))  # a merge of two sorted runs
+    one = need[owner[point]] == 1
+    parts = [(owner[point[one]], t[one], lo[one], hi[one]),
+             *_joint_runs(pts[need[owner[pts]] > 1], owner, th, (point[~one], t[~one], lo[~one], hi[~one]))]
+    f, t, lo, hi = (np.concatenate([p[k] for p in parts]) for k in range(4))
+    # each (feature, θ) block comes whole from one part, z-sorted there: a stable sort by
+    # block gives (feature, θ, z); the parts are block-sorted, so this merges sorted runs
+    order = np.argsort(f * len(th) + t, kind="stable")
+    return WindowRuns(f[order], th[t[order]], lo[order], hi[order])
+
+
+def _joint_runs(members: IntArray, owner: IntArray, theta_deg: FloatArray,
+                rows: tuple[IntArray, IntArray, FloatArray, FloatArray]
+                ) -> list[tuple[IntArray, IntArray, FloatArray, FloatArray]]:
+    """Windows of multi-point features: ``members`` their points (ascending), ``rows``
+    those points' runs (point, θ index, z_lo, z_hi), ordered by (point, θ, z). Per
+    (feature, θ) where each point has exactly one run (nearly all), the window is
+    [max z_lo, min z_hi] when that is not empty — what the event sweep gives; where a point
+    lacks a run, none; only where every point has one and some more than one does
+    :func:`intersect_runs` sweep. (feature, θ index, z_lo, z_hi) per run, in parts each
+    ordered by (feature, θ, z)."""
+    point, t, lo, hi = rows
+    if len(point) == 0:
+        return []
+    n_t = len(theta_deg)
+    feat = owner[members]  # ascending
+    feats = feat[np.concatenate([[True], feat[1:] != feat[:-1]])]
+    local = np.zeros(int(feats[-1]) + 1, dtype=np.int64)
+    local[feats] = np.arange(len(feats))
+    block = local[owner[point]] * n_t + t  # (feature, θ) of each run
+    n_blocks = len(feats) * n_t
+    cell_of = point * n_t + t
+    first = np.concatenate([[True], cell_of[1:] != cell_of[:-1]])  # a (point, θ)'s runs are adjacent
+    runs_in = np.bincount(block, minlength=n_blocks)
+    points_in = np.bincount(block[first], minlength=n_blocks)
+    need = np.repeat(np.bincount(feat)[feats], n_t)
+    top, bottom = np.full(n_blocks, -np.inf), np.full(n_blocks, np.inf)
+    np.maximum.at(top, block, lo)
+    np.minimum.at(bottom, block, hi)
+    b = np.flatnonzero((points_in == need) & (runs_in == need) & (top < bottom))  # (feature, θ) order
+    parts = [(feats[b // n_t], b % n_t, top[b], bottom[b])]
+    sel = ((points_in == need) & (runs_in > need))[block]
+    if sel.any():
+        swept = intersect_runs(WindowRuns(owner[point[sel]], theta_deg[t[sel]], lo[sel], hi[sel]),
+                               np.bincount(owner))
+        parts.append((swept.group, np.searchsorted(theta_deg, swept.theta_deg), swept.z_lo_mm, swept.z_hi_mm))
+    return parts
 
 
 def window_candidates(runs: WindowRuns, attempt: IntArray, entries: int, z_min_mm: float,
