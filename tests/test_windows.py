@@ -134,7 +134,8 @@ def test_facing_rows_match_the_full_dot_products() -> None:
     ln, live = windows._Lines.facing(a, w, up, nrm, cell.track.z_min_mm, cell.track.z_max_mm)
     full = {"aw": np.einsum("qtj,tj->qt", a, w), "aa": np.einsum("qtj,qtj->qt", a, a),
             "na": np.einsum("qtj,qj->qt", a, nrm), "nw": np.einsum("tj,qj->qt", w, nrm),
-            "ua": np.einsum("qtj,tj->qt", a, up), "uw": np.broadcast_to(np.einsum("tj,tj->t", w, up), a.shape[:2])}
+            "ua": np.einsum("qtj,tj->qt", a, up),
+            "uw": np.broadcast_to(np.einsum("tj,tj->t", w, up), a.shape[:2])}
     na, nw = full["na"].ravel(), full["nw"].ravel()
     want_live = np.flatnonzero(np.maximum(na + cell.track.z_min_mm * nw, na + cell.track.z_max_mm * nw) > 0)
     assert np.array_equal(live, want_live) and 0 < len(live) < len(na)
@@ -151,7 +152,8 @@ def test_small_generated_cell_lattice_is_the_direct_algorithms() -> None:
     runs, lat = finest_lattice(cell, 1.0, 0.5)
     _same(runs, got)
     hull = window_hull(got, window_thetas(cell, 0.5), len(cell.features))
-    assert np.array_equal(lat.hull.z_lo_mm, hull.z_lo_mm) and np.array_equal(lat.graph, windows.overlap_graph(hull))
+    assert np.array_equal(lat.hull.z_lo_mm, hull.z_lo_mm) and np.array_equal(lat.hull.z_hi_mm, hull.z_hi_mm)
+    assert np.array_equal(lat.graph, windows.overlap_graph(hull))
 
 
 @st.composite
