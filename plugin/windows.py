@@ -130,20 +130,35 @@ class _Lines:
     uw: FloatArray
 
     @classmethod
-    def facing(cls, a: FloatArray, w: FloatArray, up: FloatArray, nrm: FloatArray, z_min_mm: float,
-               z_max_mm: float) -> tuple[_Lines, IntArray]:
-        """a (Q, T, 3) = e − p; w, up (T, 3); nrm (Q, 3) → the rows (in (Q, T) order) whose
-        point faces some of the source segment z ∈ [z_min, z_max] (n·(λ − p) > 0 at an end;
-        it is linear in z), and their indices q·T + t. The other dot products are formed
-        for those rows only (about half)."""
+    def may_pass(cls, a: FloatArray, w: FloatArray, up: FloatArray, nrm: FloatArray, cos_delta: FloatArray,
+               z_min_mm: float, z_max_mm: float) -> tuple[_Lines, IntArray]:
+        """a (Q, T, 3) = e − p; w, up (T, 3); nrm (Q, 3), cos Δ (Q,) → the rows (in (Q, T)
+        order) that can pass the incidence test n·(λ − p) ≥ cos Δ·|λ − p| somewhere on the
+        source segment z ∈ [z_min, z_max], and their indices q·T + t; the other dot products
+        are formed for those rows only (about 40 % of all on the generated cells).
+
+        n·(λ − p) is linear in z, so at most its larger end value; |λ − p| at least its value
+        at the z nearest the point. Rows where the first is below cos Δ times the second by
+        more than ``tol`` fail the test at every z, whatever the float rounding: ``tol``
+        (10⁻⁶ × (1 mm + |a| + max |z|)) is ~50 × the worst error of the computed distance
+        (√(4ε)·(|z| + |a|), at a double root) and far above that of the linear term — so
+        dropping them changes no run.
+        """
         n_t = a.shape[1]
         na = np.einsum("qtj,qj->qt", a, nrm).reshape(-1)
         nw = np.einsum("tj,qj->qt", w, nrm).reshape(-1)
-        live = np.flatnonzero(np.maximum(na + z_min_mm * nw, na + z_max_mm * nw) > 0.0)
+        best = np.maximum(na + z_min_mm * nw, na + z_max_mm * nw)
+        live = np.flatnonzero(best > 0.0)  # facing some of the segment
         t = live % n_t
         al = a.reshape(-1, 3)[live]
-        return cls(np.einsum("rj,rj->r", al, w[t]), np.einsum("rj,rj->r", al, al), na[live], nw[live],
-                   np.einsum("rj,rj->r", al, up[t]), np.einsum("tj,tj->t", w, up)[t]), live
+        aw, aa = np.einsum("rj,rj->r", al, w[t]), np.einsum("rj,rj->r", al, al)
+        z = np.clip(-aw, z_min_mm, z_max_mm)
+        near = np.sqrt(np.maximum(z * z + 2.0 * z * aw + aa, 0.0))
+        tol = 1e-6 * (1.0 + np.sqrt(aa) + max(abs(z_min_mm), abs(z_max_mm)))
+        keep = np.flatnonzero(best[live] >= cos_delta[live // n_t] * near - tol)
+        live, t, al = live[keep], t[keep], al[keep]
+        return cls(aw[keep], aa[keep], na[live], nw[live], np.einsum("rj,rj->r", al, up[t]),
+                   np.einsum("tj,tj->t", w, up)[t]), live
 
     def select(self, rows: IntArray) -> _Lines:
         return _Lines(*(x[rows] for x in (self.aw, self.aa, self.na, self.nw, self.ua, self.uw)))
@@ -230,7 +245,8 @@ def _point_rows(cell: Cell, points: IntArray, theta_deg: FloatArray
     parts = [(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))]
     for c0 in range(0, len(idx_all), chunk):
         idx = idx_all[c0:c0 + chunk]
-        ln, live = _Lines.facing(e[None, :, :] - pts[idx][:, None, :], w, up, nrm[idx], zmin, zmax)
+        a = e[None, :, :] - pts[idx][:, None, :]
+        ln, live = _Lines.may_pass(a, w, up, nrm[idx], cosd[idx], zmin, zmax)
         row, lo, hi = _row_runs(cell, ln, cosd[idx[live // len(th)]])
         q, t = np.divmod(live[row], len(th))
         parts.append((idx[q], t, lo, hi))

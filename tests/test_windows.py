@@ -29,7 +29,9 @@ def _direct_point_runs(cell: Cell, points: np.ndarray, th: np.ndarray) -> Window
     pts, nrm, _, delta = feature_points(cell)
     e, w, up = windows.source_lines(cell, th)
     zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
-    ln, live = windows._Lines.facing(e[None] - pts[points][:, None], w, up, nrm[points], zmin, zmax)
+    # cos Δ = 0: every row facing some of the segment, without the incidence bound's cut
+    ln, live = windows._Lines.may_pass(e[None] - pts[points][:, None], w, up, nrm[points],
+                                       np.zeros(len(points)), zmin, zmax)
     point, theta = points[live // len(th)], th[live % len(th)]
     cd = np.cos(np.radians(delta))[point]
     se, (s_lo, s_hi) = cell.sensor, windows._sin_limits(cell)
@@ -97,7 +99,7 @@ def _check_against_sampling(cell: Cell, runs: WindowRuns, th: np.ndarray) -> Non
     e, w, up = windows.source_lines(cell, th)
     z = np.linspace(cell.track.z_min_mm, cell.track.z_max_mm, 1001)
     # every row but those facing away from the whole line (they fail the incidence test)
-    ln, live = windows._Lines.facing(e[None] - pts[:, None], w, up, nrm, -1e12, 1e12)
+    ln, live = windows._Lines.may_pass(e[None] - pts[:, None], w, up, nrm, np.zeros(len(pts)), -1e12, 1e12)
     full = np.zeros((len(pts) * len(th), len(z)), dtype=bool)
     full[live] = windows.point_tests(cell, ln, np.cos(np.radians(delta))[live // len(th), None], z[None, :])
     passes = np.ones((len(cell.features), len(th), len(z)), dtype=bool)
@@ -125,22 +127,34 @@ def test_monic_roots_are_the_general_ones_bit_for_bit() -> None:
         assert nan.any() and (~nan).any()
 
 
-def test_facing_rows_match_the_full_dot_products() -> None:
+def test_rows_that_may_pass_match_the_full_dot_products() -> None:
+    """The rows kept are those facing some of the segment (cos Δ = 0: all of them) less
+    some that fail the incidence test everywhere; their dot products are the full ones'."""
     cell = generate_cell(seed=1, size="small")
     th = window_thetas(cell, 5.0)
-    pts, nrm, _, _ = feature_points(cell)
+    pts, nrm, _, delta = feature_points(cell)
     e, w, up = windows.source_lines(cell, th)
     a = e[None] - pts[:, None]
-    ln, live = windows._Lines.facing(a, w, up, nrm, cell.track.z_min_mm, cell.track.z_max_mm)
+    z0, z1 = cell.track.z_min_mm, cell.track.z_max_mm
     full = {"aw": np.einsum("qtj,tj->qt", a, w), "aa": np.einsum("qtj,qtj->qt", a, a),
             "na": np.einsum("qtj,qj->qt", a, nrm), "nw": np.einsum("tj,qj->qt", w, nrm),
             "ua": np.einsum("qtj,tj->qt", a, up),
             "uw": np.broadcast_to(np.einsum("tj,tj->t", w, up), a.shape[:2])}
     na, nw = full["na"].ravel(), full["nw"].ravel()
-    want_live = np.flatnonzero(np.maximum(na + cell.track.z_min_mm * nw, na + cell.track.z_max_mm * nw) > 0)
-    assert np.array_equal(live, want_live) and 0 < len(live) < len(na)
+    facing = np.flatnonzero(np.maximum(na + z0 * nw, na + z1 * nw) > 0)
+    ln, live = windows._Lines.may_pass(a, w, up, nrm, np.zeros(len(pts)), z0, z1)
+    assert np.array_equal(live, facing) and 0 < len(live) < len(na)
     for k, v in full.items():
         assert np.allclose(getattr(ln, k), v.ravel()[live], rtol=1e-14, atol=1e-9), k
+    cut, kept = windows._Lines.may_pass(a, w, up, nrm, np.cos(np.radians(delta)), z0, z1)
+    assert set(kept) < set(facing) and len(kept) < 0.8 * len(facing)  # the bound cuts many
+    assert np.array_equal(cut.aa, ln.aa[np.isin(live, kept)])
+    # every row cut fails the exact tests on a dense z grid (what the direct algorithm
+    # tests is compared bit for bit elsewhere)
+    gone = np.isin(live, kept, invert=True)
+    z = np.linspace(z0, z1, 301)[None, :]
+    cosd = np.cos(np.radians(delta))[live[gone] // len(th), None]
+    assert not windows.point_tests(cell, ln.select(np.flatnonzero(gone)), cosd, z).any()
 
 
 def test_small_generated_cell_lattice_is_the_direct_algorithms() -> None:
