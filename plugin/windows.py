@@ -130,35 +130,43 @@ class _Lines:
     uw: FloatArray
 
     @classmethod
-    def may_pass(cls, a: FloatArray, w: FloatArray, up: FloatArray, nrm: FloatArray, cos_delta: FloatArray,
-               z_min_mm: float, z_max_mm: float) -> tuple[_Lines, IntArray]:
-        """a (Q, T, 3) = e − p; w, up (T, 3); nrm (Q, 3), cos Δ (Q,) → the rows (in (Q, T)
-        order) that can pass the incidence test n·(λ − p) ≥ cos Δ·|λ − p| somewhere on the
-        source segment z ∈ [z_min, z_max], and their indices q·T + t; the other dot products
-        are formed for those rows only (about 40 % of all on the generated cells).
+    def may_pass(cls, p: FloatArray, nrm: FloatArray, cos_delta: FloatArray, e: FloatArray, w: FloatArray,
+                 up: FloatArray, z_min_mm: float, z_max_mm: float) -> tuple[_Lines, IntArray]:
+        """Points p, normals nrm (Q, 3), cos Δ (Q,); source lines e, w, up (T, 3) → the rows
+        (point q at θ t, in (Q, T) order) that can pass the incidence test
+        n·(λ − p) ≥ cos Δ·|λ − p| somewhere on the segment z ∈ [z_min, z_max], and their
+        indices q·T + t. Only those rows' dot products are formed (exactly as over all rows:
+        a = e − p, then each product over its 3 components); about 20 % of the rows on the
+        generated cells.
 
-        n·(λ − p) is linear in z, so at most its larger end value; |λ − p| at least its value
-        at the z nearest the point. Rows where the first is below cos Δ times the second by
-        more than ``tol`` fail the test at every z, whatever the float rounding: ``tol``
-        (10⁻⁶ × (1 mm + |a| + max |z|)) is ~50 × the worst error of the computed distance
-        (√(4ε)·(|z| + |a|), at a double root) and far above that of the linear term — so
-        dropping them changes no run.
+        A cheap screen first: n·(λ − p) is linear in z, so at most its larger end value;
+        |λ − p| at least its value at the z nearest the point; both from products of the points and the lines
+        (sums rounded differently, ~10⁻⁹ mm² off after cancellation in |a|²). Rows where the first
+        is below cos Δ times the second by more than ``tol`` (10⁻⁶ × (1 mm + |p| + max |e| +
+        max |z|): ~100 × those errors and the exact tests' own rounding, √(4ε)·(|z| + |a|) at
+        worst) fail the test at every z, so dropping them changes no run. Then, exactly,
+        those facing some of the segment (n·(λ − p) > 0 at an end).
         """
-        n_t = a.shape[1]
-        na = np.einsum("qtj,qj->qt", a, nrm).reshape(-1)
-        nw = np.einsum("tj,qj->qt", w, nrm).reshape(-1)
+        n_t = len(e)
+        na = np.einsum("qj,tj->qt", nrm, e) - np.einsum("qj,qj->q", nrm, p)[:, None]  # (Q, T)
+        nw = np.einsum("qj,tj->qt", nrm, w)
         best = np.maximum(na + z_min_mm * nw, na + z_max_mm * nw)
-        live = np.flatnonzero(best > 0.0)  # facing some of the segment
-        t = live % n_t
-        al = a.reshape(-1, 3)[live]
-        aw, aa = np.einsum("rj,rj->r", al, w[t]), np.einsum("rj,rj->r", al, al)
+        aw = np.einsum("tj,tj->t", e, w)[None, :] - np.einsum("qj,tj->qt", p, w)
+        aa = np.einsum("tj,tj->t", e, e)[None, :] - 2.0 * np.einsum("qj,tj->qt", p, e) + np.einsum(
+            "qj,qj->q", p, p)[:, None]
         z = np.clip(-aw, z_min_mm, z_max_mm)
         near = np.sqrt(np.maximum(z * z + 2.0 * z * aw + aa, 0.0))
-        tol = 1e-6 * (1.0 + np.sqrt(aa) + max(abs(z_min_mm), abs(z_max_mm)))
-        keep = np.flatnonzero(best[live] >= cos_delta[live // n_t] * near - tol)
-        live, t, al = live[keep], t[keep], al[keep]
-        return cls(aw[keep], aa[keep], na[live], nw[live], np.einsum("rj,rj->r", al, up[t]),
-                   np.einsum("tj,tj->t", w, up)[t]), live
+        scale = 1.0 + float(np.sqrt(np.einsum("tj,tj->t", e, e).max(initial=0.0))) + max(abs(z_min_mm),
+                                                                                        abs(z_max_mm))
+        tol = 1e-6 * (scale + np.sqrt(np.einsum("qj,qj->q", p, p)))[:, None]
+        rows = np.flatnonzero(best >= cos_delta[:, None] * near - tol)
+        q, t = np.divmod(rows, n_t)
+        a = e[t] - p[q]
+        na_r, nw_r = np.einsum("rj,rj->r", a, nrm[q]), np.einsum("rj,rj->r", w[t], nrm[q])
+        keep = np.flatnonzero(np.maximum(na_r + z_min_mm * nw_r, na_r + z_max_mm * nw_r) > 0.0)
+        a, q, t = a[keep], q[keep], t[keep]
+        return cls(np.einsum("rj,rj->r", a, w[t]), np.einsum("rj,rj->r", a, a), na_r[keep], nw_r[keep],
+                   np.einsum("rj,rj->r", a, up[t]), np.einsum("tj,tj->t", w, up)[t]), rows[keep]
 
     def select(self, rows: IntArray) -> _Lines:
         return _Lines(*(x[rows] for x in (self.aw, self.aa, self.na, self.nw, self.ua, self.uw)))
@@ -245,8 +253,7 @@ def _point_rows(cell: Cell, points: IntArray, theta_deg: FloatArray
     parts = [(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))]
     for c0 in range(0, len(idx_all), chunk):
         idx = idx_all[c0:c0 + chunk]
-        a = e[None, :, :] - pts[idx][:, None, :]
-        ln, live = _Lines.may_pass(a, w, up, nrm[idx], cosd[idx], zmin, zmax)
+        ln, live = _Lines.may_pass(pts[idx], nrm[idx], cosd[idx], e, w, up, zmin, zmax)
         row, lo, hi = _row_runs(cell, ln, cosd[idx[live // len(th)]])
         q, t = np.divmod(live[row], len(th))
         parts.append((idx[q], t, lo, hi))

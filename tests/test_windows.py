@@ -30,8 +30,7 @@ def _direct_point_runs(cell: Cell, points: np.ndarray, th: np.ndarray) -> Window
     e, w, up = windows.source_lines(cell, th)
     zmin, zmax = cell.track.z_min_mm, cell.track.z_max_mm
     # cos Δ = 0: every row facing some of the segment, without the incidence bound's cut
-    ln, live = windows._Lines.may_pass(e[None] - pts[points][:, None], w, up, nrm[points],
-                                       np.zeros(len(points)), zmin, zmax)
+    ln, live = windows._Lines.may_pass(pts[points], nrm[points], np.zeros(len(points)), e, w, up, zmin, zmax)
     point, theta = points[live // len(th)], th[live % len(th)]
     cd = np.cos(np.radians(delta))[point]
     se, (s_lo, s_hi) = cell.sensor, windows._sin_limits(cell)
@@ -99,7 +98,7 @@ def _check_against_sampling(cell: Cell, runs: WindowRuns, th: np.ndarray) -> Non
     e, w, up = windows.source_lines(cell, th)
     z = np.linspace(cell.track.z_min_mm, cell.track.z_max_mm, 1001)
     # every row but those facing away from the whole line (they fail the incidence test)
-    ln, live = windows._Lines.may_pass(e[None] - pts[:, None], w, up, nrm, np.zeros(len(pts)), -1e12, 1e12)
+    ln, live = windows._Lines.may_pass(pts, nrm, np.zeros(len(pts)), e, w, up, -1e12, 1e12)
     full = np.zeros((len(pts) * len(th), len(z)), dtype=bool)
     full[live] = windows.point_tests(cell, ln, np.cos(np.radians(delta))[live // len(th), None], z[None, :])
     passes = np.ones((len(cell.features), len(th), len(z)), dtype=bool)
@@ -142,11 +141,11 @@ def test_rows_that_may_pass_match_the_full_dot_products() -> None:
             "uw": np.broadcast_to(np.einsum("tj,tj->t", w, up), a.shape[:2])}
     na, nw = full["na"].ravel(), full["nw"].ravel()
     facing = np.flatnonzero(np.maximum(na + z0 * nw, na + z1 * nw) > 0)
-    ln, live = windows._Lines.may_pass(a, w, up, nrm, np.zeros(len(pts)), z0, z1)
+    ln, live = windows._Lines.may_pass(pts, nrm, np.zeros(len(pts)), e, w, up, z0, z1)
     assert np.array_equal(live, facing) and 0 < len(live) < len(na)
     for k, v in full.items():
         assert np.allclose(getattr(ln, k), v.ravel()[live], rtol=1e-14, atol=1e-9), k
-    cut, kept = windows._Lines.may_pass(a, w, up, nrm, np.cos(np.radians(delta)), z0, z1)
+    cut, kept = windows._Lines.may_pass(pts, nrm, np.cos(np.radians(delta)), e, w, up, z0, z1)
     assert set(kept) < set(facing) and len(kept) < 0.8 * len(facing)  # the bound cuts many
     assert np.array_equal(cut.aa, ln.aa[np.isin(live, kept)])
     # every row cut fails the exact tests on a dense z grid (what the direct algorithm
