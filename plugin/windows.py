@@ -17,6 +17,13 @@ are not modelled: windows are supersets of what the exact visibility
 (:func:`lrplan.visibility.compute_visibility`) then confirms; so is their hull per θ
 (:class:`WindowHull`), from which :func:`overlap_graph` and :func:`independent_features`
 give a lower bound on the station count over the whole lattice (:mod:`lrplan.adaptive`).
+
+Cost (all 720 θ of 0.5° × 1,687 points on the industrial example; ``benchmarks/lattice.py``):
+rows that fail the incidence test at every z are screened out first (~80 %); a row is
+tested only on the pieces between its breakpoints inside the track (most have none); a
+one-point feature's window is its point's runs, a multi-point one's the max/min of its
+points' single runs where each has one. The runs are those of sorting all 12 candidate
+breakpoints per row and sweeping every feature, bit for bit (``tests/test_windows.py``).
 Units: mm, degrees.
 """
 
@@ -133,32 +140,31 @@ class _Lines:
     def may_pass(cls, p: FloatArray, nrm: FloatArray, cos_delta: FloatArray, e: FloatArray, w: FloatArray,
                  up: FloatArray, z_min_mm: float, z_max_mm: float) -> tuple[_Lines, IntArray]:
         """Points p, normals nrm (Q, 3), cos Δ (Q,); source lines e, w, up (T, 3) → the rows
-        (point q at θ t, in (Q, T) order) that can pass the incidence test
-        n·(λ − p) ≥ cos Δ·|λ − p| somewhere on the segment z ∈ [z_min, z_max], and their
-        indices q·T + t. Only those rows' dot products are formed (exactly as over all rows:
-        a = e − p, then each product over its 3 components); about 20 % of the rows on the
-        generated cells.
+        (point q at θ t) facing some of the segment z ∈ [z_min, z_max] (n·(λ − p) > 0 at an
+        end: it is linear in z) less some that fail the incidence test n·(λ − p) ≥
+        cos Δ·|λ − p| at every z there, with their indices q·T + t, ascending. Their dot
+        products are formed as over all rows (a = e − p, then a sum over the 3 components;
+        the same bits on the benchmark cells), for those rows only: ~20 % of all.
 
-        A cheap screen first: n·(λ − p) is linear in z, so at most its larger end value;
-        |λ − p| at least its value at the z nearest the point; both from products of the points and the lines
-        (sums rounded differently, ~10⁻⁹ mm² off after cancellation in |a|²). Rows where the first
-        is below cos Δ times the second by more than ``tol`` (10⁻⁶ × (1 mm + |p| + max |e| +
-        max |z|): ~100 × those errors and the exact tests' own rounding, √(4ε)·(|z| + |a|) at
-        worst) fail the test at every z, so dropping them changes no run. Then, exactly,
-        those facing some of the segment (n·(λ − p) > 0 at an end).
+        The screen: n·(λ − p) is at most its larger end value, |λ − p| at least its value at
+        the z nearest the point; both from products of points and lines (rounded otherwise:
+        ~10⁻⁹ mm² off in |a|² after cancellation). A row is cut where the first is below
+        cos Δ times the second by more than tol = 10⁻⁶ × (1 mm + |p| + max |e| + max |z|),
+        which is ≥ 20 × the worst rounding of either side, here or in :func:`point_tests`
+        (√(kε) × that scale, at a double root; observed ≤ 10⁻¹¹ mm): the exact tests fail
+        at every z of such a row, so cutting it changes no run.
         """
         n_t = len(e)
+        ee, pp = np.einsum("tj,tj->t", e, e), np.einsum("qj,qj->q", p, p)
         na = np.einsum("qj,tj->qt", nrm, e) - np.einsum("qj,qj->q", nrm, p)[:, None]  # (Q, T)
         nw = np.einsum("qj,tj->qt", nrm, w)
         best = np.maximum(na + z_min_mm * nw, na + z_max_mm * nw)
         aw = np.einsum("tj,tj->t", e, w)[None, :] - np.einsum("qj,tj->qt", p, w)
-        aa = np.einsum("tj,tj->t", e, e)[None, :] - 2.0 * np.einsum("qj,tj->qt", p, e) + np.einsum(
-            "qj,qj->q", p, p)[:, None]
+        aa = ee[None, :] - 2.0 * np.einsum("qj,tj->qt", p, e) + pp[:, None]
         z = np.clip(-aw, z_min_mm, z_max_mm)
         near = np.sqrt(np.maximum(z * z + 2.0 * z * aw + aa, 0.0))
-        scale = 1.0 + float(np.sqrt(np.einsum("tj,tj->t", e, e).max(initial=0.0))) + max(abs(z_min_mm),
-                                                                                        abs(z_max_mm))
-        tol = 1e-6 * (scale + np.sqrt(np.einsum("qj,qj->q", p, p)))[:, None]
+        scale = 1.0 + float(np.sqrt(ee.max(initial=0.0))) + max(abs(z_min_mm), abs(z_max_mm))
+        tol = 1e-6 * (scale + np.sqrt(pp))[:, None]
         rows = np.flatnonzero(best >= cos_delta[:, None] * near - tol)
         q, t = np.divmod(rows, n_t)
         a = e[t] - p[q]
@@ -242,7 +248,7 @@ def _row_runs(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[IntArray, 
 
 def _point_rows(cell: Cell, points: IntArray, theta_deg: FloatArray
                 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
-    """:func:`point_runs` as (point, θ index, z_lo, z_hi) per run."""
+    """:func:`point_runs` as (point, θ index, z_lo, z_hi) per run, in chunks of rows."""
     pts, nrm, _, delta = feature_points(cell)
     cosd = np.cos(np.radians(delta))
     th = np.asarray(theta_deg, dtype=np.float64)
