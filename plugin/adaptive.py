@@ -71,7 +71,7 @@ from .kinematics import Configurations, Motion
 from .lattice import Counterexamples, Lattice, LatticeBound, certify, finest_lattice, sampled_witnesses
 from .reduce import dominated_rows
 from .solve import Solution, solve
-from .visibility import Visibility, compute_visibility
+from .visibility import Visibility, VisibilityEngine
 from .windows import WindowRuns, group_hull_runs, window_candidates
 
 log = logging.getLogger(__name__)
@@ -497,18 +497,21 @@ Progress = Callable[[int, int], None]
 
 
 def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | None = None,
-           method: str | None = None, time_limit_s: float = 300.0, engine: str = "auto",
+           method: str | None = None, time_limit_s: float = 300.0, engine: str | VisibilityEngine = "auto",
            progress: Progress | None = None) -> AdaptiveResult:
     """Adaptive sampling from the ``coarse`` grid (see the module docstring).
 
     Returns the configuration set with its exact visibility; the caller solves it (with the
     cycle-time search) as it would a uniform grid. ``time_limit_s`` bounds the rounds'
     re-solves (each gets a quarter of what is left). ``progress(round, max_rounds)``.
+    ``engine``: a ray engine's name, or a :class:`VisibilityEngine` of ``cell`` (every round
+    casts with its scenes).
     """
     opt = options or AdaptiveOptions()
     t_end = time.perf_counter() + float(time_limit_s)
     t0 = time.perf_counter()
-    vis = compute_visibility(cell, coarse, engine=engine)
+    eng = VisibilityEngine.of(cell, engine)
+    vis = eng.compute(coarse)
     runs, lattice = finest_lattice(cell, opt.finest_z_mm, opt.finest_theta_deg)
     hz, ht = coarse_spacing(cell, coarse)
     n, f = len(coarse), len(cell.features)
@@ -516,7 +519,7 @@ def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | Non
                  np.zeros(n, dtype=bool), runs, lattice, (hz, ht), np.zeros(f, dtype=np.int64))
     s.maximal = ~dominated_rows(s.rows(vis))
     sol = _count_solve(s, method, max(1.0, 0.25 * (t_end - time.perf_counter())))
-    bounds = _Prover(lattice, opt, engine)
+    bounds = _Prover(lattice, opt, eng.engine)
     rounds = [_round_stats(0, {ORIGINS[COARSE]: n}, len(s.origin), sol, bounds, int(s.maximal.sum()), t0)]
     best = (len(sol.unreachable), sol.n_stations)
     stale, reason = 0, f"{opt.max_rounds} rounds"
@@ -530,7 +533,7 @@ def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | Non
         if len(z) == 0:
             reason = "finest resolution reached: nothing left to refine or search"
             break
-        fresh = s.add(compute_visibility(cell, Configurations(z, t, 0, 0), engine=engine), sz, st, origin)
+        fresh = s.add(eng.compute(Configurations(z, t, 0, 0)), sz, st, origin)
         added = {ORIGINS[k]: int((origin == k).sum()) for k in ORIGINS if k != COARSE}
         if fresh:  # else the optimum is provably unchanged: no re-solve
             sol = _count_solve(s, method, max(1.0, 0.25 * (t_end - time.perf_counter())))
@@ -641,9 +644,10 @@ def _stale_reason(last: list[RoundStats], lattice: Lattice) -> str:
 # After the final solve
 
 
-def recheck_stations(cell: Cell, vis: Visibility, stations: IntArray, engine: str = "auto"
+def recheck_stations(cell: Cell, vis: Visibility, stations: IntArray, engine: str | VisibilityEngine = "auto"
                      ) -> tuple[Visibility, int]:
-    """Visibility recomputed at the stations alone, exactly at their own (z, θ).
+    """Visibility recomputed at the stations alone, exactly at their own (z, θ) (``engine``
+    as in :func:`refine`).
 
     Returns the visibility with those rows replaced by the fresh ones, and how many rows
     differed (0: the program stands as solved; else the caller re-solves).
@@ -651,7 +655,8 @@ def recheck_stations(cell: Cell, vis: Visibility, stations: IntArray, engine: st
     idx = np.asarray(stations, dtype=np.int64)
     if len(idx) == 0:
         return vis, 0
-    fresh = compute_visibility(cell, vis.configurations.subset(idx), engine=engine)
+    eng = VisibilityEngine.of(cell, engine)
+    fresh = eng.compute(vis.configurations.subset(idx))
     differs = np.any(fresh.coverage != vis.coverage[idx], axis=1) | np.any(
         fresh.spheres != vis.spheres[idx], axis=1)
     if not differs.any():

@@ -34,7 +34,7 @@ from .program import Program, assemble, stat_items
 from .solve import Solution, solve
 from .uncertainty import Accuracy, chain_of_program, linearised, with_accuracy
 from .usdschema import StageUnits
-from .visibility import Visibility, compute_visibility
+from .visibility import Visibility, VisibilityEngine, compute_visibility
 
 if TYPE_CHECKING:
     from pxr import Sdf, Usd
@@ -190,9 +190,11 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
             progress("visibility", done, total)
 
     sampled: AdaptiveResult | None = None
+    engine: str | VisibilityEngine = o["engine"]
     if cell.sampling.adaptive if o["adaptive"] is None else o["adaptive"]:
+        engine = VisibilityEngine(cell, o["engine"])  # its scenes serve every round and the recheck
         sampled = refine(cell, conf, options=AdaptiveOptions.of(cell.sampling, o["certify_lattice"]),
-                         method=o["method"], time_limit_s=o["time_limit_s"], engine=o["engine"],
+                         method=o["method"], time_limit_s=o["time_limit_s"], engine=engine,
                          progress=(lambda r, n: progress("adaptive", r, n)) if progress else None)
         conf, vis = sampled.configurations, sampled.visibility
     else:
@@ -226,7 +228,7 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
     else:
         solution = solve(vis.coverage, vis.spheres, cell.n_s, motion, **kwargs)
         if sampled is not None:  # each station's visibility exactly at its own (z, θ)
-            vis, changed = recheck_stations(cell, vis, solution.stations, o["engine"])
+            vis, changed = recheck_stations(cell, vis, solution.stations, engine)
             if changed:
                 solution = solve(vis.coverage, vis.spheres, cell.n_s, motion, **kwargs)
         assigned = vis

@@ -130,9 +130,8 @@ def compute_visibility(cell: Cell, conf: Configurations, *, engine: str = "auto"
     occluded only when all its points pass the other tests). Rays are cast only for
     features that pass range, head and angle at all their points.
     """
-    validate_cell(cell)
     t_start = time.perf_counter()
-    return _VisibilityRun(cell, conf, engine, progress, ray_log, t_start).run()
+    return _VisibilityRun(VisibilityEngine(cell, engine), conf, progress, ray_log, t_start).run()
 
 
 # Built scenes of recent calls, by content: planning the same cell again (sweeps over Δ
@@ -257,15 +256,17 @@ class _Scene:
     def from_cache(self) -> bool:
         return self._future is not None and self._future.result()[1]
 
-    def may_hit(self, lo: FloatArray, hi: FloatArray) -> bool:
-        """Can a segment inside the box [lo, hi] (scene frame, mm) meet the scene at all?"""
+    def may_hit(self, lo: FloatArray, hi: FloatArray) -> NDArray[np.bool_]:
+        """Per box [lo, hi] (G, 3; scene frame, mm): can a segment inside it meet the scene?"""
         pad = 1.0  # ≫ the dilation margin
-        if not (np.all(lo <= self.hi + pad) and np.all(hi >= self.lo - pad)):
-            return False
-        if self.boxes is None:
-            return True
+        hit = np.all(lo <= self.hi + pad, axis=1) & np.all(hi >= self.lo - pad, axis=1)
+        if self.boxes is None or not hit.any():
+            return np.asarray(hit)
         b_lo, b_hi = self.boxes
-        return bool(np.any(np.all(b_lo <= hi + pad, axis=1) & np.all(b_hi >= lo - pad, axis=1)))
+        inside = np.flatnonzero(hit)  # only the bundles inside the scene's box
+        hit[inside] = np.any(np.all(b_lo[None] <= hi[inside, None] + pad, axis=2)
+                             & np.all(b_hi[None] >= lo[inside, None] - pad, axis=2), axis=1)
+        return np.asarray(hit)
 
 
 def _concat(meshes: list[MeshPart]) -> tuple[FloatArray, IntArray]:
@@ -399,8 +400,9 @@ class Targets:
 
 @dataclass
 class FeatureTests:
-    """The cheap tests of one θ group: status and incidence (n_z, F) of every feature,
-    and the (z, point) pairs that passed and need a ray (``ray_z`` indexes the group's z)."""
+    """The cheap tests of G stacked θ groups: status and incidence (G, n_z, F) of every
+    feature, and the (slot, point) pairs that passed and need a ray (``ray_z``: the slot
+    g·n_z + z of the group's z; with one group, the z index). Padded slots (z = NaN) fail."""
 
     status: NDArray[np.uint8]
     incidence: NDArray[np.float32]
@@ -409,10 +411,31 @@ class FeatureTests:
 
 
 @dataclass
+class _Rows:
+    """The bookkeeping of G θ groups stacked: rows are (group, point), features (group,
+    feature), each block in the targets' order; per feature its first row, point count
+    and cos Δ."""
+
+    groups: int
+    owner: IntArray
+    starts: IntArray
+    n_pts_f: IntArray
+    cos_delta_f: NDArray[np.float32]
+    single_point: bool
+
+    @classmethod
+    def of(cls, t: Targets, groups: int) -> _Rows:
+        g = np.arange(groups)
+        return cls(groups, (t.owner[None, :] + t.n_feat * g[:, None]).reshape(-1),
+                   (t.starts[None, :] + t.n_points * g[:, None]).reshape(-1),
+                   np.tile(t.n_pts_f, groups), np.tile(t.cos_delta_f, groups), t.single_point)
+
+
+@dataclass
 class _Line:
-    """Per point (float64), the source line λ_t(z) = e + z·w of one θ in the table frame:
-    d = p − λ_t = q − z·w, r² = (z − b)² + perp2, n·(λ − p) = z·c − dn; head components
-    of d are qh − z·wh."""
+    """Per row (one point at one θ, float64), that θ's source line λ_t(z) = e + z·w in the
+    table frame: d = p − λ_t = q − z·w, r² = (z − b)² + perp2, n·(λ − p) = z·c − dn; head
+    components of d are qh − z·wh."""
 
     q: FloatArray
     b: FloatArray
@@ -424,14 +447,24 @@ class _Line:
 
     @classmethod
     def of(cls, t: Targets, e: FloatArray, w: FloatArray, head: FloatArray) -> _Line:
-        q = t.pts - e
-        b = q @ w
-        return cls(q, b, t.nrm @ w, np.einsum("ij,ij->i", t.nrm, q),
-                   np.maximum(np.einsum("ij,ij->i", q, q) - b * b, 0.0), q @ head.T, head @ w)
+        """e, w (G, 3), head (G, 3, 3) of G groups → rows in (group, point) order."""
+        p = t.n_points
+        q3 = t.pts[None, :, :] - e[:, None, :]
+        # batched matmul: per group the very sums (and rounding) of the 2-D products
+        b = np.matmul(q3, w[:, :, None])[..., 0]
+        c = np.matmul(t.nrm[None], w[:, :, None])[..., 0]
+        dn = np.einsum("gpj,gpj->gp", np.broadcast_to(t.nrm, q3.shape), q3)
+        perp2 = np.maximum(np.einsum("gpj,gpj->gp", q3, q3) - b * b, 0.0)
+        qh = np.matmul(q3, head.transpose(0, 2, 1))
+        wh = np.repeat(np.matmul(head, w[:, :, None])[..., 0], p, axis=0)
+        return cls(q3.reshape(-1, 3), b.reshape(-1), c.reshape(-1), dn.reshape(-1), perp2.reshape(-1),
+                   qh.reshape(-1, 3), wh)
 
 
-def _whole_rows(t: Targets, ln: _Line, zl: float, zh: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """(features decided for all z in [zl, zh] at once, points safe from range/head failures).
+def _whole_rows(t: Targets, rs: _Rows, ln: _Line, zl: FloatArray, zh: FloatArray
+                ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """(features decided for all z in [zl, zh] at once, rows safe from range/head failures);
+    zl, zh per row.
 
     A feature is decided when a point faces away over the whole z-range (n·(λ − p) is
     linear in z) and all its points meet range and head limits everywhere (ANGLE, NaN).
@@ -447,26 +480,26 @@ def _whole_rows(t: Targets, ln: _Line, zl: float, zh: float) -> tuple[NDArray[np
         safe[:] = False
     elif t.limit_el:
         r_lo, r_hi = np.sqrt(r2_min), np.sqrt(r2_max)
-        dz_lo = np.minimum(ln.qh[:, 2] - zl * ln.wh[2], ln.qh[:, 2] - zh * ln.wh[2])
-        dz_hi = np.maximum(ln.qh[:, 2] - zl * ln.wh[2], ln.qh[:, 2] - zh * ln.wh[2])
+        dz_lo = np.minimum(ln.qh[:, 2] - zl * ln.wh[:, 2], ln.qh[:, 2] - zh * ln.wh[:, 2])
+        dz_hi = np.maximum(ln.qh[:, 2] - zl * ln.wh[:, 2], ln.qh[:, 2] - zh * ln.wh[:, 2])
         s_lo, s_hi = float(t.sin_el[0]), float(t.sin_el[1])
         pad = slack * r_hi
         safe &= dz_hi <= np.minimum(r_lo * s_hi, r_hi * s_hi) - pad
         safe &= dz_lo >= np.maximum(r_lo * s_lo, r_hi * s_lo) + pad
-    if t.single_point:
+    if rs.single_point:
         return away & safe, safe
-    return np.logical_or.reduceat(away, t.starts) & np.logical_and.reduceat(safe, t.starts), safe
+    return np.logical_or.reduceat(away, rs.starts) & np.logical_and.reduceat(safe, rs.starts), safe
 
 
-def _worst_cosines(t: Targets, ln: _Line, z_row: NDArray[np.float32], rows: IntArray, comp: IntArray,
+def _worst_cosines(rs: _Rows, ln: _Line, z_rows: NDArray[np.float32], rows: IntArray, comp: IntArray,
                    sub_starts: IntArray | None) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """Per pair (float32, point-major: rows × z): the range r, and per feature of ``comp``
-    the smallest cos of incidence over its points."""
-    r = z_row - ln.b[rows].astype(F32)[:, None]
+    """Per pair (float32, point-major: rows × z; ``z_rows`` per row, or one row for all):
+    the range r, and per feature of ``comp`` the smallest cos of incidence over its points."""
+    r = z_rows - ln.b[rows].astype(F32)[:, None]
     r *= r
     r += ln.perp2[rows].astype(F32)[:, None]
     np.sqrt(r, out=r)
-    cos = z_row * ln.c[rows].astype(F32)[:, None]
+    cos = z_rows * ln.c[rows].astype(F32)[:, None]
     cos -= ln.dn[rows].astype(F32)[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         cos /= r
@@ -474,7 +507,7 @@ def _worst_cosines(t: Targets, ln: _Line, z_row: NDArray[np.float32], rows: IntA
         return r, cos
     # min over each feature's points: k-th points of the features that have them
     worst = np.take(cos, sub_starts, axis=0)
-    n_pts = t.n_pts_f[comp]
+    n_pts = rs.n_pts_f[comp]
     for k in range(1, int(n_pts.max())):
         have = np.flatnonzero(n_pts > k)
         part = np.take(worst, have, axis=0)
@@ -484,7 +517,7 @@ def _worst_cosines(t: Targets, ln: _Line, z_row: NDArray[np.float32], rows: IntA
 
 
 def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray[np.float32],
-                      z_row: NDArray[np.float32], rows: IntArray, unsafe: IntArray,
+                      z_rows: NDArray[np.float32], rows: IntArray, unsafe: IntArray,
                       sub_starts: IntArray | None) -> NDArray[np.uint8]:
     """Range, then head limits, on the rows that may fail them; a feature takes the lowest
     failing code of its points (RANGE and HEAD_LIMIT come before ANGLE)."""
@@ -493,10 +526,11 @@ def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray
     rh = np.where((ru >= F32(se.range_min_mm)) & (ru <= F32(se.range_max_mm)), np.uint8(255), np.uint8(RANGE))
     if t.limit_el or t.limit_az:
         pu = rows[unsafe]
+        zu = z_rows[unsafe] if len(z_rows) > 1 else z_rows
         qh, wh = ln.qh, ln.wh
-        dz = qh[pu, 2].astype(F32)[:, None] - z_row * F32(wh[2])
-        dxy = ((qh[pu, 0].astype(F32)[:, None] - z_row * F32(wh[0]),
-                qh[pu, 1].astype(F32)[:, None] - z_row * F32(wh[1])) if t.limit_az else None)
+        dz = qh[pu, 2].astype(F32)[:, None] - zu * wh[pu, 2].astype(F32)[:, None]
+        dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[pu, 0].astype(F32)[:, None],
+                qh[pu, 1].astype(F32)[:, None] - zu * wh[pu, 1].astype(F32)[:, None]) if t.limit_az else None)
         ok_head = t.head_ok(dz, ru, dxy)
         if ok_head is not None:
             rh = np.where(ok_head | (rh != 255), rh, np.uint8(HEAD_LIMIT))
@@ -510,28 +544,46 @@ def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray
 def feature_tests(t: Targets, z: FloatArray, e: FloatArray, w: FloatArray, head: FloatArray
                   ) -> FeatureTests:
     """Range, head limits and incidence of every feature from the sources λ_t(z) = e + z·w
-    (table frame of one θ; ``head``: table-frame direction → sensor frame)."""
+    (table frame of one θ; ``head``: table-frame direction → sensor frame): status and
+    incidence (n_z, F), ``ray_z`` indexing z."""
+    out = stacked_feature_tests(t, _Rows.of(t, 1), np.asarray(z, dtype=np.float64)[None, :], e[None, :],
+                                w[None, :], head[None, :, :])
+    return FeatureTests(out.status[0], out.incidence[0], out.ray_z, out.ray_point)
+
+
+def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, e: FloatArray, w: FloatArray,
+                          head: FloatArray) -> FeatureTests:
+    """:func:`feature_tests` of G θ groups at once: z (G, n_z) padded with NaN, e, w (G, 3),
+    head (G, 3, 3); ``rs`` the stacked bookkeeping (:class:`_Rows` of G)."""
     ln = _Line.of(t, e, w, head)
-    n_z = len(z)
-    skip_f, safe = _whole_rows(t, ln, float(z.min()), float(z.max()))
+    n_g, n_z = z.shape
+    n_rows, n_feat = n_g * t.n_points, n_g * t.n_feat
+    with np.errstate(invalid="ignore"):
+        zl, zh = np.nanmin(z, axis=1), np.nanmax(z, axis=1)
+    skip_f, safe = _whole_rows(t, rs, ln, np.repeat(zl, t.n_points), np.repeat(zh, t.n_points))
     comp = np.flatnonzero(~skip_f)
-    fstat = np.full((t.n_feat, n_z), ANGLE, dtype=np.uint8)
-    finc = np.full((t.n_feat, n_z), np.nan, dtype=np.float32)
+    fstat = np.full((n_feat, n_z), ANGLE, dtype=np.uint8)
+    finc = np.full((n_feat, n_z), np.nan, dtype=np.float32)
+
+    def stacked(a: NDArray[Any]) -> NDArray[Any]:  # (G·F, n_z) → (G, n_z, F)
+        return a.reshape(n_g, t.n_feat, n_z).transpose(0, 2, 1)
+
     none = np.zeros(0, np.int64)
-    if len(comp) == 0:
-        return FeatureTests(fstat.T, finc.T, none, none)
-    if t.single_point:
+    if len(comp) == 0 or n_rows == 0:
+        return FeatureTests(stacked(fstat), stacked(finc), none, none)
+    if rs.single_point:
         rows, sub_starts = comp, None
     else:
-        rows = np.flatnonzero(~skip_f[t.owner])
-        own = t.owner[rows]
+        rows = np.flatnonzero(~skip_f[rs.owner])
+        own = rs.owner[rows]
         sub_starts = np.flatnonzero(np.concatenate([[True], own[1:] != own[:-1]]))
-    z_row = z.astype(F32)[None, :]
-    r, worst = _worst_cosines(t, ln, z_row, rows, comp, sub_starts)
-    code = np.where(worst >= t.cos_delta_f[comp][:, None], np.uint8(VISIBLE), np.uint8(ANGLE))
+    zf = z.astype(F32)
+    z_rows = zf if n_g == 1 else np.take(zf, rows // t.n_points, axis=0)
+    r, worst = _worst_cosines(rs, ln, z_rows, rows, comp, sub_starts)
+    code = np.where(worst >= rs.cos_delta_f[comp][:, None], np.uint8(VISIBLE), np.uint8(ANGLE))
     unsafe = np.flatnonzero(~safe[rows])
     if len(unsafe):
-        code = _range_head_codes(t, ln, code, r, z_row, rows, unsafe, sub_starts)
+        code = _range_head_codes(t, ln, code, r, z_rows, rows, unsafe, sub_starts)
     fstat[comp] = code
     with np.errstate(invalid="ignore"):
         inc = np.minimum(worst, F32(1.0))
@@ -543,7 +595,9 @@ def feature_tests(t: Targets, z: FloatArray, e: FloatArray, w: FloatArray, head:
     if sub_starts is not None:
         cand = cand[np.repeat(np.arange(len(comp)), np.diff(np.append(sub_starts, len(rows))))]
     rr, zz = np.nonzero(cand)
-    return FeatureTests(fstat.T, finc.T, np.asarray(zz, np.int64), np.take(rows, rr))
+    row = np.take(rows, rr)
+    slot = (row // t.n_points) * n_z + zz if n_g > 1 else np.asarray(zz, np.int64)
+    return FeatureTests(stacked(fstat), stacked(finc), slot, row % t.n_points)
 
 
 def _feature_jitter(t: Targets, o: FloatArray, p: FloatArray, n: FloatArray
@@ -609,37 +663,46 @@ def feature_rays(t: Targets, lam_t: FloatArray, rot_centre: FloatArray, ray_z: I
 # The sphere tests: tooling spheres as targets (s1, hemisphere rays) and as obstacles
 # ---------------------------------------------------------------------------------------
 
-def feature_rays_vs_spheres(t: Targets, rays: Rays, rot_centre: FloatArray, e: FloatArray,
-                            w: FloatArray, z_lo_hi: tuple[float, float]) -> NDArray[np.bool_]:
+def feature_rays_vs_spheres(t: Targets, rays: Rays, rot_centre: FloatArray, e: FloatArray, w: FloatArray,
+                            z_lo: FloatArray, z_hi: FloatArray, group: IntArray) -> NDArray[np.bool_]:
     """Feature rays blocked by a tooling sphere (solid): analytic tests, only for spheres
-    near each beam's plane. ``rays`` relative to ``rot_centre``; λ_t(z) = e + z·w."""
+    near each beam's plane. ``rays`` relative to ``rot_centre``; G stacked θ groups with
+    λ_t(z) = e + z·w, z in [z_lo, z_hi] (each (G, 3) / (G,)); ``group``: each ray's group."""
     blocked = np.zeros(len(rays.o), dtype=bool)
-    if len(t.sph_r) == 0:
+    if len(t.sph_r) == 0 or len(rays.o) == 0:
         return blocked
-    q = t.pts - e
-    # All beams to point k at this θ lie in the plane through p_k containing the source
+    # The (group, point) rows that have rays: the culling is per row, the tests per ray.
+    ray_row = group * t.n_points + rays.target
+    row_of = np.zeros(len(e) * t.n_points, dtype=np.int64)
+    row_of[ray_row] = 1
+    live = np.flatnonzero(row_of)
+    row_of[live] = np.arange(len(live))
+    g, p = live // t.n_points, live % t.n_points
+    pts, wl = t.pts[p], w[g]
+    q = pts - e[g]
+    # All beams to point k at one θ lie in the plane through p_k containing the source
     # line (direction w); a sphere farther than R from that plane cannot block them.
-    plane = np.cross(q, w)
+    plane = np.cross(q, wl)
     plen = np.linalg.norm(plane, axis=1)
     slack = t.opt.robust_radius_mm if t.opt.robust else 0.0
-    dist = np.abs(plane @ t.sph_c.T - np.einsum("kj,kj->k", plane, t.pts)[:, None])
+    dist = np.abs(plane @ t.sph_c.T - np.einsum("kj,kj->k", plane, pts)[:, None])
     reach = t.sph_r + slack + 1e-3
     near = (dist <= reach[None, :] * plen[:, None]) | (plen[:, None] < 1e-9)
     # ... and they lie in the triangle (p_k, λ(z_lo), λ(z_hi)): its box, grown by R, must hold c.
-    ends = np.stack([np.zeros_like(q), z_lo_hi[0] * w - q, z_lo_hi[1] * w - q])  # (3, P, 3) from p_k
-    lo = t.pts + ends.min(axis=0)
-    hi = t.pts + ends.max(axis=0)
+    to_lo, to_hi = z_lo[g][:, None] * wl - q, z_hi[g][:, None] * wl - q
+    lo = pts + np.minimum(np.minimum(to_lo, to_hi), 0.0)
+    hi = pts + np.maximum(np.maximum(to_lo, to_hi), 0.0)
     for s in range(len(t.sph_r)):
         near[:, s] &= np.all((t.sph_c[s] >= lo - reach[s]) & (t.sph_c[s] <= hi + reach[s]), axis=1)
     centres = t.sph_c - rot_centre
     near_any = near.any(axis=1)
     if not near_any.any():
         return blocked
-    ray_p = rays.target
-    cand = np.flatnonzero(near_any[ray_p])
-    cand_p = np.take(ray_p, cand)
+    ray_row = np.take(row_of, ray_row)
+    cand = np.flatnonzero(near_any[ray_row])
+    cand_row = np.take(ray_row, cand)
     for j in np.flatnonzero(near.any(axis=0)):
-        sel = cand[near[cand_p, j] & ~blocked[cand]]
+        sel = cand[near[cand_row, j] & ~blocked[cand]]
         if len(sel):
             blocked[sel] = _ray_sphere_block(rays.o[sel], rays.d[sel], rays.length[sel], centres[j],
                                              t.sph_r[j])
@@ -699,7 +762,8 @@ def _spheres_hide_spheres(t: Targets, lam_t: FloatArray, to_c: FloatArray, dist:
 
 def sphere_tests(t: Targets, lam_t: FloatArray, head: FloatArray, rot_centre: FloatArray
                  ) -> tuple[NDArray[np.uint8], Rays]:
-    """Status (n, S) of every sphere from the sources ``lam_t`` (table frame of one θ) by
+    """Status (n, S) of every sphere from the sources ``lam_t`` (n, 3; table frame of one θ,
+    or each of its own θ with ``head`` per source (n, 3, 3)) by
     range and head limits, and the rays to cast for the seen ones (near pole, hemisphere
     and robust rays), those that a sphere blocks marked."""
     se = t.sensor
@@ -707,7 +771,7 @@ def sphere_tests(t: Targets, lam_t: FloatArray, head: FloatArray, rot_centre: Fl
     to_c = c[None, :, :] - lam_t[:, None, :]  # (n, S, 3) table frame
     dist = np.linalg.norm(to_c, axis=2)
     ok_range = (dist >= se.range_min_mm) & (dist <= se.range_max_mm)
-    dh = to_c @ head.T
+    dh = to_c @ head.T if head.ndim == 2 else np.matmul(to_c, head.transpose(0, 2, 1))  # per source
     ok_head = t.head_ok(dh[..., 2], dist, (dh[..., 0], dh[..., 1]) if t.limit_az else None)
     code = np.zeros(dist.shape, dtype=np.uint8)
     if ok_head is not None:
@@ -735,25 +799,20 @@ def sphere_tests(t: Targets, lam_t: FloatArray, head: FloatArray, rot_centre: Fl
 # Batching and threading: scenes built in the background, rays cast in batches
 # ---------------------------------------------------------------------------------------
 
-class _RayBatches:
-    """The ray scenes of a cell and the background casts of its rays.
+class _Scenes:
+    """The ray scenes of a cell's meshes, built once in the background (one engine's calls
+    share them): the rotating scene in the table frame, the static one per θ (small) or in
+    the cell frame, and the frame the table-frame rays are given in."""
 
-    Rays are queued per θ group and cast in batches of ~RAY_CHUNK on one thread, in
-    order, up to MAX_QUEUED batches ahead (the first wait for the scene build, on another
-    thread); the blocked (configuration, target) pairs land in ``feat_blocked`` and
-    ``sph_blocked`` (N, F) / (N, S).
-    """
-
-    def __init__(self, cell: Cell, engine: str, shape: tuple[int, int, int],
-                 ray_log: list[tuple[Caster, Any, Any, Any]] | None) -> None:
-        self.engine, self.ray_log = resolve_engine(engine), ray_log
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="lrplan-visibility")
+    def __init__(self, cell: Cell, engine: str) -> None:
+        self.engine = resolve_engine(engine)
+        pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="lrplan-scenes")
         # One dilation margin for all scenes, from the whole cell's extent.
         boxes = [(m.vertices_mm.min(axis=0), m.vertices_mm.max(axis=0))
                  for m in cell.meshes if len(m.vertices_mm)]
         margin = default_edge_margin_mm(np.array([np.min([b[0] for b in boxes], axis=0),
                                                   np.max([b[1] for b in boxes], axis=0)])) if boxes else 1e-3
-        self.rot = _Scene.of([m for m in cell.meshes if m.rotating], self.engine, self._pool, margin)
+        self.rot = _Scene.of([m for m in cell.meshes if m.rotating], self.engine, pool, margin)
         static = [m for m in cell.meshes if not m.rotating and m.n_triangles]
         # The table-frame rays are float32 relative to this centre (Embree's precision).
         self.rot_centre = self.rot.centre if self.rot else (
@@ -765,35 +824,69 @@ class _RayBatches:
             self.sta_theta = _StaticPerTheta(vs, fs, self.engine, cell.turntable, self.rot_centre, margin)
             self.sta = _Scene.of(static, self.engine, None, margin, boxes=True)
         else:
-            self.sta = _Scene.of(static, self.engine, self._pool, margin, boxes=True)
+            self.sta = _Scene.of(static, self.engine, pool, margin, boxes=True)
+        pool.shutdown(wait=False)  # the builds go on in the background
+        self._build_reported = False
+
+    def build_seconds(self) -> tuple[float, bool]:
+        """(seconds spent building scenes, whether the scenes came ready: from the cache or
+        an earlier call); the build is reported by the first call only."""
+        ready = self._build_reported or bool(self.rot and self.rot._future and self.rot.from_cache)
+        seconds = 0.0
+        if not self._build_reported:
+            for scene in (self.rot, self.sta):
+                if scene is not None and scene._future is not None and not scene.from_cache:
+                    seconds += float(getattr(scene.caster, "build_seconds", 0.0))
+        self._build_reported = True
+        return seconds, ready
+
+    def static_hits(self, lo: FloatArray, hi: FloatArray) -> NDArray[np.bool_]:
+        """Per cell-frame box [lo, hi] (G, 3): whether the static scene may block rays in it."""
+        if self.sta is None:
+            return np.zeros(len(lo), dtype=bool)
+        return self.sta.may_hit(lo, hi)
+
+
+@dataclass
+class _StaticRays:
+    """The rays of a queued batch that the static scene may block (``mask``), and what
+    its cast needs: the θ of each ray (scene per θ) or their cell-frame origins and
+    directions (one cell-frame scene)."""
+
+    mask: NDArray[np.bool_]
+    theta: FloatArray | None = None
+    o_cell: NDArray[np.float32] | None = None
+    d_cell: NDArray[np.float32] | None = None
+
+
+class _RayBatches:
+    """The background casts of one visibility call's rays.
+
+    Rays are queued per stack of θ groups and cast in batches of ~RAY_CHUNK on one thread,
+    in order, up to MAX_QUEUED batches ahead (the first wait for the scene build); the
+    blocked (configuration, target) pairs land in ``feat_blocked`` and ``sph_blocked``
+    (N, F) / (N, S).
+    """
+
+    def __init__(self, scenes: _Scenes, shape: tuple[int, int, int],
+                 ray_log: list[tuple[Caster, Any, Any, Any]] | None) -> None:
+        self.scenes, self.ray_log = scenes, ray_log
         n, f, s = shape
         self.feat_blocked = np.zeros((n, f), dtype=bool)
         self.sph_blocked = np.zeros((n, s), dtype=bool)
         self.pending: list[dict[str, Any]] = []
         self.pending_rays = 0
         self.counts = {"pairs": 0, "rays": 0, "rays_rotating": 0, "rays_static": 0, "rays_sphere_blocked": 0}
-        self.cast_s, self.build_s = 0.0, 0.0
+        self.cast_s = 0.0
         self.cast_split: dict[str, float] = {}
         self._casts = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lrplan-cast")
         self._inflight: list[Future[tuple[NDArray[Any], NDArray[Any], NDArray[Any]]]] = []
         self._tests_done = False  # then casts may use every core
 
-    def static_rays(self, lo: FloatArray, hi: FloatArray, lam_c: FloatArray, rays: Rays, rot: FloatArray
-                    ) -> bool | tuple[NDArray[Any], NDArray[Any]]:
-        """Whether the static scene may block rays whose bundle lies in the cell-frame box
-        [lo, hi]; their cell-frame (origins, directions) when it is not cast per θ."""
-        if self.sta is None or not self.sta.may_hit(lo, hi):
-            return False
-        if self.sta_theta is not None:
-            return True
-        return (lam_c - self.sta.centre).astype(F32)[rays.conf], _rotate_rows(rays.d, rot)
-
-    def queue(self, idx: IntArray, rays: Rays, kind: int, theta: float,
-              static: bool | tuple[NDArray[Any], NDArray[Any]]) -> None:
-        """Record analytic blocks now; queue the other rays (``idx``: the group's
-        configuration indices; kind 0 features, 1 spheres; ``static`` as static_rays)."""
+    def queue(self, conf_idx: IntArray, rays: Rays, kind: int, static: _StaticRays | None) -> None:
+        """Record analytic blocks now; queue the other rays (``conf_idx``: each ray's
+        configuration; kind 0 features, 1 spheres)."""
         pre_blocked, lens = rays.blocked, rays.length
-        conf_idx = np.take(idx, rays.conf)
         self.counts["rays_sphere_blocked"] += int(pre_blocked.sum())
         out = self.feat_blocked if kind == 0 else self.sph_blocked
         out[conf_idx[pre_blocked], rays.target[pre_blocked]] = True
@@ -802,13 +895,10 @@ class _RayBatches:
             return
         if dead.any():  # marked, not compacted (a copy of every array): max = 0 is never blocked
             lens[dead] = 0.0
-        batch: dict[str, Any] = {
+        self.pending.append({
             "conf": conf_idx.astype(np.int32), "target": rays.target.astype(np.int32),
             "kind": np.full(len(rays.o), kind, np.int8), "o": rays.o, "d": rays.d, "len": lens,
-            "static": static is not False, "theta": theta}
-        if isinstance(static, tuple):
-            batch["o_cell"], batch["d_cell"] = static
-        self.pending.append(batch)
+            "static": static})
         self.pending_rays += len(rays.o)
         if self.pending_rays >= RAY_CHUNK:
             self._submit()
@@ -819,13 +909,9 @@ class _RayBatches:
         self._submit()
         while self._inflight:
             self._collect_one()
-        for scene in (self.rot, self.sta):
-            if scene is not None and scene._future is not None and not scene.from_cache:
-                self.build_s += float(getattr(scene.caster, "build_seconds", 0.0))
 
     def close(self) -> None:
         self._casts.shutdown(wait=True)
-        self._pool.shutdown(wait=True)
 
     def _submit(self) -> None:
         """Queue the pending rays for casting in the background."""
@@ -857,84 +943,169 @@ class _RayBatches:
             self.ray_log.append((caster, o, d, t))
         return res
 
+    def _cast_static(self, batches: list[dict[str, Any]], starts: IntArray,
+                     blocked: NDArray[np.bool_]) -> None:
+        """The static scene's casts of the rays it may block (``blocked`` filled in)."""
+        sc = self.scenes
+        with_static = [(b, a) for b, a in zip(batches, starts, strict=True) if b["static"] is not None]
+        if sc.sta_theta is not None:  # small static scene, in the table frame of each θ
+            for b, a in with_static:
+                st: _StaticRays = b["static"]
+                assert st.theta is not None
+                for theta in np.unique(st.theta[st.mask]):
+                    sel = np.flatnonzero(st.mask & (st.theta == theta))
+                    blocked[a + sel] = self._cast(sc.sta_theta.caster(float(theta)), "static", b["o"][sel],
+                                                  b["d"][sel], b["len"][sel])
+        elif sc.sta is not None and with_static:  # static scene in the cell frame
+            index = np.concatenate([a + np.flatnonzero(b["static"].mask) for b, a in with_static])
+            statics: list[_StaticRays] = [b["static"] for b, _ in with_static]
+            hit = self._cast(sc.sta.caster, "static", np.concatenate([st.o_cell for st in statics]),
+                             np.concatenate([st.d_cell for st in statics]),
+                             np.concatenate([b["len"][st.mask] for (b, _), st in zip(with_static, statics,
+                                                                                    strict=True)]))
+            blocked[index[hit]] = True
+
     def _cast_batches(self, batches: list[dict[str, Any]]
                       ) -> tuple[NDArray[Any], NDArray[Any], NDArray[Any]]:
         """Static geometry first, then the rotating scene for the rays still free."""
-        def cat(key: str, sel: list[dict[str, Any]]) -> NDArray[Any]:
-            return np.concatenate([b[key] for b in sel]) if len(sel) > 1 else sel[0][key]
+        def cat(key: str) -> NDArray[Any]:
+            return np.concatenate([b[key] for b in batches]) if len(batches) > 1 else batches[0][key]
 
         sizes = np.array([len(b["o"]) for b in batches])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
         blocked = np.zeros(int(sizes.sum()), dtype=bool)
-        if self.sta_theta is not None:  # small static scene, in the table frame of each θ
-            for b, a in zip(batches, starts, strict=True):
-                if b["static"]:
-                    caster = self.sta_theta.caster(b["theta"])
-                    blocked[a:a + len(b["o"])] = self._cast(caster, "static", b["o"], b["d"], b["len"])
-        elif self.sta is not None:  # static scene in the cell frame
-            sel = [k for k, b in enumerate(batches) if b["static"]]
-            if sel:
-                chosen = [batches[k] for k in sel]
-                hit = self._cast(self.sta.caster, "static", cat("o_cell", chosen), cat("d_cell", chosen),
-                                 cat("len", chosen))
-                index = np.concatenate([np.arange(starts[k], starts[k] + sizes[k]) for k in sel])
-                blocked[index[hit]] = True
-        if self.rot is not None:
-            o, d, t = cat("o", batches), cat("d", batches), cat("len", batches)
-            caster = self.rot.caster  # waits for the background build
+        self._cast_static(batches, starts, blocked)
+        rot = self.scenes.rot
+        if rot is not None:
+            o, d, t = cat("o"), cat("d"), cat("len")
+            caster = rot.caster  # waits for the background build
             if blocked.any():  # rays the static scene blocks need no second cast (max = 0)
                 blocked |= self._cast(caster, "rotating", o, d, np.where(blocked, F32(0.0), t))
             else:
                 blocked = self._cast(caster, "rotating", o, d, t)
         hit_idx = np.flatnonzero(blocked)
-        return cat("conf", batches)[hit_idx], cat("target", batches)[hit_idx], cat("kind", batches)[hit_idx]
+        return cat("conf")[hit_idx], cat("target")[hit_idx], cat("kind")[hit_idx]
 
 
 # ---------------------------------------------------------------------------------------
-# The driver: θ groups through the tests, rays to the batches, the matrices assembled
+# The driver: θ groups stacked through the tests, rays to the batches, matrices assembled
 # ---------------------------------------------------------------------------------------
+
+def source_lines(cell: Cell, t: Targets, theta_deg: FloatArray
+                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """At table angles θ (degrees, (G,)): the rotations (G, 3, 3), the beam source lines in
+    the table frame λ_t(z) = e + z·w (affine in z, mm; e, w (G, 3)), and ``head`` (G, 3, 3):
+    table-frame direction → sensor frame."""
+    rot = rotation_matrices(np.asarray(theta_deg, dtype=np.float64), t.axis)
+    rot_t = rot.transpose(0, 2, 1)
+    src0 = beam_sources(cell, np.zeros(1))[0]
+    e = t.centre + np.matmul(rot_t, (src0 - t.centre)[:, None])[..., 0]
+    w = np.matmul(rot_t, cell.track.direction[:, None])[..., 0]
+    return rot, e, w, np.matmul(t.frame, rot)
+
 
 def source_line(cell: Cell, t: Targets, theta: float
                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """At table angle θ (degrees): the rotation, the beam source line in the table frame
-    λ_t(z) = e + z·w (affine in z, mm), and ``head`` (table-frame direction → sensor frame)."""
-    rot = rotation_matrices(np.array([theta]), t.axis)[0]
-    src0 = beam_sources(cell, np.zeros(1))[0]
-    e = t.centre + rot.T @ (src0 - t.centre)
-    w = rot.T @ cell.track.direction
-    return rot, e, w, t.frame @ rot
+    """:func:`source_lines` at one θ (degrees): rot (3, 3), e, w (3,), head (3, 3)."""
+    rot, e, w, head = source_lines(cell, t, np.array([theta]))
+    return rot[0], e[0], w[0], head[0]
+
+
+def theta_stacks(theta_deg: FloatArray, pair_cost: int) -> list[tuple[FloatArray, IntArray]]:
+    """The configurations grouped by θ, groups cut to PAIR_CHUNK pairs (``pair_cost`` pairs
+    per configuration) and packed into stacks of groups of similar size (padding ≤ 1/3):
+    per stack the θ of each group (G,) and its configuration indices (G, n_z), −1 padded.
+
+    Small groups (adaptive rounds: a few z per θ) share their numpy calls this way; each
+    group is still tested on its own source line."""
+    values, inverse = np.unique(np.asarray(theta_deg, dtype=np.float64), return_inverse=True)
+    order = np.argsort(inverse, kind="stable")
+    bounds = np.searchsorted(inverse[order], np.arange(len(values) + 1))
+    per_chunk = max(1, PAIR_CHUNK // max(1, pair_cost))
+    pieces = -(-np.diff(bounds) // per_chunk)
+    group = np.repeat(np.arange(len(values)), pieces)
+    piece = np.arange(len(group)) - np.repeat(np.cumsum(pieces) - pieces, pieces)  # within its group
+    start = bounds[group] + per_chunk * piece
+    length = np.minimum(per_chunk, bounds[group + 1] - start)
+    by_size = np.lexsort((group, -length))
+    neg_sorted = -length[by_size]  # ascending
+    stacks: list[tuple[FloatArray, IntArray]] = []
+    a = 0
+    while a < len(by_size):  # one pass per stack: its widest group sets its width
+        width = int(length[by_size[a]])
+        most = max(1, PAIR_CHUNK // max(1, width * pair_cost))
+        b = min(a + most, int(np.searchsorted(neg_sorted, -2.0 * width / 3.0, side="right")))
+        part = by_size[a:b]
+        cols = np.arange(width)
+        pos = start[part][:, None] + cols[None, :]
+        inside = cols[None, :] < length[part][:, None]
+        stacks.append((values[group[part]], np.where(inside, order[np.minimum(pos, len(order) - 1)], -1)))
+        a = b
+    return stacks
+
+
+class VisibilityEngine:
+    """Visibility of one cell from any configurations, its ray scenes and target arrays
+    made once: calls on the same cell (adaptive rounds, the lattice certificate) reuse
+    them. The cell must not change between calls. :func:`compute_visibility` is one call
+    of a fresh engine."""
+
+    def __init__(self, cell: Cell, engine: str = "auto") -> None:
+        validate_cell(cell)
+        self.cell = cell
+        self.targets = Targets.of(cell)
+        self.scenes = _Scenes(cell, engine)
+        self._rows: dict[int, _Rows] = {}
+
+    @classmethod
+    def of(cls, cell: Cell, engine: str | VisibilityEngine) -> VisibilityEngine:
+        """``engine`` itself when it is an engine (of this very cell), else a new engine
+        with that ray engine ("auto", "embree", "numpy")."""
+        if isinstance(engine, str):
+            return cls(cell, engine)
+        if engine.cell is not cell:
+            raise ValueError("a VisibilityEngine answers for the cell it was made for only")
+        return engine
+
+    @property
+    def engine(self) -> str:
+        """The ray engine's name ("embree" or "numpy")."""
+        return self.scenes.engine
+
+    def rows(self, groups: int) -> _Rows:
+        """The stacked bookkeeping of ``groups`` θ groups (kept: stacks repeat their sizes)."""
+        if groups not in self._rows:
+            self._rows[groups] = _Rows.of(self.targets, groups)
+        return self._rows[groups]
+
+    def compute(self, conf: Configurations, *, progress: Progress | None = None,
+                ray_log: list[tuple[Caster, Any, Any, Any]] | None = None) -> Visibility:
+        """As :func:`compute_visibility` on this engine's cell."""
+        return _VisibilityRun(self, conf, progress, ray_log, time.perf_counter()).run()
 
 
 class _VisibilityRun:
-    """One visibility computation: cheap tests per θ group, rays batched across groups."""
+    """One visibility computation: cheap tests per stack of θ groups, rays batched across."""
 
-    def __init__(self, cell: Cell, conf: Configurations, engine: str, progress: Progress | None,
+    def __init__(self, eng: VisibilityEngine, conf: Configurations, progress: Progress | None,
                  ray_log: list[tuple[Caster, Any, Any, Any]] | None, t_start: float) -> None:
-        self.cell, self.conf, self.progress, self.t_start = cell, conf, progress, t_start
-        self.t = Targets.of(cell)
-        n, f, s = len(conf), len(cell.features), len(cell.spheres)
-        # Scenes build in the background while the cheap tests run; casts wait for them.
-        self.rays = _RayBatches(cell, engine, (n, f, s), ray_log)
+        self.eng, self.cell, self.conf, self.progress, self.t_start = eng, eng.cell, conf, progress, t_start
+        self.t = eng.targets
+        n, f, s = len(conf), len(self.cell.features), len(self.cell.spheres)
+        self.rays = _RayBatches(eng.scenes, (n, f, s), ray_log)
         self.feat_status = np.zeros((n, f), dtype=np.uint8)
         self.sph_status = np.zeros((n, s), dtype=np.uint8)
         self.incidence = np.full((n, f), np.nan, dtype=np.float32)
 
     def run(self) -> Visibility:
         conf, n = self.conf, len(self.conf)
-        theta_values, inverse = np.unique(conf.theta_deg, return_inverse=True)
-        order = np.argsort(inverse, kind="stable")
-        bounds = np.searchsorted(inverse[order], np.arange(len(theta_values) + 1))
-        per_chunk = max(1, PAIR_CHUNK // max(1, self.t.n_points + 8 * len(self.cell.spheres)))
         done = 0
         try:
-            for g, theta in enumerate(theta_values):
-                members = order[bounds[g]:bounds[g + 1]]
-                for a in range(0, len(members), per_chunk):
-                    idx = members[a:a + per_chunk]
-                    self._group(float(theta), idx)
-                    done += len(idx)
-                    if self.progress and done < n:
-                        self.progress(done, n)
+            for theta, idx in theta_stacks(conf.theta_deg, self.t.n_points + 8 * len(self.cell.spheres)):
+                self._stack(theta, idx)
+                done += int(np.count_nonzero(idx >= 0))
+                if self.progress and done < n:
+                    self.progress(done, n)
             self.rays.finish()
         finally:
             self.rays.close()
@@ -947,66 +1118,122 @@ class _VisibilityRun:
 
     def _stats(self) -> dict[str, float | int | str]:
         rays, cell, n = self.rays, self.cell, len(self.conf)
+        sc = self.eng.scenes
+        build_s, ready = sc.build_seconds()
         seconds = time.perf_counter() - self.t_start
         stats: dict[str, float | int | str] = {
-            "engine": rays.engine, "seconds": seconds, "seconds_cast": rays.cast_s,
-            "seconds_build": rays.build_s,
-            "scene_from_cache": int(bool(rays.rot and rays.rot._future and rays.rot.from_cache)),
+            "engine": sc.engine, "seconds": seconds, "seconds_cast": rays.cast_s,
+            "seconds_build": build_s, "scene_from_cache": int(ready),
             "configurations": n, "features": self.t.n_feat,
             "points": self.t.n_points, "spheres": len(cell.spheres),
             "triangles": cell.n_triangles,
-            "triangles_rotating": rays.rot.caster.n_triangles if rays.rot else 0,
+            "triangles_rotating": sc.rot.caster.n_triangles if sc.rot else 0,
             "triangles_static": sum(m.n_triangles for m in cell.meshes if not m.rotating),
             **rays.counts, **rays.cast_split,
         }
         stats["rays_per_second"] = rays.counts["rays"] / seconds if seconds > 0 else 0.0
         log.info("visibility: %d configurations × %d features, %d rays in %.2f s (%s)",
-                 n, self.t.n_feat, rays.counts["rays"], seconds, rays.engine)
+                 n, self.t.n_feat, rays.counts["rays"], seconds, sc.engine)
         return stats
 
-    # -- one θ, several z -------------------------------------------------------------
-    def _group(self, theta: float, idx: IntArray) -> None:
-        cell, t = self.cell, self.t
-        z = self.conf.z_mm[idx]
-        rot, e, w, head = source_line(cell, t, theta)
-        lam_t = e[None, :] + z[:, None] * w[None, :]
-        lam_c = beam_sources(cell, z)
-        if t.n_points:
-            self._features(theta, z, idx, rot, e, w, lam_t, lam_c, head)
-        if len(cell.spheres):
-            self._spheres(theta, idx, rot, lam_t, lam_c, head)
+    # -- one stack: G θ groups, each with up to n_z heights ----------------------------
+    def _stack(self, theta: FloatArray, idx: IntArray) -> None:
+        valid = idx >= 0
+        z = np.where(valid, self.conf.z_mm[np.maximum(idx, 0)], np.nan)  # (G, n_z)
+        g = _StackGeometry.of(self.cell, self.t, theta, idx, z)
+        if self.t.n_points:
+            self._features(g)
+        if len(self.cell.spheres):
+            self._spheres(g)
 
-    def _features(self, theta: float, z: FloatArray, idx: IntArray, rot: FloatArray, e: FloatArray,
-                  w: FloatArray, lam_t: FloatArray, lam_c: FloatArray, head: FloatArray) -> None:
-        t, batches = self.t, self.rays
-        batches.counts["pairs"] += len(z) * t.n_points
-        tests = feature_tests(t, z, e, w, head)
-        self.feat_status[idx] = tests.status
-        self.incidence[idx] = tests.incidence
+    def _static(self, g: _StackGeometry, tgt_lo: FloatArray, tgt_hi: FloatArray, rays: Rays,
+                group: IntArray) -> _StaticRays | None:
+        """Which rays the static scene may block: those of groups whose bundle's cell-frame
+        box (sources, targets (G, 3) boxes) meets it."""
+        sc = self.eng.scenes
+        hit = sc.static_hits(np.minimum(g.src_lo, tgt_lo), np.maximum(g.src_hi, tgt_hi))
+        if not hit.any():
+            return None
+        mask = hit[group]
+        if sc.sta_theta is not None:
+            return _StaticRays(mask, theta=g.theta[group])
+        sel = np.flatnonzero(mask)
+        rot = g.rot[group[sel]].astype(F32)
+        d = rays.d[sel]
+        d_cell = d[:, :1] * rot[:, :, 0]
+        d_cell += d[:, 1:2] * rot[:, :, 1]
+        d_cell += d[:, 2:3] * rot[:, :, 2]
+        assert sc.sta is not None
+        o_cell = (g.lam_c - sc.sta.centre).astype(F32)[np.take(rays.conf, sel)]
+        return _StaticRays(mask, o_cell=o_cell, d_cell=d_cell)
+
+    def _features(self, g: _StackGeometry) -> None:
+        t, batches, rot_centre = self.t, self.rays, self.eng.scenes.rot_centre
+        valid = g.idx >= 0
+        batches.counts["pairs"] += int(valid.sum()) * t.n_points
+        tests = stacked_feature_tests(t, self.eng.rows(len(g.theta)), g.z, g.e, g.w, g.head)
+        self.feat_status[g.idx[valid]] = tests.status[valid]
+        self.incidence[g.idx[valid]] = tests.incidence[valid]
         if len(tests.ray_z) == 0:
             return
-        rays = feature_rays(t, lam_t, batches.rot_centre, tests.ray_z, tests.ray_point)
-        rays.blocked = feature_rays_vs_spheres(t, rays, batches.rot_centre, e, w,
-                                               (float(z.min()), float(z.max())))
+        rays = feature_rays(t, g.lam_t.reshape(-1, 3), rot_centre, tests.ray_z, tests.ray_point)
+        group = rays.conf // g.idx.shape[1]
+        rays.blocked = feature_rays_vs_spheres(t, rays, rot_centre, g.e, g.w, g.z_lo, g.z_hi, group)
         # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it.
-        tgt_c = t.centre + _rotate_rows(t.pts - t.centre, rot)
+        tgt_c = t.centre + np.matmul(t.pts - t.centre, g.rot.transpose(0, 2, 1))  # (G, P, 3)
         slack = t.opt.robust_radius_mm if t.opt.robust else 0.0
-        lo = np.minimum(lam_c.min(axis=0), tgt_c.min(axis=0)) - slack
-        hi = np.maximum(lam_c.max(axis=0), tgt_c.max(axis=0)) + slack
-        # feature rays carry point indices; the batches want feature indices
-        static = batches.static_rays(lo, hi, lam_c, rays, rot)
-        rays.target = np.take(t.owner, rays.target)
-        batches.queue(idx, rays, 0, theta, static)
+        static = self._static(g, tgt_c.min(axis=1) - slack, tgt_c.max(axis=1) + slack, rays, group)
+        rays.target = np.take(t.owner, rays.target)  # the batches want feature indices
+        batches.queue(np.take(g.idx.reshape(-1), rays.conf), rays, 0, static)
 
-    def _spheres(self, theta: float, idx: IntArray, rot: FloatArray, lam_t: FloatArray, lam_c: FloatArray,
-                 head: FloatArray) -> None:
+    def _spheres(self, g: _StackGeometry) -> None:
         t, batches = self.t, self.rays
-        code, rays = sphere_tests(t, lam_t, head, batches.rot_centre)
-        self.sph_status[idx] = code
+        valid = g.idx >= 0
+        slots = np.flatnonzero(valid.reshape(-1))
+        src_group = slots // g.idx.shape[1]
+        code, rays = sphere_tests(t, g.lam_t.reshape(-1, 3)[slots], g.head[src_group],
+                                  self.eng.scenes.rot_centre)
+        self.sph_status[g.idx[valid]] = code
         if len(rays.o) == 0:
             return
         c, rad = t.sph_c, t.sph_r
-        tgt_c = t.centre + _rotate_rows(c - t.centre, rot)
-        lo = np.minimum(lam_c.min(axis=0), tgt_c.min(axis=0) - rad.max())
-        hi = np.maximum(lam_c.max(axis=0), tgt_c.max(axis=0) + rad.max())
-        batches.queue(idx, rays, 1, theta, batches.static_rays(lo, hi, lam_c, rays, rot))
+        tgt_c = t.centre + np.matmul(c - t.centre, g.rot.transpose(0, 2, 1))  # (G, S, 3)
+        group = np.take(src_group, rays.conf)
+        slot = np.take(slots, rays.conf)
+        rays.conf = slot  # as feature rays: the (group, z) slot
+        static = self._static(g, tgt_c.min(axis=1) - rad.max(), tgt_c.max(axis=1) + rad.max(), rays, group)
+        batches.queue(np.take(g.idx.reshape(-1), slot), rays, 1, static)
+
+
+@dataclass
+class _StackGeometry:
+    """The source geometry of one stack of G θ groups: per group its θ (degrees), rotation,
+    source line e + z·w and head matrix (table frame), z range (mm); per slot (G, n_z) the
+    configuration index (−1: padding), z, λ_t (G, n_z, 3) and λ in the cell frame (G·n_z, 3);
+    the cell-frame box of each group's sources."""
+
+    theta: FloatArray
+    idx: IntArray
+    z: FloatArray
+    rot: FloatArray
+    e: FloatArray
+    w: FloatArray
+    head: FloatArray
+    z_lo: FloatArray
+    z_hi: FloatArray
+    lam_t: FloatArray
+    lam_c: FloatArray
+    src_lo: FloatArray
+    src_hi: FloatArray
+
+    @classmethod
+    def of(cls, cell: Cell, t: Targets, theta: FloatArray, idx: IntArray, z: FloatArray) -> _StackGeometry:
+        rot, e, w, head = source_lines(cell, t, theta)
+        with np.errstate(invalid="ignore"):
+            z_lo, z_hi = np.nanmin(z, axis=1), np.nanmax(z, axis=1)
+        lam_t = e[:, None, :] + z[:, :, None] * w[:, None, :]
+        lam_c = beam_sources(cell, z.reshape(-1))
+        # λ is affine in z: each group's box is that of its two ends
+        ends = beam_sources(cell, np.concatenate([z_lo, z_hi])).reshape(2, len(theta), 3)
+        return cls(theta, idx, z, rot, e, w, head, z_lo, z_hi, lam_t, lam_c, ends.min(axis=0),
+                   ends.max(axis=0))

@@ -564,8 +564,8 @@ def test_ray_batches_alone_cast_in_several_batches(monkeypatch: pytest.MonkeyPat
     monkeypatch.setattr(vis, "RAY_CHUNK", 3)
     monkeypatch.setattr(vis, "MAX_QUEUED", 1)
     cell = make_cell([point("p", (0.0, 0.0, 0.0))], [plate(0.0)])
-    batches = vis._RayBatches(cell, "numpy", (4, 2, 1), None)
-    c = batches.rot_centre
+    batches = vis._RayBatches(vis._Scenes(cell, "numpy"), (4, 2, 1), None)
+    c = batches.scenes.rot_centre
     try:
         for g in range(2):  # rays along −x at heights 0 (through the plate) and 500 (above it)
             o = np.array([[1000.0, 0.0, 0.0], [1000.0, 0.0, 500.0], [1000.0, 0.0, 0.0]]) - c
@@ -574,7 +574,7 @@ def test_ray_batches_alone_cast_in_several_batches(monkeypatch: pytest.MonkeyPat
             length = np.array([2000.0, 2000.0, 500.0], np.float32)  # the third stops short
             rays = vis.Rays(o, d, length, np.array([0, 1, 1]), np.array([0, 1, 0]),
                             np.array([False, False, g == 1]))
-            batches.queue(np.array([2 * g, 2 * g + 1]), rays, 0, 0.0, False)
+            batches.queue(np.array([2 * g, 2 * g + 1])[rays.conf], rays, 0, None)
         batches.finish()
     finally:
         batches.close()
