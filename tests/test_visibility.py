@@ -600,3 +600,77 @@ def test_visibility_of_an_arbitrary_configuration_list() -> None:
     pick = rng.permutation(len(full))[:20]
     sub = compute_visibility(cell, full.subset(pick))
     np.testing.assert_array_equal(sub.feature_status, compute_visibility(cell, full).feature_status[pick])
+
+
+# -- stacks of θ groups and one engine for many calls ------------------------------------
+
+def test_theta_stacks_hold_each_configuration_once_in_groups_of_one_theta(monkeypatch: pytest.MonkeyPatch
+                                                                           ) -> None:
+    import lrplan.visibility as vis
+
+    monkeypatch.setattr(vis, "PAIR_CHUNK", 400)  # 40 configurations of cost 10 a stack
+    rng = np.random.default_rng(5)
+    theta = rng.choice(np.arange(60) * 0.5, 500)
+    theta[:120] = 7.25  # a group cut into three pieces
+    stacks = vis.theta_stacks(theta, 10)
+    idx = np.concatenate([i[i >= 0] for _, i in stacks])
+    assert sorted(idx.tolist()) == list(range(500))
+    assert max(len(th) for th, _ in stacks) > 1 and len(stacks) < len(np.unique(theta))
+    for th, i in stacks:
+        real = i >= 0
+        assert i.size * 10 <= 400 or len(th) == 1
+        assert (real[:, :-1] >= real[:, 1:]).all() and real[:, 0].all()  # padding at the ends
+        assert (3 * real.sum(axis=1) >= 2 * i.shape[1]).all()  # at most a third of a row
+        for row, t0 in zip(i, th, strict=True):
+            assert (theta[row[row >= 0]] == t0).all()
+    assert vis.theta_stacks(np.zeros(0), 10) == []
+
+
+@pytest.mark.parametrize("robust", [False, True])
+def test_stacked_groups_give_what_each_group_gives_alone(monkeypatch: pytest.MonkeyPatch, robust: bool) -> None:
+    """Many θ with a few z each (as adaptive rounds propose them) go through the tests in
+    stacks; every matrix and ray count equals the one-θ-at-a-time computation (multi-point
+    features, azimuth and elevation limits, static and rotating meshes, spheres)."""
+    import lrplan.visibility as vis
+
+    cell = random_cell(5)
+    cell.visibility.robust = robust
+    for s in cell.spheres:  # big enough to hide features too
+        s.radius_mm = 90.0
+    rng = np.random.default_rng(11)
+    theta = rng.choice(np.arange(-180.0, 180.0, 7.5), 300)
+    z = rng.uniform(cell.track.z_min_mm, cell.track.z_max_mm, 300)
+    conf = Configurations(z, theta, 0, 0)
+    stacked = compute_visibility(cell, conf)
+    original = vis.theta_stacks
+    assert len(original(theta, 10)) < len(np.unique(theta))  # groups do share stacks
+
+    def one_by_one(theta_deg: np.ndarray, cost: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [(th[k:k + 1], i[k:k + 1, :int((i[k] >= 0).sum())])
+                for th, i in original(theta_deg, cost) for k in range(len(th))]
+
+    monkeypatch.setattr(vis, "theta_stacks", one_by_one)
+    alone = compute_visibility(cell, conf)
+    for name in ("feature_status", "sphere_status", "incidence_deg"):
+        np.testing.assert_array_equal(getattr(stacked, name), getattr(alone, name))
+    assert (stacked.feature_status == VISIBLE).any() and (stacked.feature_status == OCCLUDED).any()
+    for key in ("rays", "rays_static", "rays_rotating", "rays_sphere_blocked"):
+        assert stacked.stats[key] == alone.stats[key], key
+
+
+def test_one_engine_serves_many_calls_as_fresh_ones() -> None:
+    from lrplan.visibility import VisibilityEngine
+
+    cell = random_cell(6)
+    full = grid(cell)
+    eng = VisibilityEngine(cell, "numpy")
+    for k, start in enumerate(range(3)):
+        part = full.subset(np.arange(start, len(full), 3))
+        got, fresh = eng.compute(part), compute_visibility(cell, part, engine="numpy")
+        for name in ("feature_status", "sphere_status", "incidence_deg"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(fresh, name))
+        if k:  # the scenes were built by the first call
+            assert got.stats["scene_from_cache"] == 1 and got.stats["seconds_build"] == 0.0
+    assert VisibilityEngine.of(cell, eng) is eng and VisibilityEngine.of(cell, "numpy").engine == "numpy"
+    with pytest.raises(ValueError, match="cell it was made for"):
+        VisibilityEngine.of(random_cell(6), eng)
