@@ -46,7 +46,7 @@ from lrplan.cell import (
     SlotNominal,
 )
 from lrplan.errors import FormatError
-from lrplan.io import write_text_atomic
+from lrplan.io import program_inputs, write_text_atomic
 from lrplan.kinematics import rotation_matrices
 from lrplan.program import NominalFeature, Program, Station, for_output
 
@@ -429,7 +429,7 @@ def dumps(program: Program) -> str:
 def write(program: Program, path: str | os.PathLike[str]) -> None:
     """Write the DMIS program atomically (ASCII); never over the program's input."""
     text = dumps(program)
-    write_text_atomic(path, text, inputs=(program.cell.source,))
+    write_text_atomic(path, text, inputs=program_inputs(program))
     log.info("wrote %s (%d stations)", path, program.n_stations)
 
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from lrplan.display import area_cm2, deg, mm, percent, seconds
 from lrplan.errors import FormatError
-from lrplan.io import atomic_path
+from lrplan.io import atomic_path, program_inputs
 from lrplan.program import Program
 from numpy.typing import NDArray
 
@@ -348,7 +348,7 @@ def write(program: Program, path: str | os.PathLike[str], *, visibility: Any = N
         check_visibility(program, visibility, str(path))
     with _style():
         fig = figure(program, visibility)
-        _save(fig, path, [program.cell.source] if program.cell.source else [], dpi)
+        _save(fig, path, program_inputs(program), dpi)
     log.info("wrote %s", path)
 
 

@@ -36,7 +36,7 @@ from lrplan.cell import Cell
 from lrplan.decimate import cluster, cluster_size_for
 from lrplan.display import deg, mm, seconds
 from lrplan.errors import FormatError
-from lrplan.io import write_text_atomic
+from lrplan.io import program_inputs, write_text_atomic
 from lrplan.kinematics import rotation_matrices
 from lrplan.program import Program
 from numpy.typing import NDArray
@@ -430,7 +430,7 @@ def write(program: Program, path: str | os.PathLike[str], *, cell: Cell | None =
     scene, report = scene_figure(program, cell, max_triangles)
     cspace = configuration_figure(program, visibility) if visibility is not None else None
     text = page(program, scene, report, cspace)
-    write_text_atomic(path, text, [program.cell.source] if program.cell.source else [])
+    write_text_atomic(path, text, program_inputs(program))
     log.info("wrote %s: %.1f MB; %s", path, len(text.encode("utf-8")) / 1e6, report.text())
 
 

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from lrplan.errors import FormatError
-from lrplan.io import write_text_atomic
+from lrplan.io import program_inputs, write_text_atomic
 from lrplan.program import (
     Beam,
     CellInfo,
@@ -125,7 +125,8 @@ def _encoder(tp: Any) -> typing.Callable[[Any], Any]:
 
 def _dataclass_encoder(tp: type) -> typing.Callable[[Any], dict[str, Any]]:
     hints = _hints(tp)
-    fields = tuple((f.name, key_of(tp, f.name), _encoder(hints[f.name])) for f in dataclasses.fields(tp))
+    fields = tuple((f.name, key_of(tp, f.name), _encoder(hints[f.name])) for f in dataclasses.fields(tp)
+                   if f.metadata.get("output", True))  # in-memory fields (CellInfo.inputs) stay out
 
     def encode(value: Any) -> dict[str, Any]:
         out = {key: enc(getattr(value, name)) for name, key, enc in fields}
@@ -349,7 +350,7 @@ def write(program: Program, path: str | os.PathLike[str], *, indent: int | None 
     except UnicodeEncodeError as exc:
         raise FormatError(f"a name is not valid Unicode ({exc.reason} at {text[exc.start:exc.end]!r})",
                           where=str(path), hint="names must be valid Unicode text") from None
-    write_text_atomic(path, text, inputs=(program.cell.source,))
+    write_text_atomic(path, text, inputs=program_inputs(program))
     log.info("wrote %s (%d stations)", path, program.n_stations)
 
 

@@ -49,7 +49,7 @@ from lrplan.cell import (
     SphereNominal,
 )
 from lrplan.errors import FormatError
-from lrplan.io import atomic_path
+from lrplan.io import atomic_path, program_inputs
 from lrplan.kinematics import rotation_matrices
 from lrplan.program import Beam, NominalFeature, Program, Vec3, for_output
 from lxml import etree
@@ -790,7 +790,7 @@ def dumps(program: Program) -> bytes:
 def write(program: Program, path: str | os.PathLike[str]) -> None:
     """Write the QIF 3.0 plan atomically; never over the program's input."""
     data = dumps(program)
-    with atomic_path(path, inputs=(program.cell.source,)) as tmp:
+    with atomic_path(path, inputs=program_inputs(program)) as tmp:
         tmp.write_bytes(data)
     log.info("wrote %s (%d stations)", path, program.n_stations)
 

@@ -53,7 +53,7 @@ import numpy as np
 from lrplan import usdfile
 from lrplan.cell import Cell
 from lrplan.errors import FormatError, LrplanError
-from lrplan.io import atomic_path, cell_inputs, check_not_input
+from lrplan.io import atomic_path, cell_inputs, check_not_input, program_inputs
 from lrplan.kinematics import rotation_matrices
 from lrplan.program import Beam, NominalFeature, Program, Station, for_output
 from lrplan.usdschema import (
@@ -641,7 +641,7 @@ def write(program: Program, path: str | os.PathLike[str], *,
     if stage_path is None and source and _is_usd(source) and Path(source).is_file():
         stage_path = source
     cell_file = cell_stage_path(path) if stage_path is None and cell is not None else None
-    inputs = [x for x in (source, str(stage_path) if stage_path else "",
+    inputs = [x for x in (*program_inputs(program), str(stage_path) if stage_path else "",
                           *(cell_inputs(cell) if cell is not None else ())) if x]
     outputs = [plan_file, *([root_file] if stage_path or cell_file else []),
                *([cell_file] if cell_file else []), *([flat_file] if flatten else [])]

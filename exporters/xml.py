@@ -38,7 +38,7 @@ from lrplan.cell import (
     Tolerance,
 )
 from lrplan.errors import FormatError
-from lrplan.io import atomic_path
+from lrplan.io import atomic_path, program_inputs
 from lrplan.program import (
     Beam,
     CellInfo,
@@ -360,7 +360,7 @@ def dumps(program: Program) -> bytes:
 def write(program: Program, path: str | os.PathLike[str]) -> None:
     """Write the program XML atomically; never over the program's input."""
     check_references(program, "program")
-    with atomic_path(path, inputs=(program.cell.source,)) as tmp:
+    with atomic_path(path, inputs=program_inputs(program)) as tmp:
         tmp.write_bytes(dumps(program))
     log.info("wrote %s (%d stations)", path, program.n_stations)
 

@@ -27,6 +27,7 @@ from .usdschema import USD_EXTENSIONS
 
 if TYPE_CHECKING:
     from .cell import Cell
+    from .program import Program
 
 log = logging.getLogger(__name__)
 
@@ -242,6 +243,12 @@ def output_set() -> Iterator[None]:
                 with contextlib.suppress(OSError):
                     os.unlink(tmp)
         raise
+
+
+def program_inputs(program: Program) -> list[str]:
+    """Every file the program's cell was read from (:attr:`lrplan.program.CellInfo.inputs`,
+    and its source): no exporter may replace one."""
+    return [f for f in dict.fromkeys((program.cell.source, *program.cell.inputs)) if f]
 
 
 def cell_inputs(cell: Cell) -> list[str]:

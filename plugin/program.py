@@ -181,7 +181,12 @@ class Unreached:
 
 @dataclass(frozen=True)
 class CellInfo:
-    """What an exporter needs to know of the cell besides the targets (mm, degrees, s)."""
+    """What an exporter needs to know of the cell besides the targets (mm, degrees, s).
+
+    ``inputs``: every file the cell was read from (its meshes, feature and sphere files,
+    USD layers), so that no exporter replaces one; held in memory only (outputs carry no
+    paths: :func:`for_output` drops it, the formats never write it).
+    """
 
     name: str
     source: str
@@ -203,6 +208,7 @@ class CellInfo:
     sensor_elevation_range_deg: tuple[float, float]
     time_per_sphere_s: float
     time_per_point_s: float
+    inputs: tuple[str, ...] = field(default=(), compare=False, metadata={"output": False})
 
 
 @dataclass(frozen=True)
@@ -336,6 +342,8 @@ def explain_unreached(reasons: dict[int, str], visibility: Visibility) -> dict[i
 
 
 def cell_info(cell: Cell) -> CellInfo:
+    from .io import cell_inputs
+
     tt, tr, se = cell.turntable, cell.track, cell.sensor
     return CellInfo(
         name=cell.name, source=cell.source, n_s=int(cell.n_s),
@@ -349,6 +357,7 @@ def cell_info(cell: Cell) -> CellInfo:
         sensor_azimuth_range_deg=(float(se.azimuth_min_deg), float(se.azimuth_max_deg)),
         sensor_elevation_range_deg=(float(se.elevation_min_deg), float(se.elevation_max_deg)),
         time_per_sphere_s=float(se.time_per_sphere_s), time_per_point_s=float(se.time_per_point_s),
+        inputs=tuple(cell_inputs(cell)),
     )
 
 
@@ -621,7 +630,7 @@ def for_output(program: Program) -> Program:
         return cached[1]
     out = _round_dataclass(program)
     source = source_file(program.cell.source) if program.cell.source else ""
-    info = dataclasses.replace(out.cell, source=source)
+    info = dataclasses.replace(out.cell, source=source, inputs=())
     rounded = dataclasses.replace(out, cell=info)
     # each exporter of one `plan -o A -o B` asks for the same program: round it once
     # (Program is frozen; the weak reference tells a reused id from the same program)

@@ -5,22 +5,22 @@ Implements docs/model.md: f1 (no occlusion), f2 (incidence ≤ Δ), instrument l
 optional robust mode. The result is a :class:`Visibility`: boolean matrices
 configurations × features and configurations × spheres, and what failed where.
 
-How (see compute_visibility): configurations are grouped by θ. For one θ the beam
-source moves on a line in the table frame, λ_t(z) = e + z·w, so range, incidence and
-head limits of all (z, point) pairs are a few float32 array operations (point-major:
-a row is one point at all z of the group). Groups of similar size are stacked
+How (see compute_visibility): configurations are grouped by θ. For one θ the beam source
+moves on a line in the table frame, λ_t(z) = e + z·w, so range, incidence and head
+limits of all (z, point) pairs are a few float32 array operations (point-major: a row is
+one point at all z of the group). Groups of similar size are stacked
 (:func:`theta_stacks`): a row is then one point at one θ, on that θ's own line, so the
-many small groups of adaptive rounds (a few z per θ) share each numpy call. Whole rows are decided from the z-range
-alone when the point faces away from the entire source segment and meets range and
-head limits everywhere (about half the rows in an industrial cell). Only pairs that
-pass are cast, in batches of ~1M rays: the rotating meshes form ONE scene in the table
-frame (sources mapped by the inverse rotation); small static geometry is rotated into
-each θ's table frame (one tiny scene per θ), larger static geometry is one cell-frame
-scene; a static scene is skipped when the bundle's box meets none of its triangles'
-boxes. Tooling spheres are exact analytic obstacles (culled per point and per sphere
-pair before per-ray tests). The scenes are built in a background thread while the
-first θ are tested; casts run in order on another thread, up to MAX_QUEUED batches
-ahead; scenes are kept for the next call on the same meshes, and a
+many small groups of adaptive rounds (a few z per θ) share each numpy call. Whole rows
+are decided from the z-range alone when the point faces away from the entire source
+segment and meets range and head limits everywhere (about half the rows in an industrial
+cell). Only pairs that pass are cast, in batches of ~1M rays: the rotating meshes form
+ONE scene in the table frame (sources mapped by the inverse rotation); small static
+geometry is rotated into each θ's table frame (one tiny scene per θ), larger static
+geometry is one cell-frame scene; a static scene is skipped when the bundle's box meets
+none of its triangles' boxes. Tooling spheres are exact analytic obstacles (culled per
+point and per sphere pair before per-ray tests). The scenes are built in a background
+thread while the first θ are tested; casts run in order on another thread, up to
+MAX_QUEUED batches ahead; scenes are kept for the next call on the same meshes, and a
 :class:`VisibilityEngine` keeps them (and the target arrays) for all its calls.
 Precision: scene and rays are float32 relative to the rotating scene's centre; the
 casters dilate triangles by a few µm so rays through shared edges/vertices are blocked.
@@ -29,9 +29,10 @@ The parts, each tested alone: :class:`Targets` (the arrays every test reads); th
 cheap-test kernel :func:`feature_tests` (range, head limits, incidence of one θ group,
 no rays) and :func:`feature_rays`; the sphere tests :func:`sphere_tests` and
 :func:`feature_rays_vs_spheres`; the batching and threading :class:`_RayBatches`
-(background casts) over the scenes of :class:`_Scenes`; and the driver ``_VisibilityRun``
-that feeds stacks of θ groups through them. Any configuration list works, grid or not: each row depends only on its
-own (z, θ), so a subset of rows (``lrplan.distributed``) gives the same rows.
+(background casts) over the scenes of :class:`_Scenes`; and the driver
+``_VisibilityRun`` that feeds stacks of θ groups through them. Any configuration list
+works, grid or not: each row depends only on its own (z, θ), so a subset of rows
+(``lrplan.distributed``) gives the same rows.
 """
 
 from __future__ import annotations

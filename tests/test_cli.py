@@ -111,6 +111,34 @@ QIF_ON_THE_CUBE = """<?xml version="1.0"?>
 """
 
 
+def test_the_api_export_refuses_every_input_of_the_cell(cell_yaml: Path) -> None:
+    """``lrplan.export`` (no CLI) knows every file the planned cell read, not only its cell
+    file: a features file or mesh named as the output is refused; no output names them."""
+    import lrplan
+    from lrplan.errors import FormatError
+    from lrplan.program import for_output
+
+    folder = cell_yaml.parent
+    mesh = _usd_mesh(folder / "fixture.usda")
+    qif = folder / "features.qif"
+    qif.write_text(QIF_ON_THE_CUBE, encoding="utf-8")
+    cell = folder / "with inputs.yaml"
+    cell.write_text(cell_yaml.read_text().replace("file: box.ply", "file: fixture.usda")
+                    + "features_file: features.qif\n")
+    program = lrplan.plan(lrplan.load(cell))
+    assert {str(mesh), str(qif), str(cell)} <= set(program.cell.inputs)
+    before = {p: p.read_bytes() for p in (mesh, qif, cell)}
+    for target in (qif, mesh):  # (a .yaml is no output format at all)
+        with pytest.raises(FormatError, match="refusing to overwrite an input file"):
+            lrplan.export(program, target)
+    assert {p: p.read_bytes() for p in before} == before
+    lrplan.export(program, folder / "out.json")
+    text = (folder / "out.json").read_text(encoding="utf-8")
+    assert str(folder) not in text and '"inputs"' not in text  # in memory only
+    back = lrplan.exporters.read(folder / "out.json")
+    assert back.cell == for_output(program).cell and back.cell.inputs == ()  # inputs are not compared
+
+
 def test_outputs_are_checked_before_planning(cell_yaml: Path, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     read_only = tmp_path / "read-only"

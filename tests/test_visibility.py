@@ -627,7 +627,8 @@ def test_theta_stacks_hold_each_configuration_once_in_groups_of_one_theta(monkey
 
 
 @pytest.mark.parametrize("robust", [False, True])
-def test_stacked_groups_give_what_each_group_gives_alone(monkeypatch: pytest.MonkeyPatch, robust: bool) -> None:
+def test_stacked_groups_give_what_each_group_gives_alone(monkeypatch: pytest.MonkeyPatch,
+                                                         robust: bool) -> None:
     """Many θ with a few z each (as adaptive rounds propose them) go through the tests in
     stacks; every matrix and ray count equals the one-θ-at-a-time computation (multi-point
     features, azimuth and elevation limits, static and rotating meshes, spheres)."""
