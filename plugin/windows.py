@@ -167,12 +167,15 @@ class _Lines:
         tol = 1e-6 * (scale + np.sqrt(pp))[:, None]
         rows = np.flatnonzero(best >= cos_delta[:, None] * near - tol)
         q, t = np.divmod(rows, n_t)
-        a = e[t] - p[q]
-        na_r, nw_r = np.einsum("rj,rj->r", a, nrm[q]), np.einsum("rj,rj->r", w[t], nrm[q])
+        # np.take: row gathers several times faster than fancy indexing
+        a = np.take(e, t, axis=0) - np.take(p, q, axis=0)
+        n_q, w_t = np.take(nrm, q, axis=0), np.take(w, t, axis=0)
+        na_r, nw_r = np.einsum("rj,rj->r", a, n_q), np.einsum("rj,rj->r", w_t, n_q)
         keep = np.flatnonzero(np.maximum(na_r + z_min_mm * nw_r, na_r + z_max_mm * nw_r) > 0.0)
-        a, q, t = a[keep], q[keep], t[keep]
-        return cls(np.einsum("rj,rj->r", a, w[t]), np.einsum("rj,rj->r", a, a), na_r[keep], nw_r[keep],
-                   np.einsum("rj,rj->r", a, up[t]), np.einsum("tj,tj->t", w, up)[t]), rows[keep]
+        a, t, w_t = np.take(a, keep, axis=0), t[keep], np.take(w_t, keep, axis=0)
+        ua = np.einsum("rj,rj->r", a, np.take(up, t, axis=0))
+        return cls(np.einsum("rj,rj->r", a, w_t), np.einsum("rj,rj->r", a, a), na_r[keep], nw_r[keep], ua,
+                   np.einsum("tj,tj->t", w, up)[t]), rows[keep]
 
     def select(self, rows: IntArray) -> _Lines:
         return _Lines(*(x[rows] for x in (self.aw, self.aa, self.na, self.nw, self.ua, self.uw)))
@@ -233,7 +236,8 @@ def _row_runs(cell: Cell, ln: _Lines, cos_delta: FloatArray) -> tuple[IntArray, 
     for k in np.flatnonzero(np.bincount(count)):  # one pass per width k, over all rows of that width
         rows = np.flatnonzero(count == k)
         inside = (np.zeros((len(rows), 0)) if k == 0 else
-                  np.sort(bp[rows][inner[rows]].reshape(len(rows), int(k)), axis=1))
+                  np.sort(np.take(bp, rows, axis=0)[np.take(inner, rows, axis=0)].reshape(len(rows), int(k)),
+                          axis=1))
         b = np.empty((len(rows), int(k) + 2))
         b[:, 0], b[:, 1:-1], b[:, -1] = zmin, inside, zmax
         mid = 0.5 * (b[:, 1:] + b[:, :-1])
