@@ -228,3 +228,18 @@ def test_a_multi_point_feature_with_two_runs_per_theta_goes_through_the_sweep() 
     assert calls and calls[0] > 0
     two = np.unique(runs.theta_deg[runs.group == 0], return_counts=True)[1]
     assert (two == 2).any()
+
+
+def test_points_that_never_face_the_track_have_no_window() -> None:
+    """Every row screened out (and a chunk with none left): empty runs, hulls and graph."""
+    n = np.array([[-1.0, 0.0, 0.0]])
+    feats = [Feature("A", "surface_point", np.array([[-200.0, 0.0, 300.0]]), n, 30.0),
+             Feature("H", "hole", np.array([[-200.0, 0.0, 300.0], [-200.0, 10.0, 300.0]]),
+                     np.tile(n, (2, 1)), 30.0)]
+    cell = simple_cell(features=feats)
+    cell.turntable = dataclasses.replace(cell.turntable, theta_min_deg=-10.0, theta_max_deg=10.0)
+    cell = validate_cell(cell)
+    assert len(point_runs(cell, np.arange(3), window_thetas(cell, 0.5))) == 0
+    runs, lat = finest_lattice(cell, 1.0, 0.5)
+    assert len(runs) == 0 and not lat.hull.seen.any() and not lat.graph.any()
+    assert lat.bound(np.zeros(0, dtype=np.int64)).stations == 0
