@@ -16,6 +16,12 @@ time of a cold run (all threads).
 ``seconds_warm`` / ``embree_ratio_warm``: the same cell computed again, its ray scenes
 kept from the previous call (what a Δ or sampling sweep pays per run).
 Targets (2-core machine): ≤ 3 s, embree_ratio ≥ 0.5.
+
+``scattered_*`` (what adaptive rounds ask for: ``--scattered`` configurations at random
+θ of the 0.5° lattice, a few z each): CPU time of the θ groups stacked (as computed)
+against one θ group per stack (the baseline, same run, same code), and of one small call
+(9 configurations) of ``compute_visibility`` (a fresh engine: scene lookup, target
+arrays, validation) against :class:`lrplan.visibility.VisibilityEngine` reused.
 """
 
 from __future__ import annotations
@@ -29,11 +35,12 @@ import time
 from typing import Any
 
 import numpy as np
+from lrplan import visibility
 from lrplan.cell import Cell
 from lrplan.example import generate_cell
-from lrplan.kinematics import grid
+from lrplan.kinematics import Configurations, grid
 from lrplan.raycast import EmbreeCaster, embree_available
-from lrplan.visibility import clear_scene_cache, compute_visibility
+from lrplan.visibility import VisibilityEngine, clear_scene_cache, compute_visibility
 
 
 def build_cell(quick: bool, seed: int) -> tuple[Cell, str]:
@@ -59,6 +66,47 @@ def raw_embree(log: list[tuple[Any, Any, Any, Any]], threads: int | None) -> flo
     return total
 
 
+def _cpu(fn: Any, repeats: int) -> float:
+    """Median process CPU time (s, all threads) of ``fn()`` over ``repeats`` runs."""
+    times = []
+    for _ in range(max(1, repeats)):
+        c = time.process_time()
+        fn()
+        times.append(time.process_time() - c)
+    return statistics.median(times)
+
+
+def scattered(cell: Cell, n: int, repeats: int, engine: str) -> dict[str, Any]:
+    """Stacked θ groups against one group per stack, and engine reuse (module docstring)."""
+    rng = np.random.default_rng(0)
+    tt, tr = cell.turntable, cell.track
+    lattice = np.arange(tt.theta_min_deg, tt.theta_max_deg, 0.5)
+    conf = Configurations(np.round(rng.uniform(tr.z_min_mm, tr.z_max_mm, n)),
+                          rng.choice(rng.choice(lattice, max(1, n // 3)), n), 0, 0)
+    eng = VisibilityEngine(cell, engine)
+    eng.compute(conf)  # scenes built
+    stacked = _cpu(lambda: eng.compute(conf), repeats)
+    stacks = visibility.theta_stacks
+
+    def one_by_one(theta_deg: Any, cost: int) -> list[tuple[Any, Any]]:
+        return [(th[k:k + 1], i[k:k + 1, :int((i[k] >= 0).sum())])
+                for th, i in stacks(theta_deg, cost) for k in range(len(th))]
+
+    visibility.theta_stacks = one_by_one  # type: ignore[assignment]
+    try:
+        alone = _cpu(lambda: eng.compute(conf), repeats)
+    finally:
+        visibility.theta_stacks = stacks
+    small = conf.subset(np.arange(9))
+    fresh = _cpu(lambda: compute_visibility(cell, small, engine=engine), 3 * repeats)
+    reused = _cpu(lambda: eng.compute(small), 3 * repeats)
+    return {"scattered_configurations": n, "scattered_thetas": int(len(np.unique(conf.theta_deg))),
+            "scattered_cpu_s": round(stacked, 4), "scattered_cpu_s_one_group_per_stack": round(alone, 4),
+            "scattered_speedup": round(alone / stacked, 3),
+            "small_call_cpu_s": round(fresh, 4), "small_call_engine_cpu_s": round(reused, 4),
+            "small_call_speedup": round(fresh / reused, 3)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -66,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="small cell, 50 mm × 10° sampling")
     ap.add_argument("--engine", default="auto", choices=["auto", "embree", "numpy"])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scattered", type=int, default=6000,
+                    help="configurations of the scattered (adaptive-like) set; 0: skip it")
     args = ap.parse_args(argv)
 
     t0 = time.perf_counter()
@@ -121,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         })
     else:
         out["embree_ratio"] = None
+    if args.scattered:
+        out.update(scattered(cell, args.scattered, args.repeats, args.engine))
     if args.json:
         print(json.dumps(out))
     else:
