@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from lrplan.cell import Cell, MeshPart
 from lrplan.errors import FormatError
-from lrplan.geometry import transform_mesh_4x4
+from lrplan.geometry import open_boundary, transform_mesh_4x4
 
 from . import Format, register_format
 
@@ -73,7 +73,26 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
         parts = [m for m in parts if m not in supplemental]
     if not parts:
         raise FormatError("the STEP file has no solids or shells to tessellate", where=str(p))
+    for m in parts:
+        _warn_if_open(m, str(p))
     return parts
+
+
+#: Open mesh boundary (mm) above which a tessellated part is reported: a closed solid has
+#: none (the NIST parts: exactly 0 mm, their only open edges have zero length).
+OPEN_BOUNDARY_WARN_MM = 1.0
+
+
+def _warn_if_open(mesh: MeshPart, where: str) -> None:
+    """A named warning when a tessellated part is not closed: OpenCASCADE leaves out a face
+    it cannot read or mesh without an error (the solid then comes as a "SHELL"), and beams
+    pass through the hole."""
+    edges, length = open_boundary(mesh.vertices_mm, mesh.faces)
+    if length > OPEN_BOUNDARY_WARN_MM:
+        log.warning("%s: the tessellated part %s is not closed (%d open edges, %.1f mm of boundary): a "
+                    "face may have failed to tessellate, or the part is an open shell; beams pass through "
+                    "such gaps. Check the STEP file (re-export it as AP214/AP242) or the part's faces",
+                    where, mesh.name, edges, length)
 
 
 # Runs in a child interpreter: only cascadio is imported there, so it starts in ~0.1 s.

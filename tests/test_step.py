@@ -52,3 +52,47 @@ def test_not_a_step_file(tmp_path) -> None:  # type: ignore[no-untyped-def]
 def test_bad_tolerance() -> None:
     with pytest.raises(FormatError, match="tolerance"):
         read_meshes(shared_path("data", "cad", "nist_ctc_01_asme1_ap242-e1.stp"), tol_linear_mm=-1)
+
+
+def test_a_face_that_fails_to_tessellate_is_a_named_warning(tmp_path, caplog) -> None:  # type: ignore[no-untyped-def]
+    """OpenCASCADE drops a face it cannot read without an error; the part then has a hole
+    that beams pass through. The intact NIST part is closed (no warning); with one face's
+    surface reference broken it loses that face and lrplan says so, naming part and gap."""
+    import logging
+    import re
+
+    from lrplan.geometry import open_boundary
+
+    path = shared_path("data", "cad", "nist_ctc_01_asme1_ap242-e1.stp")
+    with caplog.at_level(logging.WARNING, logger="lrplan"):
+        intact = read_meshes(path)
+    assert open_boundary(intact[0].vertices_mm, intact[0].faces)[1] == 0.0
+    assert "is not closed" not in caplog.text
+    text = open(path, encoding="latin-1").read()
+    broken_text, n = re.subn(r"^(#766=ADVANCED_FACE\(.*\),)#685(,\.T\.\);)$", r"\g<1>#9999999\g<2>",
+                             text, flags=re.MULTILINE)  # the face's surface: an entity that is not there
+    assert n == 1
+    broken = tmp_path / "broken.stp"
+    broken.write_text(broken_text, encoding="latin-1")
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="lrplan"):
+        parts = read_meshes(broken)
+    assert sum(m.n_triangles for m in parts) < intact[0].n_triangles  # the face is gone, silently
+    edges, length = open_boundary(parts[0].vertices_mm, parts[0].faces)
+    assert edges > 100 and length > 1000.0
+    assert f"broken.stp: the tessellated part {parts[0].name} is not closed ({edges} open edges" in caplog.text
+
+
+def test_open_boundary_of_closed_and_open_meshes() -> None:
+    from lrplan.geometry import open_boundary
+
+    v = np.array([[x, y, z] for x in (0, 10) for y in (0, 10) for z in (0, 10)], dtype=float)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    faces = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    assert open_boundary(v, faces) == (0, 0.0)
+    assert open_boundary(v, faces[2:]) == (4, 40.0)  # a side removed: its 4 edges of 10 mm
+    split = np.concatenate([v, v[:4]])  # duplicated vertices at a seam still close the cube
+    again = faces.copy()
+    again[:2] += 8 * (again[:2] < 4)
+    assert open_boundary(split, again) == (0, 0.0)
+    assert open_boundary(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)) == (0, 0.0)
