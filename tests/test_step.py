@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from conftest import shared_path
@@ -54,7 +56,8 @@ def test_bad_tolerance() -> None:
         read_meshes(shared_path("data", "cad", "nist_ctc_01_asme1_ap242-e1.stp"), tol_linear_mm=-1)
 
 
-def test_a_face_that_fails_to_tessellate_is_a_named_warning(tmp_path, caplog) -> None:  # type: ignore[no-untyped-def]
+def test_a_face_that_fails_to_tessellate_is_a_named_warning(tmp_path: Path, caplog: pytest.LogCaptureFixture
+                                                            ) -> None:
     """OpenCASCADE drops a face it cannot read without an error; the part then has a hole
     that beams pass through. The intact NIST part is closed (no warning); with one face's
     surface reference broken it loses that face and lrplan says so, naming part and gap."""
