@@ -83,7 +83,8 @@ def test_a_face_that_fails_to_tessellate_is_a_named_warning(tmp_path: Path, capl
     assert sum(m.n_triangles for m in parts) < intact[0].n_triangles  # the face is gone, silently
     edges, length = open_boundary(parts[0].vertices_mm, parts[0].faces)
     assert edges > 100 and length > 1000.0
-    assert f"broken.stp: the tessellated part {parts[0].name} is not closed ({edges} open edges" in caplog.text
+    said = f"broken.stp: the tessellated part {parts[0].name} is not closed ({edges} open edges"
+    assert said in caplog.text
 
 
 def test_open_boundary_of_closed_and_open_meshes() -> None:
