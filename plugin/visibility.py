@@ -420,7 +420,6 @@ class _Rows:
     feature), each block in the targets' order; per feature its first row, point count
     and cos Δ."""
 
-    groups: int
     owner: IntArray
     starts: IntArray
     n_pts_f: IntArray
@@ -430,7 +429,7 @@ class _Rows:
     @classmethod
     def of(cls, t: Targets, groups: int) -> _Rows:
         g = np.arange(groups)
-        return cls(groups, (t.owner[None, :] + t.n_feat * g[:, None]).reshape(-1),
+        return cls((t.owner[None, :] + t.n_feat * g[:, None]).reshape(-1),
                    (t.starts[None, :] + t.n_points * g[:, None]).reshape(-1),
                    np.tile(t.n_pts_f, groups), np.tile(t.cos_delta_f, groups), t.single_point)
 
