@@ -10,7 +10,9 @@ mm. ``tol_linear_mm`` is OCCT's chord deflection in mm (default 0.01 mm, measure
 the worst chord of CTC-01's cylinders deviates 0.005 mm): well below the 0.1 mm
 tolerance the visibility tests allow at a target, so features on curved faces stay
 on the mesh. PMI graphics and supplemental geometry (Path3D/PointCloud nodes, and
-the small "SHELL"/"COMPOUND" meshes of the NIST parts) are dropped unless asked.
+the small "SHELL"/"COMPOUND" meshes of the NIST parts) are dropped unless asked — but
+not when fewer parts come out closed than the file declares solids: a solid that lost a
+face comes as an open "SHELL" too. Every open part is a named warning.
 """
 
 from __future__ import annotations
@@ -66,15 +68,9 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
         if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
             continue
         parts.append(_part(geom, transform, scale, f"{p.stem}/{geom_name}", rotating))
-    supplemental = [m for m in parts if m.name.rsplit("/", 1)[-1].upper().startswith(SUPPLEMENTAL_PREFIXES)]
-    if not keep_supplemental and len(supplemental) < len(parts):
-        for m in supplemental:
-            log.info("%s: dropped supplemental mesh %s (%d triangles)", p, m.name, m.n_triangles)
-        parts = [m for m in parts if m not in supplemental]
     if not parts:
         raise FormatError("the STEP file has no solids or shells to tessellate", where=str(p))
-    for m in parts:
-        _warn_if_open(m, str(p))
+    parts = _kept_parts(parts, _declared_solids(data), keep_supplemental, str(p))
     return parts
 
 
@@ -82,17 +78,48 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
 #: none (the NIST parts: exactly 0 mm, their only open edges have zero length).
 OPEN_BOUNDARY_WARN_MM = 1.0
 
+#: The STEP entities that are solids (a MANIFOLD_SOLID_BREP and its subtypes).
+_SOLID_ENTITIES = (b"MANIFOLD_SOLID_BREP(", b"BREP_WITH_VOIDS(", b"FACETED_BREP(")
 
-def _warn_if_open(mesh: MeshPart, where: str) -> None:
-    """A named warning when a tessellated part is not closed: OpenCASCADE leaves out a face
-    it cannot read or mesh without an error (the solid then comes as a "SHELL"), and beams
-    pass through the hole."""
-    edges, length = open_boundary(mesh.vertices_mm, mesh.faces)
-    if length > OPEN_BOUNDARY_WARN_MM:
-        log.warning("%s: the tessellated part %s is not closed (%d open edges, %.1f mm of boundary): a "
-                    "face may have failed to tessellate, or the part is an open shell; beams pass through "
-                    "such gaps. Check the STEP file (re-export it as AP214/AP242) or the part's faces",
-                    where, mesh.name, edges, length)
+
+def _declared_solids(data: bytes) -> int:
+    """How many solid B-reps the STEP file declares."""
+    return sum(data.count(name) for name in _SOLID_ENTITIES)
+
+
+def _kept_parts(parts: list[MeshPart], solids: int, keep_supplemental: bool, where: str) -> list[MeshPart]:
+    """The parts without the supplemental meshes (PMI graphics, the NIST parts' small
+    "SHELL"/"COMPOUND" meshes) unless asked, and a named warning for each part not closed.
+
+    OpenCASCADE leaves out a face it cannot read or mesh without an error: the solid then
+    comes as an open "SHELL", named like supplemental geometry, and beams pass through the
+    hole. So the supplemental meshes are dropped only while the closed parts account for
+    every solid the file declares; otherwise they are kept, with a warning.
+    """
+    boundary = [open_boundary(m.vertices_mm, m.faces) for m in parts]
+    is_open = [length > OPEN_BOUNDARY_WARN_MM for _, length in boundary]
+    supplemental = [m.name.rsplit("/", 1)[-1].upper().startswith(SUPPLEMENTAL_PREFIXES) for m in parts]
+    closed = len(parts) - sum(is_open)
+    if not keep_supplemental and any(supplemental) and not all(supplemental):
+        if closed >= solids:
+            for m, sup in zip(parts, supplemental, strict=True):
+                if sup:
+                    log.info("%s: dropped supplemental mesh %s (%d triangles)", where, m.name, m.n_triangles)
+            kept = [k for k, sup in enumerate(supplemental) if not sup]
+            parts, boundary, is_open = [parts[k] for k in kept], [boundary[k] for k in kept], \
+                [is_open[k] for k in kept]
+        else:
+            names = ", ".join(m.name for m, sup in zip(parts, supplemental, strict=True) if sup)
+            log.warning("%s: the file declares %d solid(s) but only %d tessellated part(s) are closed: a "
+                        "solid may have lost a face, so the supplemental meshes (%s) are kept, not dropped",
+                        where, solids, closed, names)
+    for m, (edges, length), bad in zip(parts, boundary, is_open, strict=True):
+        if bad:
+            log.warning("%s: the tessellated part %s is not closed (%d open edges, %.1f mm of boundary): a "
+                        "face may have failed to tessellate, or the part is an open shell; beams pass "
+                        "through such gaps. Check the STEP file (re-export it as AP214/AP242) or the "
+                        "part's faces", where, m.name, edges, length)
+    return parts
 
 
 # Runs in a child interpreter: only cascadio is imported there, so it starts in ~0.1 s.

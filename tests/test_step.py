@@ -100,3 +100,39 @@ def test_open_boundary_of_closed_and_open_meshes() -> None:
     again[:2] += 8 * (again[:2] < 4)
     assert open_boundary(split, again) == (0, 0.0)
     assert open_boundary(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)) == (0, 0.0)
+
+
+def _two_bodies(first: str, second: str) -> str:
+    """One STEP file holding two NIST parts (the second's entity ids moved past the first's)."""
+    import re
+
+    texts = [open(shared_path("data", "cad", name), encoding="latin-1").read() for name in (first, second)]
+    a, b = (t.index("DATA;") + len("DATA;") for t in texts)
+    end_a, end_b = texts[0].index("ENDSEC;", a), texts[1].index("ENDSEC;", b)
+    moved = re.sub(r"#(\d+)", lambda m: f"#{int(m.group(1)) + 10_000_000}", texts[1][b:end_b])
+    return texts[0][:end_a] + moved + texts[0][end_a:]
+
+
+def test_a_broken_body_of_an_assembly_is_kept_not_dropped_as_supplemental(tmp_path: Path,
+                                                                         caplog: pytest.LogCaptureFixture
+                                                                         ) -> None:
+    """Two bodies in one file, one losing a face: it comes as an open "SHELL", named like the
+    supplemental meshes that are dropped. Since fewer parts are closed than the file declares
+    solids, nothing is dropped, with a warning; intact, both solids and nothing else."""
+    import logging
+    import re
+
+    text = _two_bodies("nist_ctc_01_asme1_ap242-e1.stp", "nist_ftc_10_asme1_ap242-e2.stp")
+    intact, broken = tmp_path / "two.stp", tmp_path / "two broken.stp"
+    intact.write_text(text, encoding="latin-1")
+    broken.write_text(re.sub(r"^(#766=ADVANCED_FACE\(.*\),)#685(,\.T\.\);)$", r"\g<1>#9999999\g<2>", text,
+                             flags=re.MULTILINE), encoding="latin-1")
+    with caplog.at_level(logging.WARNING, logger="lrplan"):
+        whole = read_meshes(intact)
+    assert sorted(m.n_triangles for m in whole) == [11_176, 39_722] and not caplog.text
+    with caplog.at_level(logging.WARNING, logger="lrplan"):
+        parts = read_meshes(broken)
+    by_name = {m.name.rsplit("/", 1)[-1]: m.n_triangles for m in parts}
+    assert by_name["SOLID"] == 39_722 and by_name["SHELL"] < 11_176  # the broken plate is there
+    assert "declares 2 solid(s) but only 1 tessellated part(s) are closed" in caplog.text
+    assert "the tessellated part two broken/SHELL is not closed" in caplog.text
