@@ -126,7 +126,9 @@ class AdaptiveOptions:
 
 @dataclass
 class RoundStats:
-    """One round: configurations added by origin, the re-solve's result, its time (s)."""
+    """One round: configurations added by origin, the re-solve's result (``count_proven``:
+    its station count proven minimal on the configurations so far, else it stopped at its
+    share of the time limit with ``bound`` below), its time (s)."""
 
     round: int
     added: dict[str, int]
@@ -138,6 +140,7 @@ class RoundStats:
     seconds: float
     lattice_bound: int = 0
     unreached_features: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    count_proven: bool = False
 
 
 @dataclass
@@ -179,8 +182,11 @@ class AdaptiveResult:
                 "adaptive_lattice_unreachable": len(bound.unseen),
                 "adaptive_lattice_exact_configurations": bound.cast,
                 "adaptive_lattice_certify_tries": self.certify_tries,
-                "adaptive_history": [(r.round, r.configurations, r.stations, r.unreached, r.bound,
-                                      r.lattice_bound) for r in self.rounds]}
+                # per round, labelled (no timings: outputs are deterministic)
+                "adaptive_history": [{"round": r.round, "configurations": r.configurations,
+                                      "stations": r.stations, "unreached": r.unreached,
+                                      "set_cover_bound": r.bound, "count_proven": r.count_proven,
+                                      "lattice_bound": r.lattice_bound} for r in self.rounds]}
 
 
 # ---------------------------------------------------------------------------------------
@@ -627,7 +633,7 @@ def _round_stats(r: int, added: dict[str, int], n: int, sol: Solution, bounds: _
                  t_start: float) -> RoundStats:
     return RoundStats(r, added, n, sol.n_stations, len(sol.unreachable), sol.station_lower_bound, fresh,
                       time.perf_counter() - t_start, bounds.of(sol).stations,
-                      _unreached(sol))
+                      _unreached(sol), bool(sol.stations_proven))
 
 
 def _stale_reason(last: list[RoundStats], lattice: Lattice) -> str:

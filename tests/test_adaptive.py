@@ -59,6 +59,11 @@ def test_narrow_window_found_by_adaptive_not_by_the_coarse_grid() -> None:
     assert p.n_stations == 1 and not p.partial and p.stations_proven
     assert p.stations[0].off_grid
     assert {fm.feature for fm in p.stations[0].features} == {"N0", "N1"}
+    # each round labelled: its count proven on the configurations so far (bound met)
+    history = adaptive.solution.stats["adaptive_history"]
+    assert isinstance(history, list) and [h["round"] for h in history] == list(range(len(history)))
+    assert all(h["count_proven"] and h["stations"] == h["set_cover_bound"] for h in history)
+    assert history[0]["stations"] == 2 and history[-1]["stations"] == 1
     assert check_program(p) == []
     # the station's visibility, recomputed alone at its own (z, θ), is what was solved on
     _, changed = recheck_stations(cell, adaptive.visibility, adaptive.solution.stations)
