@@ -70,8 +70,7 @@ def read_meshes(path: str | os.PathLike[str], *, tol_linear_mm: float | None = N
         parts.append(_part(geom, transform, scale, f"{p.stem}/{geom_name}", rotating))
     if not parts:
         raise FormatError("the STEP file has no solids or shells to tessellate", where=str(p))
-    parts = _kept_parts(parts, _declared_solids(data), keep_supplemental, str(p))
-    return parts
+    return _kept_parts(parts, _declared_solids(data), keep_supplemental, str(p))
 
 
 #: Open mesh boundary (mm) above which a tessellated part is reported: a closed solid has
@@ -93,13 +92,14 @@ def _kept_parts(parts: list[MeshPart], solids: int, keep_supplemental: bool, whe
 
     OpenCASCADE leaves out a face it cannot read or mesh without an error: the solid then
     comes as an open "SHELL", named like supplemental geometry, and beams pass through the
-    hole. So the supplemental meshes are dropped only while the closed parts account for
-    every solid the file declares; otherwise they are kept, with a warning.
+    hole. So the supplemental meshes are dropped only while the closed other parts account
+    for every solid the file declares; otherwise they are kept, with a warning.
     """
     boundary = [open_boundary(m.vertices_mm, m.faces) for m in parts]
     is_open = [length > OPEN_BOUNDARY_WARN_MM for _, length in boundary]
     supplemental = [m.name.rsplit("/", 1)[-1].upper().startswith(SUPPLEMENTAL_PREFIXES) for m in parts]
-    closed = len(parts) - sum(is_open)
+    # a closed mesh named like supplemental geometry stands for no solid
+    closed = sum(1 for bad, sup in zip(is_open, supplemental, strict=True) if not bad and not sup)
     if not keep_supplemental and any(supplemental) and not all(supplemental):
         if closed >= solids:
             for m, sup in zip(parts, supplemental, strict=True):
