@@ -215,11 +215,12 @@ def _rays_vs_balls(o: FloatArray, d: FloatArray, length: FloatArray, centres: Fl
 
 
 def _rotate_rows(x: NDArray[Any], rot: FloatArray) -> NDArray[Any]:
-    """Rows x (R,3) rotated by rot (3,3): x @ rot.T, by columns (matmul is slow for K = 3)."""
+    """Rows x (R,3) rotated by rot, one (3,3) for all or one per row (R,3,3): x @ rot.T,
+    by columns (matmul is slow for K = 3)."""
     r = rot.astype(x.dtype)
-    out = x[:, :1] * r[:, 0]
-    out += x[:, 1:2] * r[:, 1]
-    out += x[:, 2:3] * r[:, 2]
+    out = x[:, :1] * r[..., 0]
+    out += x[:, 1:2] * r[..., 1]
+    out += x[:, 2:3] * r[..., 2]
     return out
 
 
@@ -549,21 +550,21 @@ def feature_tests(t: Targets, z: FloatArray, e: FloatArray, w: FloatArray, head:
     """Range, head limits and incidence of every feature from the sources λ_t(z) = e + z·w
     (table frame of one θ; ``head``: table-frame direction → sensor frame): status and
     incidence (n_z, F), ``ray_z`` indexing z."""
-    out = stacked_feature_tests(t, _Rows.of(t, 1), np.asarray(z, dtype=np.float64)[None, :], e[None, :],
-                                w[None, :], head[None, :, :])
+    z = np.asarray(z, dtype=np.float64)
+    out = stacked_feature_tests(t, _Rows.of(t, 1), z[None, :], np.array([z.min()]), np.array([z.max()]),
+                                e[None, :], w[None, :], head[None, :, :])
     return FeatureTests(out.status[0], out.incidence[0], out.ray_z, out.ray_point)
 
 
-def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, e: FloatArray, w: FloatArray,
-                          head: FloatArray) -> FeatureTests:
-    """:func:`feature_tests` of G θ groups at once: z (G, n_z) padded with NaN, e, w (G, 3),
-    head (G, 3, 3); ``rs`` the stacked bookkeeping (:class:`_Rows` of G)."""
+def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, z_lo: FloatArray, z_hi: FloatArray,
+                          e: FloatArray, w: FloatArray, head: FloatArray) -> FeatureTests:
+    """:func:`feature_tests` of G θ groups at once: z (G, n_z) padded with NaN, each group's
+    z range (G,), e, w (G, 3), head (G, 3, 3); ``rs`` the stacked bookkeeping (:class:`_Rows`
+    of G)."""
     ln = _Line.of(t, e, w, head)
     n_g, n_z = z.shape
     n_rows, n_feat = n_g * t.n_points, n_g * t.n_feat
-    with np.errstate(invalid="ignore"):
-        zl, zh = np.nanmin(z, axis=1), np.nanmax(z, axis=1)
-    skip_f, safe = _whole_rows(t, rs, ln, np.repeat(zl, t.n_points), np.repeat(zh, t.n_points))
+    skip_f, safe = _whole_rows(t, rs, ln, np.repeat(z_lo, t.n_points), np.repeat(z_hi, t.n_points))
     comp = np.flatnonzero(~skip_f)
     fstat = np.full((n_feat, n_z), ANGLE, dtype=np.uint8)
     finc = np.full((n_feat, n_z), np.nan, dtype=np.float32)
@@ -1161,20 +1162,15 @@ class _VisibilityRun:
         if sc.sta_theta is not None:
             return _StaticRays(mask, theta=g.theta[group])
         sel = np.flatnonzero(mask)
-        rot = g.rot[group[sel]].astype(F32)
-        d = rays.d[sel]
-        d_cell = d[:, :1] * rot[:, :, 0]
-        d_cell += d[:, 1:2] * rot[:, :, 1]
-        d_cell += d[:, 2:3] * rot[:, :, 2]
         assert sc.sta is not None
         o_cell = (g.lam_c - sc.sta.centre).astype(F32)[np.take(rays.conf, sel)]
-        return _StaticRays(mask, o_cell=o_cell, d_cell=d_cell)
+        return _StaticRays(mask, o_cell=o_cell, d_cell=_rotate_rows(rays.d[sel], g.rot[group[sel]]))
 
     def _features(self, g: _StackGeometry) -> None:
         t, batches, rot_centre = self.t, self.rays, self.eng.scenes.rot_centre
         valid = g.idx >= 0
         batches.counts["pairs"] += int(valid.sum()) * t.n_points
-        tests = stacked_feature_tests(t, self.eng.rows(len(g.theta)), g.z, g.e, g.w, g.head)
+        tests = stacked_feature_tests(t, self.eng.rows(len(g.theta)), g.z, g.z_lo, g.z_hi, g.e, g.w, g.head)
         self.feat_status[g.idx[valid]] = tests.status[valid]
         self.incidence[g.idx[valid]] = tests.incidence[valid]
         if len(tests.ray_z) == 0:
