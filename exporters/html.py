@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from lrplan.arrays import FloatArray
 from lrplan.cell import Cell
 from lrplan.decimate import cluster, cluster_size_for
 from lrplan.display import deg, mm, seconds
@@ -52,8 +53,6 @@ PART_COLOURS = ("#8fa8c8", "#c8a98f", "#9cc89a", "#c89ac0", "#c8c48f", "#8fc4c8"
 STATIC_COLOUR = "#9a9a9a"
 STATION_COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
                    "#17becf", "#bcbd22", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173")
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 from lrplan import usdfile
+from lrplan.arrays import FloatArray
 from lrplan.cell import Cell
 from lrplan.errors import FormatError, LrplanError
 from lrplan.io import atomic_path, cell_inputs, check_not_input, program_inputs
@@ -77,7 +78,6 @@ from lrplan.usdschema import (
     resolve_units,
     stage_prims,
 )
-from numpy.typing import NDArray
 
 from . import Format, register_format
 from . import json as program_json
@@ -91,8 +91,6 @@ BEAM_WIDTH_MM = 2.0
 FEATURE_COLOR = (0.1, 0.6, 1.0)
 SPHERE_COLOR = (1.0, 0.55, 0.0)
 ATTR_TOLERANCE = 1e-9  # relative, for geometry stored in stage units
-
-FloatArray = NDArray[np.float64]
 
 
 # ---------------------------------------------------------------- naming and frames

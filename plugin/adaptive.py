@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .cell import Cell, Sampling
 from .feasibility import reachable_configurations
 from .kinematics import Configurations, Motion
@@ -76,9 +77,6 @@ from .windows import WindowRuns, group_hull_runs, window_candidates
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 # Where a configuration came from (AdaptiveResult.origin).
 COARSE, STENCIL, WINDOW, SPHERE_BOUNDARY, CERTIFICATE = 0, 1, 2, 3, 4

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .bits import pack_rows
 from .cell import Cell, feature_points
 from .instrument import K95, Instrument, point_covariances_mm2, range_sigma_mm, u95_mm
@@ -56,9 +57,6 @@ from .visibility import Visibility
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 #: Point-pairs evaluated at once by :func:`instrument_u95` (bounds the temporaries).
 PAIR_CHUNK = 400_000

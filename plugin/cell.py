@@ -14,13 +14,11 @@ from dataclasses import dataclass, field, fields, replace
 from typing import ClassVar
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from .arrays import FloatArray, IntArray
 from .errors import CellError, Item
 from .instrument import Budget, Instrument, validate_budget, validate_instrument
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 FEATURE_KINDS = ("surface_point", "hole", "cylinder", "plane", "slot", "edge_point", "sphere")
 

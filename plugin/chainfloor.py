@@ -26,11 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .bits import bit_count
-
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int64]
-FloatArray = NDArray[np.float64]
 
 MAX_NODES = 2000       # candidate configurations (a rows × rows min-plus per state)
 MAX_FEATURES = 10      # tracked features (2^10 feature subsets at most)

@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .bits import bit_count, pack_rows, subset_or
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .chainfloor import MAX_SPHERES, chain_floor
@@ -54,9 +55,6 @@ from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
 
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
-FloatArray = NDArray[np.float64]
 
 MAX_ENUM_ROWS = 16      # exact enumeration of the minimal sets up to 2^16 subsets
 MAX_LAYER = 128         # replacement candidates per station (the nearest ones)

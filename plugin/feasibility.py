@@ -11,12 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import BoolArray, IntArray
 from .bits import pack_rows, popcount
-
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int64]
 
 SEEN_BY_NONE = "seen by no configuration"
 UNREACHABLE = "seen only from configurations that no sphere chain can reach"

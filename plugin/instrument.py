@@ -46,11 +46,9 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import FloatArray
 from .errors import CellError
-
-FloatArray = NDArray[np.float64]
 
 #: Coverage factor of the expanded uncertainty U95 (k = 2 along the worst direction).
 K95 = 2.0

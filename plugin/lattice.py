@@ -36,8 +36,8 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .cell import Cell
 from .kinematics import Configurations
 from .visibility import compute_visibility
@@ -53,9 +53,6 @@ from .windows import (
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 # Lattice configurations cast at once by :func:`certify`; the first chunk is a spread
 # sample (every k-th point), smaller, so that a failing certificate costs little.

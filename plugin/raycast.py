@@ -40,12 +40,11 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray
 from .errors import LrplanError
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 ENGINES = ("auto", "embree", "numpy")
 # Rays per Embree call: bounds the float32 copies (~40 bytes a ray).

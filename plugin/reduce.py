@@ -15,13 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, IntArray
 from .bits import pack_rows, popcount
 from .feasibility import reachable_configurations
 
 log = logging.getLogger(__name__)
 
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int64]
 
 _BATCH = 128   # rows sieved at once: (batch × batch) and (batch × kept) tests
 _SPARSE = 0.05  # share of pairs left below which the test goes on surviving pairs only

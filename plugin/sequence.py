@@ -18,15 +18,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .bits import bit_count, pack_rows, popcount, subset_or
 from .errors import SolverError
 from .feasibility import is_feasible
 
 log = logging.getLogger(__name__)
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 MaskArray = NDArray[np.uint64]
 
 HELD_KARP = "held_karp"

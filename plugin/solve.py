@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from . import methods
+from .arrays import BoolArray, FloatArray, IntArray
 from .bounds import set_cover
 from .cycle import CycleResult, Priced, TimeUp, price, shortest_cycle
 from .errors import SolverError
@@ -30,9 +30,6 @@ from .sequence import order_stations
 
 log = logging.getLogger(__name__)
 
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
-FloatArray = NDArray[np.float64]
 
 # Solution.status values
 OPTIMAL = "optimal"            # station count proven minimal, every phase ran to its end

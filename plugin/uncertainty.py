@@ -42,12 +42,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import FloatArray, IntArray
 from .cell import Cell, feature_points
 from .instrument import K95, Instrument, point_covariances_mm2, sphere_covariances_mm2, u95_mm
 from .kinematics import beam_sources, rotation_matrices
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 #: A registration whose condition number exceeds this is flagged ill-conditioned: the
 #: spheres are nearly collinear (cond ≈ (length / width)² of the sphere triangle).

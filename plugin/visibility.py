@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .arrays import FloatArray, IntArray
 from .cell import Cell, MeshPart, Sensor, Turntable, VisibilityOptions, feature_points, validate_cell
 from .kinematics import Configurations, beam_sources, cell_to_table, rotation_matrices
 from .raycast import Caster, default_edge_margin_mm, make_caster, resolve_engine, scene_centre
@@ -107,8 +108,6 @@ class Visibility:
 log = logging.getLogger(__name__)
 
 Progress = Callable[[int, int], None]
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 F32 = np.float32
 
 # Pairs (configurations × points) evaluated at once: bounds the temporaries.

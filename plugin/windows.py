@@ -32,14 +32,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
+from .arrays import BoolArray, FloatArray, IntArray
 from .cell import Cell, feature_points
 from .kinematics import beam_sources, rotation_matrices
-
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
 
 # (points × θ) rows evaluated at once: bounds the temporaries (~13 pieces × 3 floats each).
 _ROWS = 200_000

@@ -20,13 +20,10 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ..arrays import BoolArray, IntArray
 from ..errors import SolverError
 from ..feasibility import distinct_rows, grow, is_feasible
-
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.int64]
 
 DEFAULT = "chains"
 

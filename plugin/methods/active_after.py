@@ -13,16 +13,14 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ..arrays import FloatArray
 from ..bounds import set_cover
 from ..feasibility import is_feasible
 from ..mip import INF, Mip, MipResult
 from . import BoolArray, Deadline, IntArray, MethodResult, register
 
 log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 def build_active_after(cov: BoolArray, sph: BoolArray, n_s: int, slots: int) -> Mip:

@@ -11,13 +11,11 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ..arrays import FloatArray
 from ..mip import INF, Mip
 from . import BoolArray, IntArray, MethodResult, register
 from .active_after import slot_strategy
-
-FloatArray = NDArray[np.float64]
 
 
 def build_active_once(cov: BoolArray, sph: BoolArray, n_s: int, slots: int) -> Mip:

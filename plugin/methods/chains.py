@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..arrays import FloatArray
 from ..bits import bit_count, pack_rows, subset_or
 from ..bounds import set_cover
 from ..feasibility import closure_unions, first_station, is_feasible
@@ -40,8 +41,6 @@ from ..mip import INF, Mip
 from . import BoolArray, Deadline, IntArray, MethodResult, register
 
 log = logging.getLogger(__name__)
-
-FloatArray = NDArray[np.float64]
 
 
 class ChainModel:
