@@ -155,19 +155,6 @@ def build_chain(cell: Cell, inst: Instrument, z_mm: FloatArray, theta_deg: Float
                  sph_cov, st_pts, pt_cov, fs, _depths(spheres))
 
 
-def sphere_chain(centres: FloatArray, spheres: list[IntArray], sphere_cov: list[FloatArray],
-                 n_features: int) -> Chain:
-    """A chain of sphere readings only (no feature measured): what the registration needs.
-
-    ``sphere_cov[t]`` are the table-frame covariances of ``spheres[t]`` (as
-    :func:`build_chain` makes them); planning caches them per configuration."""
-    m = len(spheres)
-    none3, none_i = np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
-    return Chain(np.asarray(centres, dtype=np.float64), none3, none3, none_i,
-                 [np.asarray(s, dtype=np.int64) for s in spheres], list(sphere_cov), [none_i] * m,
-                 [np.zeros((0, 3, 3))] * m, np.full(n_features, -1, dtype=np.int64), _depths(spheres))
-
-
 def chain_of_program(cell: Cell, inst: Instrument, program: object) -> Chain:
     """The chain of an assembled :class:`~lrplan.program.Program` (its stations, in order)."""
     stations = program.stations  # type: ignore[attr-defined]
@@ -370,14 +357,6 @@ def _plan_registration(chain: Chain) -> _Registration:
                                                             enumerate(zip(sizes, reg, strict=True))],
                          r.centroid[0], r.condition[0],
                          [r.est_weights[0, t, :k] for t, k in enumerate(sizes)], r.broken[0], r.cov6[0])
-
-
-def transform_covariances(chain: Chain) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
-    """The registration part of :func:`linearised`, without features or hulls: per station
-    the covariance (m, 6, 6) of its transform error (ω rad, τ mm), the centroid (m, 3) its
-    τ refers to, and whether it is ill-conditioned (here or upstream: its U95 is ∞)."""
-    reg = _plan_registration(chain)
-    return reg.cov6, reg.centroid, reg.broken
 
 
 # ----------------------------------------------------------------------------- feature geometry
