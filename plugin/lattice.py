@@ -40,7 +40,7 @@ import numpy as np
 from .arrays import BoolArray, FloatArray, IntArray
 from .cell import Cell
 from .kinematics import Configurations
-from .visibility import compute_visibility
+from .visibility import VisibilityEngine
 from .windows import (
     WindowHull,
     WindowRuns,
@@ -187,12 +187,12 @@ def certify(cell: Cell, lattice: Lattice, witnesses: IntArray, engine: str = "au
     # first with one sphere (fewer occluders: a superset of the witnesses' visibility; the
     # sphere tests are most of the cost), then exactly where that sees two witnesses
     quick = dataclasses.replace(cell, features=feats, spheres=cell.spheres[:1], n_s=1)
+    quick_vis, exact_vis = VisibilityEngine(quick, engine), VisibilityEngine(exact, engine)  # for every chunk
     cast, hits = 0, np.zeros((0, len(witnesses)), dtype=bool)
     while cast < len(z) and len(hits) == 0:
         part = np.arange(cast, min(len(z), cast + (CERTIFY_FIRST if cast == 0 else CERTIFY_CHUNK)))
-        two = part[compute_visibility(quick, Configurations(z[part], t[part], 0, 0), engine=engine)
-                   .coverage.sum(axis=1) >= 2]
-        vis = compute_visibility(exact, Configurations(z[two], t[two], 0, 0), engine=engine)
+        two = part[quick_vis.compute(Configurations(z[part], t[part], 0, 0)).coverage.sum(axis=1) >= 2]
+        vis = exact_vis.compute(Configurations(z[two], t[two], 0, 0))
         bad = (vis.coverage.sum(axis=1) >= 2) & (vis.spheres.sum(axis=1) >= cell.n_s)
         hits, where = vis.coverage[bad], two[bad]
         cast += len(part)
