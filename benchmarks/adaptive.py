@@ -48,7 +48,7 @@ from lrplan.kinematics import Configurations, Motion, grid
 from lrplan.pipeline import Planned, run
 from lrplan.reduce import dominated_rows
 from lrplan.solve import solve
-from lrplan.visibility import compute_visibility
+from lrplan.visibility import VisibilityEngine
 
 GRIDS = (("60x15", 60.0, 15.0), ("10x5", 10.0, 5.0), ("2x1", 2.0, 1.0))
 COARSE = (60.0, 15.0)
@@ -67,9 +67,10 @@ def streamed_count(cell: Cell, z_step_mm: float, theta_step_deg: float) -> tuple
     keep_cov = np.zeros((0, len(cell.features)), dtype=bool)
     keep_sph = np.zeros((0, len(cell.spheres)), dtype=bool)
     seen = np.zeros(len(cell.features), dtype=bool)
+    eng = VisibilityEngine(cell)  # its scenes for every chunk
     for a in range(0, len(conf), CHUNK):
         part = conf.subset(np.arange(a, min(a + CHUNK, len(conf))))
-        vis = compute_visibility(cell, part)
+        vis = eng.compute(part)
         usable = vis.spheres.sum(axis=1) >= cell.n_s
         seen |= vis.coverage.any(axis=0)
         cov = np.concatenate([keep_cov, vis.coverage[usable]])
