@@ -131,8 +131,9 @@ def cli_once(path: Path, out: Path) -> float:
     """Wall time (s) of the command itself, ``lrplan plan CELL -o program.lrp.xml -o
     program.json``, in a fresh process: Python's start, the imports and the scene build
     (nothing cached) come on top of the in-process phases."""
-    cmd = [sys.executable, "-m", "lrplan.app.cli", "plan", str(path),
-           "-o", str(out / "cli.lrp.xml"), "-o", str(out / "cli.json")]
+    script = Path(sys.executable).parent / "lrplan"  # the console script, as typed
+    command = [str(script)] if script.is_file() else [sys.executable, "-m", "lrplan.app.cli"]
+    cmd = [*command, "plan", str(path), "-o", str(out / "cli.lrp.xml"), "-o", str(out / "cli.json")]
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True)
     if done.returncode not in (0, 2):           # 2: a partial program, written all the same

@@ -7,7 +7,6 @@ def numpy_problem() -> str | None:
     """What is wrong with the numpy this Python imported (or would import: found without
     importing it, so ``import lrplan`` stays light), or None: lrplan needs numpy ≥ 2.0, and
     inside a host (Blender, FreeCAD) an older system numpy earlier on sys.path wins silently."""
-    import importlib.metadata
     import importlib.util
     import os
     import sys
@@ -21,10 +20,10 @@ def numpy_problem() -> str | None:
         if spec is None or not spec.origin:
             return None  # no numpy at all: its import says so
         where = os.path.dirname(os.path.dirname(spec.origin))
-        found = list(importlib.metadata.Distribution.discover(name="numpy", path=[where]))
-        if not found:
+        found = _numpy_version(os.path.dirname(spec.origin), where)
+        if found is None:
             return None
-        version = found[0].version
+        version = found
     head = version.split(".")[0]
     if not head.isdigit() or int(head) >= 2:
         return None
@@ -34,3 +33,22 @@ def numpy_problem() -> str | None:
             "e.g. /usr/lib/python3/dist-packages). Put the environment lrplan is installed in first "
             "(sys.path.insert(0, <its site-packages>), before anything imports numpy), or upgrade that numpy")
 
+
+
+def _numpy_version(package: str, where: str) -> str | None:
+    """The version of the numpy in ``package`` (its folder) without importing it: its
+    ``version.py`` (``version = "2.4.6"``, every numpy since 1.9), else its distribution's
+    metadata in ``where`` (importlib.metadata: 0.1 s of imports, so only when needed)."""
+    import re
+
+    try:
+        with open(f"{package}/version.py", encoding="utf-8") as f:
+            m = re.search(r"^version\s*[:=][^\n'\"]*['\"]([^'\"]+)['\"]", f.read(), re.M)
+    except OSError:
+        m = None
+    if m:
+        return m.group(1)
+    import importlib.metadata
+
+    found = list(importlib.metadata.Distribution.discover(name="numpy", path=[where]))
+    return found[0].version if found else None

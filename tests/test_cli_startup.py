@@ -1,0 +1,117 @@
+"""The command's start: what it imports, and a real Ctrl-C at any instant of it.
+
+Each test runs a fresh Python (``import lrplan``, ``lrplan --help``, ``lrplan check``,
+``lrplan plan``) and reads the modules it imported from ``python -X importtime``: heavy
+modules load where they are used, never before. The Ctrl-C test sends a real SIGINT to a
+real ``lrplan plan`` at stepped delays (docs/operations.md, "Interrupts").
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cells import simple_cell
+
+#: modules that cost tenths of a second to import, each needed by some commands only
+HEAVY = ("numpy", "scipy", "trimesh", "pxr", "highspy", "matplotlib", "dask", "distributed", "plotly",
+         "embreex", "cascadio", "lxml", "PIL")
+#: what neither checking a YAML cell nor planning it to JSON uses: the solver, USD, the figures, dask
+NOT_FOR_CHECK = ("highspy", "pxr", "matplotlib", "dask", "distributed", "plotly")
+NOT_FOR_A_JSON_PLAN = ("pxr", "matplotlib", "dask", "distributed", "plotly")
+
+
+@pytest.fixture
+def cell_yaml(tmp_path: Path) -> Path:
+    from lrplan.importers.yaml_cell import write_cell
+
+    folder = tmp_path / "cell"
+    folder.mkdir()
+    return Path(write_cell(simple_cell(), folder))
+
+
+def _command() -> list[str]:
+    """The installed console script (its first module is ``lrplan_command``), else the same
+    module through this Python."""
+    script = Path(sys.executable).parent / "lrplan"
+    if script.is_file() and "lrplan_command" in script.read_text(errors="replace"):
+        return [str(script)]
+    return [sys.executable, "-c", "import sys, lrplan_command; sys.exit(lrplan_command.main())"]
+
+
+def _imported(code: str, *argv: str) -> set[str]:
+    """The top-level packages a fresh ``python -X importtime -c CODE ARGV…`` imported."""
+    done = subprocess.run([sys.executable, "-X", "importtime", "-c", code, *argv],
+                          capture_output=True, text=True, timeout=600)
+    names = {line.split("|")[-1].strip() for line in done.stderr.splitlines()
+             if line.startswith("import time:") and "self [us]" not in line}
+    assert names, done.stderr[-2000:]
+    return {n.split(".")[0] for n in names}
+
+
+COMMAND = "import sys, lrplan_command; sys.argv[0] = 'lrplan'; sys.exit(lrplan_command.main())"
+
+
+def test_import_lrplan_loads_no_heavy_module() -> None:
+    mods = _imported("import lrplan")
+    assert "lrplan" in mods
+    assert not mods & set(HEAVY), sorted(mods & set(HEAVY))
+
+
+def test_lrplan_help_loads_no_heavy_module() -> None:
+    mods = _imported(COMMAND, "--help")
+    assert "argparse" in mods and "lrplan" in mods
+    assert not mods & set(HEAVY), sorted(mods & set(HEAVY))
+
+
+def test_lrplan_check_and_plan_load_only_what_they_use(cell_yaml: Path, tmp_path: Path) -> None:
+    check = _imported(COMMAND, "check", str(cell_yaml), "--json")
+    assert {"numpy", "trimesh", "embreex"} <= check          # the meshes and the visibility pass
+    assert not check & set(NOT_FOR_CHECK), sorted(check & set(NOT_FOR_CHECK))
+    plan = _imported(COMMAND, "plan", str(cell_yaml), "-o", str(tmp_path / "p.json"), "--json")
+    assert "highspy" in plan and (tmp_path / "p.json").is_file()
+    assert not plan & set(NOT_FOR_A_JSON_PLAN), sorted(plan & set(NOT_FOR_A_JSON_PLAN))
+
+
+#: SIGINT this long after the command started (s): Python's start-up, the imports, the
+#: load, the visibility pass, the solve (a fixed list, not random times)
+DELAYS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)
+
+
+@pytest.mark.slow
+def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tmp_path: Path) -> None:
+    """Never a traceback. The one window no Python code can cover is the interpreter's own
+    start-up, before lrplan's first module runs: SIGINT's default action (killed by the
+    signal, nothing printed) or Python's ``init_import_site`` failure (docs/operations.md)."""
+    out = tmp_path / "p.json"
+    seen = []
+    for delay in DELAYS:
+        proc = subprocess.Popen([*_command(), "plan", str(cell_yaml), "-o", str(out), "--json"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=300)
+        code = proc.returncode
+        if code == -signal.SIGINT and not stderr:
+            seen.append((delay, "before Python's handler"))
+            continue
+        if code == 1 and "init_import_site" in stderr:
+            seen.append((delay, "Python's site import"))
+            continue
+        assert "Traceback" not in stderr, (delay, stderr)
+        assert code in (0, 3), (delay, code, stderr)
+        assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, (delay, stdout)
+        lines = [line for line in stderr.splitlines() if line.startswith("lrplan:")]
+        assert (len(lines) == 1 and "interrupted" in lines[0]) if code == 3 else not lines, (delay, stderr)
+        seen.append((delay, f"exit {code}"))
+    assert all(what.startswith("exit") for delay, what in seen if delay >= 0.45), seen
+    if out.exists():  # a run that got to write: the whole program
+        from lrplan import exporters
+
+        assert exporters.read(out).n_stations == 4, seen
