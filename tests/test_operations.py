@@ -210,7 +210,7 @@ def _kill_during_write(planned: Any, folder: Path, step: int) -> int:
 @pytest.mark.parametrize("step", range(10))
 def test_a_kill_at_every_step_leaves_a_set_the_next_run_makes_whole(step: int, two_plans: tuple[Any, Any],
                                                                     tmp_path: Path) -> None:
-    from lrplan.app.outputs import prepare_folders, write_all
+    from lrplan.app.outputs import LOCK_FILE, prepare_folders, write_all
     from lrplan.exporters.identity import read_run_identity, run_identity
     from lrplan.files.io import check_manifest
 
@@ -224,7 +224,8 @@ def test_a_kill_at_every_step_leaves_a_set_the_next_run_makes_whole(step: int, t
     runs = {Path(f).name: read_run_identity(f) for f in files}
     expected = run_identity(old.program if step == 0 else new.program)
     assert set(runs.values()) == {expected}, (step, runs)  # never a mixed set
-    assert sorted(p.name for p in folder.iterdir()) == sorted([".lrplan-files.json", *runs])  # no leftovers
+    # no leftovers (the lock file stays, empty)
+    assert sorted(p.name for p in folder.iterdir()) == sorted([".lrplan-files.json", LOCK_FILE, *runs])
     assert check_manifest(folder) == []
     if step in range(1, 9):
         assert any("interrupted run" in n for n in notes), notes
@@ -475,3 +476,59 @@ def test_the_default_place_pays_or_stays_here(monkeypatch: pytest.MonkeyPatch) -
     assert "busy" in (d._stay_here(100.0, 2, 0.4) or "")  # the first task got 40 % of a core
     monkeypatch.setattr(d.os, "getloadavg", lambda: (6.0, 6.0, 6.0))
     assert "load 6.0 on 2 cores" in (d._stay_here(100.0, 2, 1.0) or "")
+
+
+# -- two runs into one folder ------------------------------------------------------------
+#: a real ``lrplan plan`` whose commit stops where a second run would lose its manifest
+#: entries (between reading the folder's manifest and writing it back) until the test says go
+_SLOW_COMMIT = """
+import sys, time
+from pathlib import Path
+from lrplan.files import io
+read = io.read_manifest
+def slow_read(folder):
+    files = read(folder)
+    if list(Path(folder).glob(".lrplan-journal-*")):  # inside the commit: the journal is there
+        Path(sys.argv[1]).write_text("committing")
+        deadline = time.monotonic() + 120
+        while not Path(sys.argv[2]).exists() and time.monotonic() < deadline:
+            time.sleep(0.02)
+    return files
+io.read_manifest = slow_read
+from lrplan.app.cli import main
+sys.exit(main(sys.argv[3:]))
+"""
+
+
+def test_two_runs_into_one_folder_take_turns_and_keep_the_manifest_whole(cell_yaml: Path,
+                                                                         tmp_path: Path) -> None:
+    """Two real processes: the second waits for the first's lock, naming it, and the
+    folder's manifest keeps both runs' files (unlocked, the second's entry was lost)."""
+    import subprocess
+    import time
+
+    from lrplan.app.outputs import LOCK_FILE
+    from lrplan.files.io import check_manifest, file_digest, read_manifest
+
+    out = tmp_path / "out"
+    out.mkdir()
+    committing, go = tmp_path / "committing", tmp_path / "go"
+    first = subprocess.Popen([sys.executable, "-c", _SLOW_COMMIT, str(committing), str(go), "plan",
+                              str(cell_yaml), "-o", str(out / "a.json"), "-o", str(out / "a.lrp.xml"), "-q"],
+                             stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 300
+    while not committing.exists():  # the first run is in its commit, holding the folder's lock
+        assert first.poll() is None and time.monotonic() < deadline, first.stderr and first.stderr.read()
+        time.sleep(0.02)
+    second = subprocess.Popen([sys.executable, "-m", "lrplan.app.cli", "plan", str(cell_yaml),
+                               "-o", str(out / "b.json")], stderr=subprocess.PIPE, text=True)
+    assert second.stderr is not None
+    said = next((line for line in second.stderr if "waiting for" in line), "")  # …or it ended
+    go.write_text("go")
+    err = second.stderr.read()
+    assert first.wait(timeout=300) == 0 and second.wait(timeout=300) == 0, err
+    manifest = read_manifest(out)
+    assert sorted(manifest) == ["a.json", "a.lrp.xml", "b.json"]  # no run lost its entries
+    assert f"waiting for lrplan plan (pid {first.pid} on" in said, (said, err)
+    assert all(manifest[name]["sha256"] == file_digest(out / name) for name in manifest)
+    assert check_manifest(out) == [] and (out / LOCK_FILE).read_text() == ""  # no run holds it now

@@ -4,19 +4,26 @@ Every output of one run carries the run identity (:mod:`lrplan.exporters.identit
 is written in one :func:`lrplan.files.io.output_set`: temporary files first, then a
 journalled rename of all of them and the folder's manifest (docs/operations.md). Before a
 run writes into a folder, :func:`prepare_folders` finishes a killed run's renames there,
-removes its temporary files and says when the folder's set is mixed.
+removes its temporary files and says when the folder's set is mixed. Both hold the
+folder's lock (:func:`folders_locked`): two runs writing into one folder take turns.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 log = logging.getLogger("lrplan")
 
 USD_SUFFIXES = (".usda", ".usdc", ".usd", ".usdz")
+#: each output folder's lock file (fcntl.flock): held while a run repairs the folder or writes
+#: its set there; it names the run holding it, and is empty when no run does
+LOCK_FILE = ".lrplan.lock"
+#: the commands that write into output folders (named in the lock file)
+WRITING_COMMANDS = ("plan", "demo", "batch", "sweep", "import-step")
 
 
 class Stopped(Exception):
@@ -48,7 +55,7 @@ def write_all(planned: Any, outputs: Sequence[str], usd_stage: str | None = None
 
     state = None
     try:
-        with output_set(run_identity(planned.program)) as state:
+        with folders_locked(all_output_files(outputs)), output_set(run_identity(planned.program)) as state:
             for out in outputs:
                 fmt = exporters.format_for(out)
                 options: dict[str, Any] = {}
@@ -123,9 +130,63 @@ def prepare_folders(files: Sequence[str]) -> list[str]:
     from ..files.io import check_manifest, recover_folder
 
     notes: list[str] = []
-    for folder in sorted({str(Path(f).resolve().parent) for f in files}):
-        notes += recover_folder(folder)
-        notes += check_manifest(folder)
+    with folders_locked(files):
+        for folder in sorted({str(Path(f).resolve().parent) for f in files}):
+            notes += recover_folder(folder)
+            notes += check_manifest(folder)
     for note in notes:
         log.warning("%s", note)
     return notes
+
+
+@contextlib.contextmanager
+def folders_locked(files: Sequence[str]) -> Iterator[None]:
+    """Hold the lock of every folder the files are in (``.lrplan.lock``, fcntl.flock, in a
+    fixed order) while the body runs: another lrplan run writing into one of them waits,
+    and says which run it waits for. The lock goes with the process (a killed run holds
+    nothing); the lock file stays, empty. Where the file system cannot lock (some network
+    file systems), the run goes on unlocked and says so."""
+    import fcntl
+    import os
+    import socket
+    import sys
+
+    held: list[int] = []
+    try:
+        for folder in sorted({Path(f).resolve().parent for f in files}):
+            path = folder / LOCK_FILE
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                other = os.pread(fd, 300, 0).decode("utf-8", "replace").strip() or "another lrplan run"
+                log.warning("%s: waiting for %s, which is writing into this folder", folder, other)
+                _wait(fd, fcntl.LOCK_EX)
+            except OSError as exc:
+                os.close(fd)
+                log.warning("%s: cannot lock the folder (%s); writing without the lock", folder,
+                            exc.strerror or exc)
+                continue
+            held.append(fd)
+            command = next((a for a in sys.argv[1:] if a in WRITING_COMMANDS), "")
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"lrplan {command} (pid {os.getpid()} on {socket.gethostname()})\n"
+                      .replace("  ", " ").encode(), 0)
+        yield
+    finally:
+        for fd in reversed(held):
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, 0)
+            os.close(fd)  # releases the lock
+
+
+def _wait(fd: int, how: int) -> None:
+    """Block on the lock; the descriptor is closed if the wait ends otherwise (Ctrl-C)."""
+    import fcntl
+    import os
+
+    try:
+        fcntl.flock(fd, how)
+    except BaseException:
+        os.close(fd)
+        raise
