@@ -210,7 +210,7 @@ def _kill_during_write(planned: Any, folder: Path, step: int) -> int:
 @pytest.mark.parametrize("step", range(10))
 def test_a_kill_at_every_step_leaves_a_set_the_next_run_makes_whole(step: int, two_plans: tuple[Any, Any],
                                                                     tmp_path: Path) -> None:
-    from lrplan.app.outputs import LOCK_FILE, prepare_folders, write_all
+    from lrplan.app.outputs import prepare_folders, write_all
     from lrplan.exporters.identity import read_run_identity, run_identity
     from lrplan.files.io import check_manifest
 
@@ -224,8 +224,7 @@ def test_a_kill_at_every_step_leaves_a_set_the_next_run_makes_whole(step: int, t
     runs = {Path(f).name: read_run_identity(f) for f in files}
     expected = run_identity(old.program if step == 0 else new.program)
     assert set(runs.values()) == {expected}, (step, runs)  # never a mixed set
-    # no leftovers (the lock file stays, empty)
-    assert sorted(p.name for p in folder.iterdir()) == sorted([".lrplan-files.json", LOCK_FILE, *runs])
+    assert sorted(p.name for p in folder.iterdir()) == sorted([".lrplan-files.json", *runs])  # no leftovers
     assert check_manifest(folder) == []
     if step in range(1, 9):
         assert any("interrupted run" in n for n in notes), notes
@@ -531,4 +530,4 @@ def test_two_runs_into_one_folder_take_turns_and_keep_the_manifest_whole(cell_ya
     assert sorted(manifest) == ["a.json", "a.lrp.xml", "b.json"]  # no run lost its entries
     assert f"waiting for lrplan plan (pid {first.pid} on" in said, (said, err)
     assert all(manifest[name]["sha256"] == file_digest(out / name) for name in manifest)
-    assert check_manifest(out) == [] and (out / LOCK_FILE).read_text() == ""  # no run holds it now
+    assert check_manifest(out) == [] and not (out / LOCK_FILE).exists()  # no run holds it now

@@ -143,50 +143,72 @@ def prepare_folders(files: Sequence[str]) -> list[str]:
 def folders_locked(files: Sequence[str]) -> Iterator[None]:
     """Hold the lock of every folder the files are in (``.lrplan.lock``, fcntl.flock, in a
     fixed order) while the body runs: another lrplan run writing into one of them waits,
-    and says which run it waits for. The lock goes with the process (a killed run holds
-    nothing); the lock file stays, empty. Where the file system cannot lock (some network
-    file systems), the run goes on unlocked and says so."""
+    and says which run it waits for (the lock file names its holder). The lock file is
+    there only while a run holds it (removed before the lock is let go; a killed run's is
+    taken over by the next). Where the file system cannot lock (some network file
+    systems), the run goes on unlocked and says so."""
+    import os
+
+    held: list[tuple[int, Path]] = []
+    try:
+        for folder in sorted({Path(f).resolve().parent for f in files}):
+            fd = _lock(folder / LOCK_FILE)
+            if fd is not None:
+                held.append((fd, folder / LOCK_FILE))
+        yield
+    finally:
+        for fd, path in reversed(held):
+            with contextlib.suppress(OSError):
+                path.unlink()   # while still holding it: a waiting run then locks a new file
+            os.close(fd)        # releases the lock
+
+
+def _lock(path: Path) -> int | None:
+    """The open, locked lock file ``path`` (waiting for its holder, named once); None when
+    the file system cannot lock."""
     import fcntl
     import os
     import socket
     import sys
 
-    held: list[int] = []
-    try:
-        for folder in sorted({Path(f).resolve().parent for f in files}):
-            path = folder / LOCK_FILE
-            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
+    said = False
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            if not _try_lock(fd):
                 other = os.pread(fd, 300, 0).decode("utf-8", "replace").strip() or "another lrplan run"
-                log.warning("%s: waiting for %s, which is writing into this folder", folder, other)
-                _wait(fd, fcntl.LOCK_EX)
-            except OSError as exc:
-                os.close(fd)
-                log.warning("%s: cannot lock the folder (%s); writing without the lock", folder,
-                            exc.strerror or exc)
-                continue
-            held.append(fd)
-            command = next((a for a in sys.argv[1:] if a in WRITING_COMMANDS), "")
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"lrplan {command} (pid {os.getpid()} on {socket.gethostname()})\n"
-                      .replace("  ", " ").encode(), 0)
-        yield
-    finally:
-        for fd in reversed(held):
-            with contextlib.suppress(OSError):
-                os.ftruncate(fd, 0)
-            os.close(fd)  # releases the lock
+                if not said:
+                    log.warning("%s: waiting for %s, which is writing into this folder", path.parent, other)
+                    said = True
+                fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError as exc:
+            os.close(fd)
+            log.warning("%s: cannot lock the folder (%s); writing without the lock", path.parent,
+                        exc.strerror or exc)
+            return None
+        except BaseException:   # Ctrl-C while waiting
+            os.close(fd)
+            raise
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path))
+        except FileNotFoundError:
+            same = False
+        if not same:  # its holder removed it while this run waited: lock the file there now
+            os.close(fd)
+            continue
+        command = next((a for a in sys.argv[1:] if a in WRITING_COMMANDS), "")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"lrplan {command} (pid {os.getpid()} on {socket.gethostname()})\n"
+                  .replace("  ", " ").encode(), 0)
+        return fd
 
 
-def _wait(fd: int, how: int) -> None:
-    """Block on the lock; the descriptor is closed if the wait ends otherwise (Ctrl-C)."""
+def _try_lock(fd: int) -> bool:
+    """Lock without waiting: False when another process holds the lock."""
     import fcntl
-    import os
 
     try:
-        fcntl.flock(fd, how)
-    except BaseException:
-        os.close(fd)
-        raise
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    return True
