@@ -22,6 +22,11 @@ from lrplan.exporters import xml as pxml
 from lrplan.model.cell import ToolingSphere
 
 
+def _frozen() -> float:
+    """A clock that never reaches a time limit: a plan's status follows from its work."""
+    return 0.0
+
+
 def reference(centres: list[tuple[float, float, float]],
               measured: list[list[int]]) -> tuple[list[float], list[int]]:
     """Plain-Python registration area and depth, straight from the definition."""
@@ -100,7 +105,7 @@ def test_matches_the_definition_on_random_chains() -> None:
 
 
 def test_real_plan_on_the_simple_cell() -> None:
-    r = lrplan.run(simple_cell(), time_limit_s=60)
+    r = lrplan.run(simple_cell(), time_limit_s=60, clock=_frozen)  # the status from the work, not the speed
     p = r.program
     assert p.stations_proven and p.n_stations >= 2 and not check_program(p)
     # the four spheres sit on the corners of a square of side 400·√2 mm: every triple is
@@ -119,7 +124,7 @@ def test_real_plan_on_the_simple_cell() -> None:
 def test_real_plan_with_collinear_spheres_reports_zero_area() -> None:
     line = [ToolingSphere(f"L{j}", np.array([x, 450.0, 50.0]), 19.05)
             for j, x in enumerate([-300.0, -100.0, 100.0, 300.0])]
-    p = lrplan.plan(simple_cell(spheres=line), time_limit_s=60)
+    p = lrplan.plan(simple_cell(spheres=line), time_limit_s=60, clock=_frozen)
     assert p.n_stations >= 2 and not check_program(p)
     assert all(st.registration_area_mm2 < 1e-6 for st in p.stations)
     assert p.min_registration_area_mm2 < 1e-6

@@ -10,6 +10,10 @@ phase runs for a fixed share of the time limit).
 :func:`plan_row` plans one (Δ, samples) pair and :func:`common_stations` re-solves a
 row's matrices for a feature subset: both module-level and picklable, so rows can be
 computed anywhere (threads, processes, a cluster) and joined by :func:`finish_rows`.
+
+No clock decides a row: each plan and each re-solve reads its time limit from ``clock``
+(default the planning default, ``lrplan.app.pipeline.PLAN_DEFAULTS["clock"]``), so a
+host or a test that gives a clock gets the same statuses on any machine.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from numpy.typing import NDArray
 from ..model.cell import Cell
 
 RowProgress = Callable[[int, int], None]
+Clock = Callable[[], float]
 
 
 def with_delta(cell: Cell, delta_deg: float) -> Cell:
@@ -52,7 +57,7 @@ class PlannedRow:
 
 def plan_row(cell: Cell, delta_deg: float | None, samples_per_axis: int | None, *,
              time_limit_s: float = 300.0, method: str | None = None,
-             engine: str = "auto", adaptive: bool = False) -> PlannedRow:
+             engine: str = "auto", adaptive: bool = False, clock: Clock | None = None) -> PlannedRow:
     """Plan the cell at Δ = ``delta_deg`` (None: the cell's own) and ``samples_per_axis``
     (None: the cell's sampling; with ``adaptive`` the coarse start of adaptive sampling).
     Row keys: delta_deg, samples_per_axis, adaptive, configurations, stations, bound,
@@ -64,7 +69,7 @@ def plan_row(cell: Cell, delta_deg: float | None, samples_per_axis: int | None, 
     c = cell if delta_deg is None else with_delta(cell, delta_deg)
     t0 = time.perf_counter()
     r = run(c, n_z=samples_per_axis, n_theta=samples_per_axis, time_limit_s=time_limit_s,
-            method=method, engine=engine, adaptive=adaptive)
+            method=method, engine=engine, adaptive=adaptive, **({"clock": clock} if clock else {}))
     seconds = time.perf_counter() - t0
     p = r.program
     names = tuple(f.name for f in c.features)
@@ -84,19 +89,22 @@ def plan_row(cell: Cell, delta_deg: float | None, samples_per_axis: int | None, 
 
 
 def common_stations(planned: PlannedRow, features: Sequence[str], *,
-                    time_limit_s: float = 300.0, method: str | None = None) -> dict[str, Any]:
+                    time_limit_s: float = 300.0, method: str | None = None,
+                    clock: Clock | None = None) -> dict[str, Any]:
     """The fewest stations (and its proof) for the row's configurations to measure exactly
-    ``features`` (names): stations_common, bound_common, proven_common, common_s."""
+    ``features`` (names): stations_common, bound_common, proven_common, common_s. The
+    time limit is read from ``clock`` (default: the planning default's)."""
     from dataclasses import replace
 
     from ..solve.flow import solve
+    from .pipeline import PLAN_DEFAULTS
 
     cols = np.array([planned.feature_names.index(n) for n in features], dtype=np.int64)
     motion = planned.motion
     if motion.points_per_feature is not None:
         motion = replace(motion, points_per_feature=np.asarray(motion.points_per_feature)[cols])
     t0 = time.perf_counter()
-    kwargs: dict[str, Any] = {"time_limit_s": time_limit_s}
+    kwargs: dict[str, Any] = {"time_limit_s": time_limit_s, "clock": clock or PLAN_DEFAULTS["clock"]}
     if method:
         kwargs["method"] = method
     sol = solve(planned.coverage[:, cols], planned.spheres, planned.n_s, motion, **kwargs)
@@ -105,7 +113,7 @@ def common_stations(planned: PlannedRow, features: Sequence[str], *,
 
 
 def finish_rows(planned: Sequence[PlannedRow], *, time_limit_s: float = 300.0,
-                method: str | None = None) -> list[dict[str, Any]]:
+                method: str | None = None, clock: Clock | None = None) -> list[dict[str, Any]]:
     """The rows with the common-feature columns: features every row reaches
     (``common_features``), and each row's stations for exactly those."""
     if not planned:
@@ -114,7 +122,7 @@ def finish_rows(planned: Sequence[PlannedRow], *, time_limit_s: float = 300.0,
     ordered = [n for n in planned[0].feature_names if n in common]
     rows = []
     for p in planned:
-        extra = common_stations(p, ordered, time_limit_s=time_limit_s, method=method)
+        extra = common_stations(p, ordered, time_limit_s=time_limit_s, method=method, clock=clock)
         rows.append({**p.row, "common_features": len(ordered), **extra})
     return rows
 
@@ -135,23 +143,25 @@ def row_settings(deltas_deg: Iterable[float | None], samples_per_axis: Iterable[
 def sweep(cell: Cell, *, deltas_deg: Iterable[float | None] = (None,),
           samples_per_axis: Iterable[int | None] = (None,), time_limit_s: float = 300.0,
           method: str | None = None, engine: str = "auto",
-          progress: RowProgress | None = None, adaptive: bool = False) -> list[dict[str, Any]]:
+          progress: RowProgress | None = None, adaptive: bool = False,
+          clock: Clock | None = None) -> list[dict[str, Any]]:
     """Plan the cell for every (Δ, samples per axis) pair; one row of figures each.
 
     ``None`` keeps the cell's own Δ / sampling. With ``adaptive`` each Δ gets one more
     row: adaptive sampling started from the coarsest samples per axis given (``adaptive``
     True in the row). ``progress(done, total)`` after each row (then once more after the
-    common-feature pass). Rows: see :func:`plan_row`, plus common_features,
-    stations_common, bound_common, proven_common, common_s.
+    common-feature pass). ``clock``: what every time limit is read from (see the module).
+    Rows: see :func:`plan_row`, plus common_features, stations_common, bound_common,
+    proven_common, common_s.
     """
     pairs = row_settings(deltas_deg, samples_per_axis, adaptive)
     planned = []
     for k, (d, n, a) in enumerate(pairs):
         planned.append(plan_row(cell, d, n, time_limit_s=time_limit_s, method=method,
-                                engine=engine, adaptive=a))
+                                engine=engine, adaptive=a, clock=clock))
         if progress:
             progress(k + 1, len(pairs) + 1)
-    rows = finish_rows(planned, time_limit_s=time_limit_s, method=method)
+    rows = finish_rows(planned, time_limit_s=time_limit_s, method=method, clock=clock)
     if progress:
         progress(len(pairs) + 1, len(pairs) + 1)
     return rows
