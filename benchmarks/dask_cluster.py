@@ -21,7 +21,13 @@ Default: ``seconds_default`` is the same 16 cells with no ``--workers`` (lrplan'
 lrplan.app.distributed.run_auto), ``seconds_default_3`` / ``seconds_1_worker_3`` three
 cells either way: the default must never be slower than in-process. ``parallelism_1`` /
 ``parallelism_2``: the tasks' summed CPU time over the wall time, how many cores the batch
-actually got.
+actually got. The CPU figures (every thread of the planning processes; medians):
+``task_cpu_s_1_worker`` / ``task_cpu_s_2_workers`` the tasks' CPU in this process and on
+the workers, ``cpu_over_in_process_2`` their ratio (what going to workers costs in work),
+``client_cpu_s_2_workers`` and ``serial_fraction_2`` this process's part while the workers
+plan, ``cores_1_worker`` / ``cores_2_workers`` the cores each run got, and
+``speedup_bound_2_free_cores`` the speed-up that work allows on two free cores
+(:func:`overhead_figures`): whether the target is reachable, read on a loaded machine.
 
 The figures depend on what else runs on the machine: ``load_average`` is printed beside
 them, and ``sched_autogroup`` (Linux): with it on, the kernel shares the CPU between
@@ -80,22 +86,44 @@ def default_seconds(cells: list[tuple[Cell, int]]) -> tuple[float, list[str]]:
     return time.perf_counter() - t0, notes
 
 
-def batch_seconds(cells: list[tuple[Cell, int]], workers: int) -> tuple[float, float, list[Any]]:
-    """(cluster start s, batch s, results) of one batch run on ``workers``."""
+def batch_seconds(cells: list[tuple[Cell, int]], workers: int) -> tuple[float, float, list[Any], float]:
+    """(cluster start s, batch s, results, this process's CPU s during the batch) of one
+    batch run on ``workers``."""
     jobs = [BatchJob(c.name, "", c) for c, _ in cells]
     t0 = time.perf_counter()
     with client_for(workers) as client:
-        if client is not None:  # started, and lrplan imported on every worker
+        if client is not None:  # started, and lrplan imported and warmed up on every worker
             client.wait_for_workers(workers)
             client.run(importlib.import_module, "lrplan.app.pipeline")
-        t1 = time.perf_counter()
+        t1, cpu1 = time.perf_counter(), time.process_time()
         outcomes = run_tasks(plan_cell, _jobs([(j.cell, n) for j, (_, n) in zip(jobs, cells, strict=True)]),
                              client)
-        t2 = time.perf_counter()
+        t2, cpu2 = time.perf_counter(), time.process_time()
     failed = [o.key for o in outcomes if o.state != "done"]
     if failed:
         raise SystemExit(f"cells failed: {failed}")
-    return t1 - t0, t2 - t1, [o.result for o in outcomes]
+    return t1 - t0, t2 - t1, [o.result for o in outcomes], cpu2 - cpu1
+
+
+def overhead_figures(s1: float, p1: list[Any], s2: float, p2: list[Any], client_cpu_2: float
+                     ) -> dict[str, float]:
+    """Where the two workers' time goes, in CPU seconds (what a loaded machine does not
+    change much, unlike wall times): the tasks' CPU in this process and on the workers
+    (every thread of the process: the ray casts too), this process's CPU while the
+    workers ran (sending, receiving: the serial part), and the speed-up that CPU allows
+    on two free cores: the in-process wall time over the largest of half the workers'
+    CPU, the longest task and the serial part (the in-process batch counted at one core,
+    or at the cores it got when more)."""
+    cpu1, cpu2 = sum(r.process_cpu_s for r in p1), sum(r.process_cpu_s for r in p2)
+    cores_1 = cpu1 / s1
+    free_1 = cpu1 / max(1.0, cores_1)
+    bound = free_1 / max(cpu2 / 2, max(r.process_cpu_s for r in p2), client_cpu_2)
+    return {"task_cpu_s_1_worker": round(cpu1, 2), "task_cpu_s_2_workers": round(cpu2, 2),
+            "cpu_over_in_process_2": round(cpu2 / cpu1, 3), "cores_1_worker": round(cores_1, 2),
+            "cores_2_workers": round(cpu2 / s2, 2), "client_cpu_s_2_workers": round(client_cpu_2, 2),
+            "serial_fraction_2": round(client_cpu_2 / (client_cpu_2 + cpu2), 3),
+            "task_cpu_s_median": round(statistics.median(r.process_cpu_s for r in p1), 3),
+            "speedup_bound_2_free_cores": round(bound, 2)}
 
 
 def stations(result: Any) -> list[tuple[float, float]]:
@@ -146,9 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     cells = batch_cells(4 if args.quick else 16)
     one, two, start, default, par1, par2, one3, default3 = [], [], [], [], [], [], [], []
     notes: list[str] = []
+    overheads: list[dict[str, float]] = []
     for _ in range(max(1, args.repeats)):
-        _, s1, p1 = batch_seconds(cells, 1)
-        c2, s2, p2 = batch_seconds(cells, 2)
+        _, s1, p1, _cpu = batch_seconds(cells, 1)
+        c2, s2, p2, client2 = batch_seconds(cells, 2)
+        overheads.append(overhead_figures(s1, p1, s2, p2, client2))
         sd, notes = default_seconds(cells)
         one.append(s1)
         two.append(s2)
@@ -173,6 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         "seconds_default_3": round(statistics.median(default3), 2),
         "parallelism_1": round(statistics.median(par1), 2),
         "parallelism_2": round(statistics.median(par2), 2),
+        **{k: statistics.median(o[k] for o in overheads) for k in overheads[0]},
         "sched_autogroup": autogroup(),
         "visibility": None if args.batch_only else visibility_figures(10.0 if args.quick else 1.0),
         "load_average": [round(x, 2) for x in os.getloadavg()], "cpus": os.cpu_count(),

@@ -353,3 +353,24 @@ def test_a_cell_whose_outputs_cannot_be_written_is_that_cell_s_error(tmp_path: P
     assert [r["status"] for r in rows] == ["error", "optimal"]
     assert rows[0]["error"].startswith("writing its program") and (out / "c1.json").is_file()
     assert exit_code(rows, False) == 1
+
+
+def test_each_mesh_goes_to_the_cluster_once_and_the_cells_arrive_whole(client: Any) -> None:
+    """Three cells with the same box (equal content, separate arrays): the box is sent once,
+    each task carries its cell without meshes, and every worker plans the whole cell (the
+    programs equal the in-process ones)."""
+    from lrplan.app.distributed import _MeshPost
+
+    cells = [variant(k) for k in range(3)]
+    options = {"time_limit_s": 60.0}
+    post = _MeshPost(client)
+    packed = [post.pack((c, options, False)) for c in cells]
+    assert len(post.sent) == 1
+    assert all(where == (0,) and len(futures) == 1 and light.meshes == []
+               for where, futures, light, *_ in packed)
+    assert all(c.meshes for c in cells)  # the client's own cells keep their meshes
+    out = run_tasks(plan_cell, [(c.name, (c, options, False)) for c in cells], client)
+    here = [plan_cell(c, options, False) for c in cells]
+    assert [o.state for o in out] == ["done"] * 3
+    # repr: NaN fields compare equal
+    assert [repr(bare(o.result.program)) for o in out] == [repr(bare(h.program)) for h in here]

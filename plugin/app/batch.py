@@ -82,16 +82,17 @@ class CellPlan:
     timings: dict[str, float] = field(default_factory=dict)
     seconds: float = 0.0
     cpu_s: float = 0.0  # CPU time of the planning thread (benchmarks: parallelism = Σ cpu_s / wall)
+    process_cpu_s: float = 0.0  # CPU time of its process meanwhile, every thread (the ray casts' too)
 
 
 def plan_cell(cell: Cell, options: dict[str, Any], keep_visibility: bool) -> CellPlan:
     """Plan one cell (runs on a worker; the cell arrives as data)."""
     from .pipeline import run
 
-    t0, cpu0 = time.perf_counter(), time.thread_time()
+    t0, cpu0, all0 = time.perf_counter(), time.thread_time(), time.process_time()
     planned = run(cell, **options)
     return CellPlan(planned.program, planned.visibility if keep_visibility else None, planned.timings,
-                    time.perf_counter() - t0, time.thread_time() - cpu0)
+                    time.perf_counter() - t0, time.thread_time() - cpu0, time.process_time() - all0)
 
 
 @dataclass

@@ -7,7 +7,10 @@ existing cluster at ``scheduler`` / ``DASK_SCHEDULER_ADDRESS``.
 
 Data: every task gets its inputs as data (a :class:`~lrplan.model.cell.Cell` with its mesh
 arrays), never a path, so workers need no access to the client's files; results come
-back the same way and the client writes them.
+back the same way and the client writes them. On a cluster each distinct mesh (by
+content) is sent once, not with every task that uses it (:func:`run_tasks`), and a local
+cluster's workers are warmed up once when it starts (:func:`warm_up`: lrplan's modules,
+the solver, the ray engine and the accuracy tables load there, not in the first task).
 
 Faults: a task that raises is reported with its error and the others go on; a worker
 that dies mid-task makes the scheduler run the task again on another worker (up to
@@ -31,7 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..model.cell import Cell, validate_cell
+from ..model.cell import Cell, MeshPart, validate_cell
 from ..model.kinematics import Configurations
 from ..visibility.engine import VISIBLE, Visibility, compute_visibility
 from ..visibility.raycast import worker_threads
@@ -153,6 +156,8 @@ def client_for(workers: int | None = None, scheduler: str | None = None) -> Iter
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=level)
         with cluster, Client(cluster) as client:
+            client.wait_for_workers(n)
+            client.run(warm_up)  # each worker at once: the first tasks then cost what the others do
             yield client
 
 
@@ -198,7 +203,86 @@ def run_tasks(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]
     if client is None:
         return _run_here(fn, [(key, (*shared, *args)) for key, args in jobs], progress, on_done)
     sent = tuple(client.scatter(list(shared), broadcast=True, hash=False)) if shared else ()
-    return _run_on_cluster(fn, [(key, (*sent, *args)) for key, args in jobs], client, progress, on_done)
+    meshes = _MeshPost(client)
+    return _run_on_cluster(_with_meshes, [(key, (fn, *meshes.pack((*sent, *args)))) for key, args in jobs],
+                           client, progress, on_done)
+
+
+class _MeshPost:
+    """The cells' meshes sent to the cluster once each (by content: two cells with the same
+    fixture share its arrays), each task carrying its cells without their meshes and the
+    meshes' futures (dask hands a task the data of the futures in its arguments)."""
+
+    def __init__(self, client: Any):
+        self.client = client
+        self.sent: dict[bytes, Any] = {}
+
+    def key(self, mesh: MeshPart) -> bytes:
+        import hashlib
+
+        digest = hashlib.sha256(repr((mesh.name, bool(mesh.rotating))).encode())
+        for arr in (np.ascontiguousarray(mesh.vertices_mm), np.ascontiguousarray(mesh.faces)):
+            digest.update(f"{arr.dtype}{arr.shape}".encode())
+            digest.update(arr.data)
+        return digest.digest()
+
+    def future(self, mesh: MeshPart) -> Any:
+        k = self.key(mesh)
+        if k not in self.sent:
+            [self.sent[k]] = self.client.scatter([mesh], hash=False)
+        return self.sent[k]
+
+    def pack(self, args: tuple[Any, ...]) -> tuple[Any, ...]:
+        """(the positions of the cells, their meshes' futures, the arguments with light cells)."""
+        from dataclasses import replace
+
+        where = [i for i, a in enumerate(args) if isinstance(a, Cell)]
+        futures = [[self.future(m) for m in args[i].meshes] for i in where]
+        light = tuple(replace(a, meshes=[]) if i in where else a for i, a in enumerate(args))
+        return (tuple(where), futures, *light)
+
+
+def _with_meshes(fn: Callable[..., Any], where: tuple[int, ...], meshes: list[list[MeshPart]],
+                 *args: Any) -> Any:
+    """On a worker: the task's cells given their meshes back, then ``fn`` of the arguments."""
+    from dataclasses import replace
+
+    full = list(args)
+    for i, parts in zip(where, meshes, strict=True):
+        full[i] = replace(full[i], meshes=list(parts))
+    return fn(*full)
+
+
+def warm_up() -> float:
+    """Plan a tiny cell once, in this process (a worker's first act): lrplan's modules, the
+    solver, the ray engine and the accuracy tables are loaded then, not by the first real
+    task. Its meshes share nothing with any real cell (no scene of a real task is cached by
+    it). Returns its seconds."""
+    from .pipeline import run
+
+    t0 = time.perf_counter()
+    run(_warm_up_cell(), time_limit_s=60.0)
+    return time.perf_counter() - t0
+
+
+def _warm_up_cell() -> Cell:
+    """A 400 mm box on the table, four spheres, four features: planned in a few milliseconds."""
+    from ..model.cell import Feature, Sampling, Sensor, ToolingSphere, Track, VisibilityOptions
+
+    corners = np.array([[x, y, z] for x in (-200.0, 200.0) for y in (-200.0, 200.0) for z in (100.0, 500.0)])
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], dtype=np.int64)
+    angles = np.radians([0.0, 90.0, 180.0, 270.0])
+    features = [Feature(f"P{i}", "surface_point", np.array([[200.0 * np.cos(a), 200.0 * np.sin(a), 300.0]]),
+                        np.array([[np.cos(a), np.sin(a), 0.0]]), 45.0) for i, a in enumerate(angles)]
+    spheres = [ToolingSphere(f"TS{j}", np.array([400.0 * np.cos(a), 400.0 * np.sin(a), 50.0]), 19.05)
+               for j, a in enumerate(angles + np.pi / 4)]
+    return Cell.from_arrays(
+        name="lrplan-warm-up", meshes=[MeshPart("box", corners, faces)], spheres=spheres, features=features,
+        track=Track(origin_mm=np.array([3000.0, 0.0, 0.0]), z_min_mm=0.0, z_max_mm=1000.0, speed_mm_s=100.0),
+        sensor=Sensor(range_min_mm=100.0, range_max_mm=10000.0, elevation_min_deg=-80, elevation_max_deg=80),
+        sampling=Sampling(z_step_mm=250.0, theta_step_deg=30.0),
+        visibility=VisibilityOptions(points_on_part=False))
 
 
 def run_auto(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]], *,
