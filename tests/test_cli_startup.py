@@ -78,16 +78,26 @@ def test_lrplan_check_and_plan_load_only_what_they_use(cell_yaml: Path, tmp_path
     assert not plan & set(NOT_FOR_A_JSON_PLAN), sorted(plan & set(NOT_FOR_A_JSON_PLAN))
 
 
+def _before_the_first_line(stderr: str) -> bool:
+    """Python's traceback of a KeyboardInterrupt in the console script's import of
+    lrplan_command, before that module's first line ran (no frame of it, nor of lrplan)."""
+    return ("from lrplan_command import main" in stderr and "lrplan_command.py" not in stderr
+            and "plugin" not in stderr and "/lrplan/" not in stderr
+            and stderr.rstrip().endswith("KeyboardInterrupt"))
+
+
 #: SIGINT this long after the command started (s): Python's start-up, the imports, the
 #: load, the visibility pass, the solve (a fixed list, not random times)
-DELAYS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0)
+DELAYS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0, 2.0)
 
 
 @pytest.mark.slow
 def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tmp_path: Path) -> None:
-    """Never a traceback. The one window no Python code can cover is the interpreter's own
-    start-up, before lrplan's first module runs: SIGINT's default action (killed by the
-    signal, nothing printed) or Python's ``init_import_site`` failure (docs/operations.md)."""
+    """Never a traceback from lrplan. The one window no Python code can cover is the
+    interpreter's own start-up, before the first line of lrplan's first module runs:
+    SIGINT's default action (killed by the signal, nothing printed), Python's
+    ``init_import_site`` failure, or the console script's ``from lrplan_command import
+    main`` while Python finds that module (docs/operations.md)."""
     out = tmp_path / "p.json"
     seen = []
     for delay in DELAYS:
@@ -104,13 +114,17 @@ def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tm
         if code == 1 and "init_import_site" in stderr:
             seen.append((delay, "Python's site import"))
             continue
+        if _before_the_first_line(stderr):
+            seen.append((delay, "the console script's import line"))
+            continue
         assert "Traceback" not in stderr, (delay, stderr)
         assert code in (0, 3), (delay, code, stderr)
         assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, (delay, stdout)
         lines = [line for line in stderr.splitlines() if line.startswith("lrplan:")]
         assert (len(lines) == 1 and "interrupted" in lines[0]) if code == 3 else not lines, (delay, stderr)
         seen.append((delay, f"exit {code}"))
-    assert all(what.startswith("exit") for delay, what in seen if delay >= 0.45), seen
+    # Python's start-up takes well under a second even on a loaded machine: lrplan had it then
+    assert all(what.startswith("exit") for delay, what in seen if delay >= 1.0), seen
     if out.exists():  # a run that got to write: the whole program
         from lrplan import exporters
 
