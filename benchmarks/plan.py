@@ -17,7 +17,8 @@ per cell: ``solve_s`` ≤ visibility + 1 s (up to 1,000 configurations), total �
 visibility (10,000 or more), cycle gap ≤ 2 %. Also
 reported: the program (stations, cycle time, its bound and gap, what is proven) and a
 fixed numpy kernel (``baseline_sort_s``) measuring the machine in the same run, and
-``cli_wall_s``: the same plan as the command an engineer types, in a fresh process.
+``cli_wall_s``: the same plan as the command an engineer types, in a fresh process
+(``cli_cpu_s`` its CPU time beside the in-process ``total_cpu_s``).
 
     python benchmarks/plan.py [--json] [--runs 3] [--cells industrial demo one_feature]
                               [--family] [--fine] [--no-cli]
@@ -81,7 +82,7 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     from lrplan import exporters
     from lrplan.app.pipeline import load, run
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     cell = load(str(path))
     t_load = time.perf_counter() - t0
     planned = run(cell)
@@ -89,14 +90,14 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     for name in ("program.lrp.xml", "program.json"):
         exporters.write(planned.program, out / name)
     t_export = time.perf_counter() - t1
-    total = time.perf_counter() - t0
+    total, cpu = time.perf_counter() - t0, time.process_time() - cpu0
     sol, p = planned.solution, planned.program
     phases = {f"solve_{k}_s": float(v) for k, v in sol.timings_s.items() if k != "total"}
     vis = planned.timings["visibility_s"]
     return {
         "load_s": t_load, "visibility_s": vis, "solve_s": planned.timings["solve_s"],
         **phases, "assemble_s": planned.timings["total_s"] - vis - planned.timings["solve_s"],
-        "export_s": t_export, "total_s": total, "total_over_visibility": total / vis,
+        "export_s": t_export, "total_s": total, "total_over_visibility": total / vis, "total_cpu_s": cpu,
         "program": {"configurations": len(planned.configurations), "features": len(cell.features),
                     "triangles": cell.n_triangles, "stations": p.n_stations,
                     "status": p.status, "stations_proven": p.stations_proven,
@@ -112,7 +113,8 @@ def bench_cell(name: str, folder: Path, runs: int, cli: bool = True) -> dict[str
     results = [plan_once(path, out) for _ in range(runs)]
     times = {k: statistics.median(r[k] for r in results) for k in results[0] if k != "program"}
     if cli:
-        times["cli_wall_s"] = statistics.median(cli_once(path, out) for _ in range(runs))
+        walls, cpus = zip(*(cli_once(path, out) for _ in range(runs)), strict=True)
+        times["cli_wall_s"], times["cli_cpu_s"] = statistics.median(walls), statistics.median(cpus)
     programs = [r["program"] for r in results]
     same = all(p == programs[0] for p in programs)
     n = programs[0]["configurations"]
@@ -127,18 +129,22 @@ def bench_cell(name: str, folder: Path, runs: int, cli: bool = True) -> dict[str
             "program": programs[0], "same_program_every_run": same, "targets": targets}
 
 
-def cli_once(path: Path, out: Path) -> float:
-    """Wall time (s) of the command itself, ``lrplan plan CELL -o program.lrp.xml -o
-    program.json``, in a fresh process: Python's start, the imports and the scene build
-    (nothing cached) come on top of the in-process phases."""
+def cli_once(path: Path, out: Path) -> tuple[float, float]:
+    """Wall and CPU time (s, every thread) of the command itself, ``lrplan plan CELL -o
+    program.lrp.xml -o program.json``, in a fresh process: Python's start, the imports and
+    the scene build (nothing cached) come on top of the in-process phases. On a loaded
+    machine compare ``cli_cpu_s`` with ``total_cpu_s``: a fresh process's one-thread
+    start waits longer for a core than the in-process phases, which cast rays on two."""
     script = Path(sys.executable).parent / "lrplan"  # the console script, as typed
     command = [str(script)] if script.is_file() else [sys.executable, "-m", "lrplan.app.cli"]
     cmd = [*command, "plan", str(path), "-o", str(out / "cli.lrp.xml"), "-o", str(out / "cli.json")]
-    t0 = time.perf_counter()
+    t0, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(cmd, capture_output=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode not in (0, 2):           # 2: a partial program, written all the same
         raise SystemExit(f"lrplan plan {path}: exit {done.returncode}\n{done.stderr.decode()}")
-    return time.perf_counter() - t0
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return time.perf_counter() - t0, cpu
 
 
 def _missed(targets: dict[str, bool]) -> str:
