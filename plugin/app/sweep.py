@@ -64,12 +64,12 @@ def plan_row(cell: Cell, delta_deg: float | None, samples_per_axis: int | None, 
     proven, status, cycle_s, cycle_lower_bound_s, cycle_time_proven, visibility_s, solve_s,
     seconds (this row's wall time), unreached, coverage."""
     from ..model.kinematics import motion_of
-    from .pipeline import run
+    from .pipeline import PLAN_DEFAULTS, run
 
     c = cell if delta_deg is None else with_delta(cell, delta_deg)
     t0 = time.perf_counter()
     r = run(c, n_z=samples_per_axis, n_theta=samples_per_axis, time_limit_s=time_limit_s,
-            method=method, engine=engine, adaptive=adaptive, **({"clock": clock} if clock else {}))
+            method=method, engine=engine, adaptive=adaptive, clock=clock or PLAN_DEFAULTS["clock"])
     seconds = time.perf_counter() - t0
     p = r.program
     names = tuple(f.name for f in c.features)
