@@ -591,6 +591,8 @@ def test_blender_install_is_one_step(tmp_path: Path) -> None:
     )
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "scripts" / "addons" / "lrplan_blender.py").is_file()
+    assert "enabled in the preferences of Blender 3." in res.stdout
+    assert (tmp_path / "config" / "userpref.blend").is_file()
     probe = (
         "import addon_utils, bpy; print('LRPLAN_STATE', addon_utils.check('lrplan_blender')[1], "
         "hasattr(bpy.types.Scene, 'lrplan'), 'lrplan.plan' in dir(bpy.ops.lrplan) or "
@@ -605,6 +607,55 @@ def test_blender_install_is_one_step(tmp_path: Path) -> None:
         env=env,
     )
     assert "LRPLAN_STATE True True True" in res.stdout, res.stdout[-2000:] + res.stderr[-2000:]
+
+
+@needs_bpy
+def test_blender_install_into_bpy_4_2(tmp_path: Path) -> None:
+    """--bpy-python: Blender 4.2 as a module is asked for its add-on folder (the legacy
+    scripts/addons, still loaded by 4.2 beside extensions), the add-on is loaded once to check
+    that it registers, the preferences are left alone (bpy reads none; an application's must
+    not be overwritten) and the installer says how to enable it after ``import bpy``."""
+    assert BPY_PYTHON is not None
+    env = {
+        **os.environ,
+        "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts"),
+        "BLENDER_USER_CONFIG": str(tmp_path / "config"),
+    }
+    res = subprocess.run(
+        [sys.executable, "-m", "lrplan.hosts.blender_install", "--bpy-python", BPY_PYTHON],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr[-2000:]
+    assert (tmp_path / "scripts" / "addons" / "lrplan_blender.py").is_file()
+    assert "Blender 4.2" in res.stdout and "legacy add-on" in res.stdout
+    assert "addon_utils.enable('lrplan_blender')" in res.stdout
+    assert not (tmp_path / "config" / "userpref.blend").exists()
+    probe = (
+        "import bpy, addon_utils\naddon_utils.enable('lrplan_blender')\n"
+        "print('LRPLAN_STATE', addon_utils.check('lrplan_blender')[1], hasattr(bpy.types.Scene, 'lrplan'), "
+        "'plan' in dir(bpy.ops.lrplan))"
+    )
+    res = subprocess.run(
+        [BPY_PYTHON, "-c", probe], capture_output=True, text=True, timeout=300, check=False, env=env
+    )
+    assert "LRPLAN_STATE True True True" in res.stdout, res.stdout[-2000:] + res.stderr[-2000:]
+
+
+def test_blender_install_refuses_another_python_with_what_to_do() -> None:
+    from lrplan.hosts.blender_install import advice, python_problem
+
+    assert python_problem([3, 11], (3, 11)) is None
+    problem = python_problem([3, 10], (3, 11))
+    assert problem is not None and "Python 3.10" in problem and "Python 3.11" in problem
+    assert "create a Python 3.10 environment" in problem
+    facts = {"version": [4, 2, 3], "addons": "/u/4.2/scripts/addons"}
+    assert any("legacy add-on" in line for line in advice(facts, module=False))
+    assert advice({"version": [3, 4, 1], "addons": "/u"}, module=False) == []
+    assert any("addon_utils.enable" in line for line in advice(facts, module=True))
 
 
 def test_a_foreign_embree_selects_the_child_or_numpy_with_a_named_warning(
