@@ -19,6 +19,7 @@ import sys
 import sysconfig
 import time
 from pathlib import Path
+from typing import Any
 
 import lrplan
 import numpy as np
@@ -517,6 +518,63 @@ def test_addon_with_bpy_plans_like_the_cli(tmp_path: Path) -> None:
     addon = json.loads((tmp_path / "bpy" / "addon.lrp.json").read_text())
     cli = _cli_program(tmp_path / "bpy" / "cell" / "cell.yaml", tmp_path / "cli.lrp.json")
     assert _stations(addon) == _stations(cli)
+
+
+def _run_modal(python_cmd: list[str], out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run(
+        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_modal.py"), "--", str(out), SITE],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert res.returncode == 0 and (out / "modal.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
+    assert "blender.crash" not in res.stdout + res.stderr, res.stdout[-2000:]
+    return dict(json.loads((out / "modal.json").read_text()))
+
+
+def _check_modal(result: dict[str, Any]) -> None:
+    """The add-on's modal(), driven by TIMER/ESC events over real plans (tests/hosts/blender_modal.py):
+    progress moves, Esc in the solve keeps the best program and draws it, Esc before the solve
+    leaves the last plan, an uncancelled run plans as wait=True does."""
+    ref = result["reference"]
+    solve, vis, plain = result["solve"], result["visibility"], result["plain"]
+    for run in (solve, vis, plain):
+        assert not run["running"] and len(run["reports"]) == 1
+        percents = [p for p, _status in run["seen"]]
+        assert percents == sorted(percents), run["seen"]  # the bar never goes back
+    assert len({p for p, _ in solve["seen"]}) >= 4 and solve["seen"][-1][0] == 100
+    statuses = [status for _, status in solve["seen"]]
+    assert any(x.startswith("visibility ") for x in statuses)
+    assert any(x.startswith("solve ") for x in statuses)
+    assert "solve 2/5 (cancelling)" in statuses
+    answers = solve["answers"]
+    assert ["ESC", ["RUNNING_MODAL"]] in answers and ["MOUSEMOVE", ["PASS_THROUGH"]] in answers
+    assert answers[-1] == ["TIMER", ["FINISHED"]]
+    got = solve["program"]
+    assert got["status"] == "interrupted" and got["n"] >= ref["n"] >= got["bound"]
+    assert solve["reports"][0][0] == ["INFO"] and "interrupted" in solve["reports"][0][1]
+    drawn = solve["drawn"]  # the interrupted program is what is drawn
+    assert [[z, t] for _name, z, t in drawn] == got["stations"]
+    assert [name for name, _z, _t in drawn] == [f"Station_{i:03d}" for i in range(1, got["n"] + 1)]
+    assert vis["answers"][-1] == ["TIMER", ["CANCELLED"]] and vis["state"] == "cancelled"
+    assert vis["reports"][0][0] == ["WARNING"] and "no program yet" in vis["reports"][0][1]
+    assert vis["drawn"] == drawn and vis["program"] == got  # the last plan stays (drawn, for Export)
+    assert plain["state"] == "finished" and plain["program"]["stations"] == ref["stations"]
+    assert [[z, t] for _name, z, t in plain["drawn"]] == ref["stations"]
+
+
+@needs_blender
+def test_addon_modal_path_in_debians_blender(tmp_path: Path) -> None:
+    assert BLENDER is not None
+    _check_modal(_run_modal([BLENDER, "-b", "--factory-startup", "--python"], tmp_path))
+
+
+@needs_bpy
+def test_addon_modal_path_with_bpy(tmp_path: Path) -> None:
+    assert BPY_PYTHON is not None
+    _check_modal(_run_modal([BPY_PYTHON], tmp_path))
 
 
 @needs_bpy

@@ -9,7 +9,8 @@ In the 3D view's sidebar (N), tab "lrplan":
   all selected faces; Δ from the panel. A feature is an Empty parented to the object (it
   moves with the part; its points are stored relative to the Empty).
 - **Cell settings**: track, ranges, sampling, n_s, time limit, ray engine.
-- **Plan** runs in a worker thread (lrplan.plan_async) polled by a modal timer: the UI stays
+- **Plan** runs in a worker thread (lrplan.plan_async) that the modal operator drives through
+  lrplan.hosts.planrun.PlanRun on a timer (0.2 s): the UI stays
   responsive, the status line and the window's progress move; **Cancel** (or Esc) keeps
   the best program found with its gap. The plan is drawn in the collection "lrplan plan":
   per station an Empty ``Station_001`` at the radar (table frame), its beams as a curve
@@ -30,6 +31,7 @@ from typing import Any
 import bpy
 import lrplan
 import numpy as np
+from lrplan.hosts.planrun import FINISHED, PlanRun, RunStep
 from lrplan.hosts.scene import HostFeature, HostObject, HostSettings, cell_from_host, drawing, fit_circle
 from lrplan.model.cell import CircleNominal
 
@@ -48,9 +50,9 @@ PLAN_COLLECTION = "lrplan plan"
 ROLE_ITEMS = [("ignore", "Ignore", "not part of the cell"), ("part", "Part", "rotates with the table"),
               ("fixture", "Fixture", "rotates with the table"), ("static", "Static", "cell frame obstacle"),
               ("sphere", "Tooling sphere", "a sphere mesh: centre and radius fitted")]
-#: the last program planned per scene name (what Export writes), and the running jobs
+#: the last program planned per scene name (what Export writes), and the running plans
 PROGRAMS: dict[str, lrplan.Program] = {}
-JOBS: dict[str, lrplan.PlanJob] = {}
+RUNS: dict[str, PlanRun] = {}
 
 
 def mm_per_unit(scene: Any) -> float:
@@ -236,29 +238,43 @@ def draw_program(scene: Any, program: lrplan.Program) -> list[Any]:
     return stations
 
 
-def plan_scene(scene: Any, *, wait: bool = True) -> lrplan.PlanJob | lrplan.Program:
-    """Plan the scene: a running job (``wait=False``, what the modal operator polls), or the
-    program drawn (``wait=True``: background mode and scripts)."""
+def plan_scene(scene: Any, *, wait: bool = True, **options: Any) -> lrplan.PlanJob | lrplan.Program:
+    """Plan the scene: a running job (``wait=False``), or the program drawn (``wait=True``:
+    background mode and scripts). ``options`` go to :func:`lrplan.plan_async` (e.g. ``progress``)."""
     cell = scene_cell(scene)
     s = scene.lrplan
-    job = lrplan.plan_async(cell, time_limit_s=float(s.time_limit_s), engine=str(s.engine))
-    JOBS[scene.name] = job
+    options = {"time_limit_s": float(s.time_limit_s), "engine": str(s.engine), **options}
+    job = lrplan.plan_async(cell, **options)
     if not wait:
         return job
+    run = RUNS[scene.name] = PlanRun(job)
     while not job.done():
         time.sleep(0.05)
-    return finish(scene, job)
+    apply_step(scene, run.tick())
+    return job.result()  # raises what the run raised
 
 
-def finish(scene: Any, job: lrplan.PlanJob) -> lrplan.Program:
-    JOBS.pop(scene.name, None)
-    program = job.result()
-    PROGRAMS[scene.name] = program
-    draw_program(scene, program)
-    gap = "proven minimal" if program.stations_proven else f"bound {program.station_lower_bound}"
-    scene.lrplan_status = (f"{program.n_stations} stations ({gap}, {program.status}), "
-                           f"cycle {program.cycle_s:.0f} s")
-    return program
+def start_run(scene: Any, **options: Any) -> PlanRun:
+    """Start planning the scene in the background: the run the modal operator drives."""
+    job = plan_scene(scene, wait=False, **options)
+    assert isinstance(job, lrplan.PlanJob)
+    run = RUNS[scene.name] = PlanRun(job)
+    scene.lrplan_status, scene.lrplan_progress = "starting", 0
+    return run
+
+
+def apply_step(scene: Any, step: RunStep) -> None:
+    """Show one step of a run in the scene (status line, progress bar); at its end forget the
+    run, and when it has a program keep it (what Export writes) and draw it. A run cancelled
+    before the solve leaves the last plan drawn."""
+    scene.lrplan_status = step.status
+    scene.lrplan_progress = step.percent
+    if not step.over:
+        return
+    RUNS.pop(scene.name, None)
+    if step.program is not None:
+        PROGRAMS[scene.name] = step.program
+        draw_program(scene, step.program)
 
 
 # ------------------------------------------------------------------ Blender types
@@ -324,19 +340,22 @@ class LRPLAN_OT_plan(bpy.types.Operator):
     bl_idname = "lrplan.plan"
     bl_label = "Plan"
     _timer: Any = None
-    _job: Any = None
+    _run: PlanRun | None = None
 
     def execute(self, context: Any) -> set[str]:
         scene = context.scene
+        if scene.name in RUNS:
+            self.report({"WARNING"}, "already planning this scene (Cancel stops it)")
+            return {"CANCELLED"}
         try:
-            job = plan_scene(scene, wait=bpy.app.background or context.window is None)
+            if bpy.app.background or context.window is None:  # no event loop: plan and draw now
+                plan_scene(scene, wait=True)
+                self.report({"INFO"}, scene.lrplan_status)
+                return {"FINISHED"}
+            self._run = start_run(scene)
         except lrplan.LrplanError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        if isinstance(job, lrplan.Program):
-            self.report({"INFO"}, scene.lrplan_status)
-            return {"FINISHED"}
-        self._job = job
         wm = context.window_manager
         wm.progress_begin(0, 100)
         self._timer = wm.event_timer_add(0.2, window=context.window)
@@ -344,30 +363,27 @@ class LRPLAN_OT_plan(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def modal(self, context: Any, event: Any) -> set[str]:
+        """Drive the run (lrplan.hosts.planrun.PlanRun): a TIMER event polls it, Esc cancels it."""
+        assert self._run is not None
         if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
+            step = self._run.cancel()
+        elif event.type == "TIMER":
+            step = self._run.tick()
+        else:
             return {"PASS_THROUGH"}
-        phase, done, total = self._job.progress
-        cancelling = " (cancelling)" if self._job.token.cancelled else ""
-        context.scene.lrplan_status = f"{phase} {done}/{total}{cancelling}"
-        context.window_manager.progress_update(int(100 * done / max(1, total)))
+        apply_step(context.scene, step)
+        wm = context.window_manager
+        wm.progress_update(step.percent)
         for area in context.screen.areas if context.screen else []:
             area.tag_redraw()
-        if not self._job.done():
-            return {"PASS_THROUGH"}
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
+        if not step.over:
+            return {"RUNNING_MODAL"} if event.type == "ESC" else {"PASS_THROUGH"}
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
         wm.progress_end()
-        try:
-            finish(context.scene, self._job)
-        except lrplan.LrplanError as exc:
-            JOBS.pop(context.scene.name, None)
-            context.scene.lrplan_status = str(exc)
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        self.report({"INFO"}, context.scene.lrplan_status)
-        return {"FINISHED"}
+        self.report({"INFO"} if step.state == FINISHED else {"WARNING"}, step.status)
+        return {"FINISHED"} if step.state == FINISHED else {"CANCELLED"}
 
 
 class LRPLAN_OT_cancel(bpy.types.Operator):
@@ -377,9 +393,9 @@ class LRPLAN_OT_cancel(bpy.types.Operator):
     bl_label = "Cancel"
 
     def execute(self, context: Any) -> set[str]:
-        job = JOBS.get(context.scene.name)
-        if job is not None:
-            job.cancel()
+        run = RUNS.get(context.scene.name)
+        if run is not None:
+            apply_step(context.scene, run.cancel())
         return {"FINISHED"}
 
 
@@ -429,7 +445,13 @@ class LRPLAN_PT_panel(bpy.types.Panel):
         row = layout.row()
         row.operator("lrplan.plan")
         row.operator("lrplan.cancel")
-        layout.label(text=context.scene.lrplan_status)
+        scene = context.scene
+        if scene.name in RUNS and hasattr(layout, "progress"):  # Blender 4.0+: a progress bar
+            layout.progress(factor=scene.lrplan_progress / 100.0, type="BAR", text=scene.lrplan_status)
+        else:
+            if scene.name in RUNS:
+                layout.prop(scene, "lrplan_progress", slider=True)
+            layout.label(text=scene.lrplan_status)
         layout.operator("lrplan.export")
 
 
@@ -442,12 +464,14 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.types.Scene.lrplan = bpy.props.PointerProperty(type=LRPLAN_PG_settings)
     bpy.types.Scene.lrplan_status = bpy.props.StringProperty(name="status", default="")
+    bpy.types.Scene.lrplan_progress = bpy.props.IntProperty(name="progress", subtype="PERCENTAGE", min=0,
+                                                            max=100, default=0)
     bpy.types.Object.lrplan_role = bpy.props.EnumProperty(name="lrplan role", items=ROLE_ITEMS,
                                                           default="ignore")
 
 
 def unregister() -> None:
-    for name in ("lrplan", "lrplan_status"):
+    for name in ("lrplan", "lrplan_status", "lrplan_progress"):
         if hasattr(bpy.types.Scene, name):
             delattr(bpy.types.Scene, name)
     if hasattr(bpy.types.Object, "lrplan_role"):
