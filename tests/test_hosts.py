@@ -630,6 +630,58 @@ def test_freecad_macro_plans_the_active_document(tmp_path: Path) -> None:
     assert (tmp_path / "program.lrp.xml").is_file()
 
 
+@needs_freecad
+def test_freecad_command_plans_picked_faces_as_what_they_are(tmp_path: Path) -> None:
+    """The Plan stations command's logic under freecadcmd (no GUI: the module imports, register()
+    says why it cannot): real Part faces → features (a plane with its boundary, a pin and a
+    bore as cylinders, a dimple as an internal sphere, a fillet as a surface point); a GUI-like
+    face selection plans the document with its own settings, writes the program, draws the
+    stations, measures only points on the part, and is the CLI's program of the same cell."""
+    assert FREECADCMD is not None
+    env = {**os.environ, "LRPLAN_SITE": SITE, "LRPLAN_OUT": str(tmp_path)}
+    res = subprocess.run(
+        [FREECADCMD, str(ROOT / "tests" / "hosts" / "freecad_command.py")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
+    assert (tmp_path / "result.json").is_file(), res.stdout[-3000:] + res.stderr[-3000:]
+    r = json.loads((tmp_path / "result.json").read_text())
+    assert not r["gui_up"] and "GUI is not running" in r["register"] and "run_command" in r["register"]
+    faces = {f["index"]: f for f in r["faces"]}
+    assert all(f["off_face"] < 1e-9 for f in faces.values())  # the face's point is on it
+    top = faces[r["picked"]["top"][0]]["nominal"]
+    assert top["shape"] == "plane" and top["normal"] == pytest.approx([0, 0, 1])
+    ext = np.array(top["extent_mm"])
+    assert np.allclose(ext[:, 2], 400.0) and ext[:, 0].min() == pytest.approx(-300.0)
+    assert ext[:, 1].max() == pytest.approx(200.0)
+    pin = faces[r["picked"]["pin"][0]]["nominal"]
+    assert pin["shape"] == "cylinder" and not pin["internal"] and pin["diameter_mm"] == pytest.approx(60.0)
+    assert pin["length_mm"] == pytest.approx(80.0) and pin["axis_point_mm"] == pytest.approx([-150, 100, 400])
+    bore = faces[r["picked"]["bore"][0]]["nominal"]
+    assert bore["internal"] and bore["diameter_mm"] == pytest.approx(50.0)
+    assert bore["length_mm"] == pytest.approx(600.0) and abs(bore["direction"][0]) == pytest.approx(1.0)
+    dimple = faces[r["picked"]["dimple"][0]]["nominal"]
+    assert dimple["shape"] == "sphere" and dimple["internal"] and dimple["diameter_mm"] == pytest.approx(80.0)
+    assert faces[r["picked"]["fillet"][0]]["nominal"] is None  # a quarter cylinder: a surface point
+    # the selection: faces only (an edge and a whole object left out), in the order picked
+    p = r["picked"]
+    assert r["picks"] == [["part", i[0]] for i in (p["top"], p["pin"], p["side"], p["fillet"], p["dimple"])]
+    kinds = [k for _name, k, _shape in r["features"]]
+    assert kinds == ["plane", "cylinder", "plane", "surface_point", "sphere"]
+    assert r["settings_kept"] and r["is_active"] and r["resources"] == ["MenuText", "ToolTip"]
+    assert "no faces are picked" in r["no_features"] and "lrplan:features_file" in r["no_features"]
+    assert r["state"] == "finished" and r["percent"] == 100 and r["targets_off_part"] < 1e-6
+    assert r["unreached"] == [], r["unreached"]  # every picked face is measured
+    program = json.loads((tmp_path / "plan" / "program.json").read_text())
+    assert r["drawn"] == [f"Station_{i:03d}" for i in range(1, len(program["stations"]) + 1)]
+    assert (tmp_path / "plan" / "program.lrp.xml").is_file()
+    cli = _cli_program(tmp_path / "cell" / "cell.yaml", tmp_path / "cli.lrp.json")
+    assert _stations(program) == _stations(cli) and program["stations"]
+
+
 @needs_blender
 def test_blender_install_is_one_step(tmp_path: Path) -> None:
     """python -m lrplan.hosts.blender_install --blender: written, enabled, registered at start-up."""

@@ -229,8 +229,9 @@ def feature(name: str, points: ArrayLike | None = None, normals: ArrayLike | Non
             p = p @ lin.T + t
             n = n @ np.linalg.inv(lin)
             n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    # derived points are lrplan's: off the part the planner re-derives them on it (given ones are an error)
     return Feature(name=name, kind=kind, points_mm=p, normals=n, max_incidence_deg=float(max_incidence_deg),
-                   nominal=nominal_mm, source=source or FeatureSource())
+                   nominal=nominal_mm, source=source or FeatureSource(), derived=points is None)
 
 
 def transform_feature(feature: Feature, rotation: ArrayLike, translation_mm: ArrayLike,
