@@ -35,6 +35,7 @@ CLI = [sys.executable, "-c", "import sys; from lrplan.app.cli import main; sys.e
 SITE = sysconfig.get_paths()["purelib"]  # this environment's site-packages (lrplan, numpy ≥ 2)
 BLENDER = shutil.which("blender")
 FREECADCMD = shutil.which("freecadcmd")
+XVFB_RUN = shutil.which("xvfb-run")
 BPY_PYTHON = os.environ.get("LRPLAN_BPY_PYTHON")  # a Python 3.11 with bpy 4.x
 needs_blender = pytest.mark.skipif(
     BLENDER is None,
@@ -680,6 +681,74 @@ def test_freecad_command_plans_picked_faces_as_what_they_are(tmp_path: Path) -> 
     assert (tmp_path / "plan" / "program.lrp.xml").is_file()
     cli = _cli_program(tmp_path / "cell" / "cell.yaml", tmp_path / "cli.lrp.json")
     assert _stations(program) == _stations(cli) and program["stations"]
+
+
+def _freecad_env(tmp_path: Path, **more: str) -> dict[str, str]:
+    """FreeCAD with its user folder in tmp_path (FREECAD_USER_HOME), without the venv's
+    VIRTUAL_ENV (FreeCAD then looks for an activate_this.py)."""
+    env = {k: v for k, v in os.environ.items() if k != "VIRTUAL_ENV"}
+    (tmp_path / "home").mkdir(exist_ok=True)  # else FreeCAD falls back to the real user folder
+    return {**env, "FREECAD_USER_HOME": str(tmp_path / "home"), **more}
+
+
+@needs_freecad
+def test_freecad_install_writes_the_workbench_where_freecad_looks(tmp_path: Path) -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "lrplan.hosts.freecad_install", "--freecadcmd", str(FREECADCMD)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env=_freecad_env(tmp_path),
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    init = tmp_path / "home" / "Mod" / "lrplan" / "InitGui.py"
+    assert init.is_file() and f"wrote {init}" in res.stdout
+    text = init.read_text()
+    assert SITE in text and "Gui::PythonWorkbench" in text and "freecad_command.register()" in text
+    compile(text, str(init), "exec")
+
+
+@needs_freecad
+@pytest.mark.skipif(
+    XVFB_RUN is None, reason="no virtual display for FreeCAD's GUI: apt-get install xvfb (xvfb-run)"
+)
+def test_freecad_gui_workbench_plans_the_selected_faces(tmp_path: Path) -> None:
+    """FreeCAD's GUI under xvfb: the installed workbench registers both commands; faces selected
+    in Gui.Selection, runCommand("Lrplan_Plan"), and FreeCAD's own event loop (the Qt timer
+    polling the plan run) plans, shows progress in the status bar, writes the program beside
+    the saved document and draws the stations."""
+    env = _freecad_env(tmp_path, LRPLAN_OUT=str(tmp_path), QTWEBENGINE_DISABLE_SANDBOX="1")
+    subprocess.run(
+        [sys.executable, "-m", "lrplan.hosts.freecad_install", "--freecadcmd", str(FREECADCMD)],
+        capture_output=True,
+        timeout=300,
+        check=True,
+        env=env,
+    )
+    res = subprocess.run(
+        [str(XVFB_RUN), "-a", "freecad", str(ROOT / "tests" / "hosts" / "freecad_gui.py")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
+    assert (tmp_path / "gui.json").is_file(), res.stdout[-3000:] + res.stderr[-3000:]
+    r = json.loads((tmp_path / "gui.json").read_text())
+    assert "error" not in r, r.get("error")
+    assert r["gui_up"] and r["workbench"] == "LrplanWorkbench"
+    assert r["commands"] == ["Lrplan_Cancel", "Lrplan_Plan"]
+    assert r["selected"] == [["Face1", "Face2", "Face3", "Face4", "Face6"]]  # all but the bottom
+    assert r["plan_active"] and r["cancel_active_while_planning"] and not r["still_running"]
+    bar = r["status_bar"]  # the timer's samples: the phases with their percent, then the program
+    percents = [int(m.rsplit("(", 1)[1].rstrip(" %)")) for m in bar if m.endswith("%)")]
+    assert len(percents) >= 2 and percents == sorted(percents) and percents[-1] > 60
+    assert any(" stations (proven minimal, optimal)" in m for m in bar)
+    assert r["files"] == ["program.json", "program.lrp.xml"]
+    program = json.loads((tmp_path / "cell-lrplan" / "program.json").read_text())
+    assert r["drawn"] == [f"Station_{i:03d}" for i in range(1, len(program["stations"]) + 1)]
+    assert not program["unreached"]
 
 
 @needs_blender

@@ -136,14 +136,14 @@ def blender_addons_dir(blender: str) -> Path:
     return Path(host_facts(Host(blender))["addons"])
 
 
-def python_problem(host_python: Sequence[int],
-                   ours: Sequence[int] = tuple(sys.version_info[:2])) -> str | None:
+def python_problem(host_python: Sequence[int], ours: Sequence[int] = tuple(sys.version_info[:2]),
+                   host: str = "Blender") -> str | None:
     """Why this environment cannot serve that Blender's Python (compiled extensions: numpy,
     usd-core, embreex, highspy are built for one minor version), or None."""
     if tuple(host_python[:2]) == tuple(ours[:2]):
         return None
     want = ".".join(map(str, host_python[:2]))
-    return (f"that Blender runs Python {want} but this environment is Python {'.'.join(map(str, ours[:2]))}: "
+    return (f"that {host} runs Python {want} but this environment is Python {'.'.join(map(str, ours[:2]))}: "
             f"its compiled packages would not load there; create a Python {want} environment, "
             f"pip install lrplan into it and run this installer with that environment's python")
 

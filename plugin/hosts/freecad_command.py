@@ -126,12 +126,13 @@ def _poll(crun: CommandRun) -> None:
 
     def tick() -> None:
         step = crun.run.tick()
-        bar.showMessage(f"lrplan: {step.status} ({step.percent} %)")
         if not step.over:
+            bar.showMessage(f"lrplan: {step.status} ({step.percent} %)")
             return
         timer.stop()
         ACTIVE[:] = [a for a in ACTIVE if a[0] is not crun]
         files = finish(crun, step)
+        bar.showMessage(f"lrplan: {step.status}")
         _say(step.status + (f"; wrote {', '.join(map(str, files))}" if files else ""),
              error=step.state != FINISHED)
 
