@@ -614,6 +614,62 @@ def test_blender_usd_import_of_the_plan_layer(tmp_path: Path) -> None:
     assert "unreachable" not in res.stderr
 
 
+def _import_plan_in(python_cmd: list[str], tmp_path: Path) -> tuple[dict[str, Any], lrplan.Program]:
+    """A mm cell planned and exported as USD here, imported by tests/hosts/blender_import.py."""
+    program = lrplan.plan(small_cell(), time_limit_s=30)
+    lrplan.export(program, tmp_path / "p.usda")
+    assert UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(tmp_path / "p_root.usda"))) == 0.001
+    out = tmp_path / "out"
+    out.mkdir()
+    res = subprocess.run(
+        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_import.py"), "--", str(out), SITE,
+         str(tmp_path / "p_root.usda")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert (out / "import.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
+    return dict(json.loads((out / "import.json").read_text())), program
+
+
+def _check_at_size(result: dict[str, Any], program: lrplan.Program) -> None:
+    """In a metre scene and in a millimetre scene the radar and feature markers of every station
+    and the part land where the program put them (mm, table frame)."""
+    from lrplan.hosts.scene import drawing
+
+    want = {d.name: d for d in drawing(program, 1.0)}
+    for key in ("metre_scene", "mm_scene"):
+        got = result[key]
+        assert sorted(got["radar"]) == sorted(want), key
+        for name, d in want.items():
+            np.testing.assert_allclose(got["radar"][name], d.radar, atol=0.01, err_msg=f"{key} {name}")
+            np.testing.assert_allclose(got["features"][name], d.points.mean(axis=0), atol=0.01)
+        assert got["part_dims_mm"] == pytest.approx([600.0, 400.0, 300.0], abs=0.01), key
+
+
+@needs_blender
+def test_addon_imports_a_mm_plan_at_its_size_in_debians_blender(tmp_path: Path) -> None:
+    """Debian's Blender 3.4 has no USD importer: the add-on's import reads the program stored in
+    the plan layer and draws it, with the cell's meshes, at its size in any scene unit."""
+    assert BLENDER is not None
+    result, program = _import_plan_in([BLENDER, "-b", "--factory-startup", "--python"], tmp_path)
+    assert result["usd"] is False
+    _check_at_size(result, program)
+
+
+@needs_bpy
+def test_addon_imports_a_mm_plan_at_its_size_with_bpy(tmp_path: Path) -> None:
+    """bpy 4.2's USD importer ignores metersPerUnit (its own defaults bring the mm cell in 1000×
+    too large in a metre scene); the add-on's import applies it: at its size in both scenes."""
+    assert BPY_PYTHON is not None
+    result, program = _import_plan_in([BPY_PYTHON], tmp_path)
+    assert result["usd"] is True
+    _check_at_size(result, program)
+    if result["blender"].startswith("4.2"):
+        assert result["plain_import_metre_scene"]["part_dims_mm"] == pytest.approx([6e5, 4e5, 3e5], rel=1e-6)
+
+
 @needs_freecad
 def test_freecad_macro_plans_the_active_document(tmp_path: Path) -> None:
     assert FREECADCMD is not None

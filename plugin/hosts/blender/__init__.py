@@ -17,6 +17,9 @@ In the 3D view's sidebar (N), tab "lrplan":
   with a bevel (renders) and the points it measures as a mesh of markers.
 - **Export** writes any lrplan format by its extension (.lrp.xml, .json, .qif, .dmi, .usda,
   .html, .png) through lrplan.export.
+- **Import** (File → Import → lrplan plan) brings a USD plan in at its size: the stage's
+  metersPerUnit against the scene's unit scale (Blender's USD importer up to 4.2 ignores
+  metersPerUnit); without a USD importer (Debian's Blender 3.4) lrplan draws the stored program.
 
 Units: Blender's scene unit scale (metres per Blender unit) gives mm per unit; world
 space at frame time is the table frame at θ = 0.
@@ -25,7 +28,9 @@ space at frame time is the table frame at θ = 0.
 from __future__ import annotations
 
 import logging
+import os
 import time
+from pathlib import Path
 from typing import Any
 
 import bpy
@@ -277,6 +282,76 @@ def apply_step(scene: Any, step: RunStep) -> None:
         draw_program(scene, step.program)
 
 
+def stage_meters_per_unit(path: str | os.PathLike[str]) -> float:
+    """The stage's metersPerUnit (its root layer's; a float32 value that is a named unit within
+    USD's tolerance taken as that unit: Blender's 0.0010000000474974513 is the millimetre)."""
+    from lrplan.files.usdschema import named_length_unit
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
+    return named_length_unit(float(UsdGeom.GetStageMetersPerUnit(stage)))
+
+
+def usd_import_options(meters_per_unit: float, scene: Any) -> dict[str, Any]:
+    """Options of ``bpy.ops.wm.usd_import`` that bring a stage in at its size in this scene:
+    ``scale`` = the stage's metres per unit over the scene's (``unit_settings.scale_length``).
+    Blender up to 4.2 ignores metersPerUnit; 4.3+ applies it itself when
+    ``apply_unit_conversion_scale`` is on (then switched off here, so that it is applied once)."""
+    scene_m = float(scene.unit_settings.scale_length or 1.0)
+    options: dict[str, Any] = {"scale": meters_per_unit / scene_m}
+    if "apply_unit_conversion_scale" in bpy.ops.wm.usd_import.get_rna_type().properties.keys():
+        options["apply_unit_conversion_scale"] = False
+    return options
+
+
+def import_plan(scene: Any, path: str | os.PathLike[str], *, geometry: bool = True) -> list[Any]:
+    """Bring an lrplan USD plan (the ``*_root`` stage, or the plan layer alone) into the scene at
+    its size, whatever the stage's and the scene's units; the objects made.
+
+    With Blender's USD importer (4.x) the stage is imported with :func:`usd_import_options`:
+    stations keep their names (``Station_001`` with ``Radar``, ``BeamsTable``, ``Beams``,
+    ``Features``), the cell's geometry comes too. Without one (Debian's Blender 3.4 is built
+    without USD) lrplan reads the program stored in the layer and draws it
+    (:func:`draw_program`), with the cell's meshes when the stage has them (``geometry``)."""
+    path = Path(bpy.path.abspath(str(path)))
+    before = set(bpy.data.objects)
+    if bpy.app.build_options.usd:
+        options = usd_import_options(stage_meters_per_unit(path), scene)
+        bpy.ops.wm.usd_import(filepath=str(path), import_guide=False, **options)
+        return [o for o in bpy.data.objects if o not in before]
+    import lrplan.exporters
+
+    program = lrplan.exporters.read(path, "usd")
+    if geometry:
+        _draw_cell_geometry(scene, path)
+    PROGRAMS[scene.name] = program
+    draw_program(scene, program)
+    return [o for o in bpy.data.objects if o not in before]
+
+
+def _draw_cell_geometry(scene: Any, path: Path) -> None:
+    """The meshes (role part or static) and tooling spheres (Empties) of the stage's cell, in the
+    scene's units; nothing when the file is a plan layer without its cell."""
+    try:
+        cell = lrplan.load(path)
+    except lrplan.LrplanError as exc:
+        log.info("%s: no cell geometry drawn (%s)", path, exc)
+        return
+    unit = mm_per_unit(scene)
+    for m in cell.meshes:
+        me = bpy.data.meshes.new(m.name)
+        me.from_pydata((np.asarray(m.vertices_mm) / unit).tolist(), [], np.asarray(m.faces).tolist())
+        ob = bpy.data.objects.new(m.name, me)
+        ob.lrplan_role = "part" if m.rotating else "static"
+        scene.collection.objects.link(ob)
+    for sp in cell.spheres:
+        ob = bpy.data.objects.new(sp.name, None)
+        ob.empty_display_type = "SPHERE"
+        ob.empty_display_size = float(sp.radius_mm) / unit
+        ob.location = (np.asarray(sp.center_mm) / unit).tolist()
+        scene.collection.objects.link(ob)
+
+
 # ------------------------------------------------------------------ Blender types
 
 
@@ -424,6 +499,33 @@ class LRPLAN_OT_export(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class LRPLAN_OT_import_plan(bpy.types.Operator):
+    """Import an lrplan USD plan at its size (the stage's metersPerUnit applied; also without USD)"""
+
+    bl_idname = "lrplan.import_plan"
+    bl_label = "lrplan plan (.usda)"
+    bl_options = {"REGISTER", "UNDO"}
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH")  # type: ignore[valid-type]
+    filter_glob: bpy.props.StringProperty(default="*.usd;*.usda;*.usdc", options={"HIDDEN"})  # type: ignore[valid-type]
+
+    def invoke(self, context: Any, event: Any) -> set[str]:
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context: Any) -> set[str]:
+        try:
+            made = import_plan(context.scene, self.filepath)
+        except lrplan.LrplanError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"imported {len(made)} objects")
+        return {"FINISHED"}
+
+
+def _import_menu(self: Any, context: Any) -> None:
+    self.layout.operator(LRPLAN_OT_import_plan.bl_idname)
+
+
 class LRPLAN_PT_panel(bpy.types.Panel):
     bl_label = "lrplan"
     bl_space_type = "VIEW_3D"
@@ -456,7 +558,7 @@ class LRPLAN_PT_panel(bpy.types.Panel):
 
 
 classes = (LRPLAN_PG_settings, LRPLAN_OT_set_role, LRPLAN_OT_add_features, LRPLAN_OT_plan, LRPLAN_OT_cancel,
-           LRPLAN_OT_export, LRPLAN_PT_panel)
+           LRPLAN_OT_export, LRPLAN_OT_import_plan, LRPLAN_PT_panel)
 
 
 def register() -> None:
@@ -468,9 +570,11 @@ def register() -> None:
                                                             max=100, default=0)
     bpy.types.Object.lrplan_role = bpy.props.EnumProperty(name="lrplan role", items=ROLE_ITEMS,
                                                           default="ignore")
+    bpy.types.TOPBAR_MT_file_import.append(_import_menu)
 
 
 def unregister() -> None:
+    bpy.types.TOPBAR_MT_file_import.remove(_import_menu)
     for name in ("lrplan", "lrplan_status", "lrplan_progress"):
         if hasattr(bpy.types.Scene, name):
             delattr(bpy.types.Scene, name)
