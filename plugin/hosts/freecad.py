@@ -173,7 +173,7 @@ def document_settings(doc: Any) -> HostSettings:
             raise lrplan.CellError(f"setting {key} = {meta[key]!r} is not a{'n' if kind is int else ''} "
                                    f"{kind.__name__}", where=f"document {doc.Name!r}",
                                    hint="set it with lrplan.hosts.freecad.set_document_settings") from None
-    return HostSettings(**values)  # type: ignore[arg-type]
+    return HostSettings(**values)
 
 
 def set_document_settings(doc: Any, settings: HostSettings) -> None:
