@@ -176,17 +176,20 @@ def _bench_module():  # type: ignore[no-untyped-def]
 
 
 @pytest.mark.parametrize("seed", [388_000, 388_002])
-def test_same_optimum_with_a_start_solution(seed: int) -> None:
-    """Regression: HiGHS 1.16 returned the MIP start instead of the optimum it reported."""
+def test_same_optimum_with_a_start_solution(seed: int, frozen_deadlines: None) -> None:
+    """Regression: HiGHS 1.16 returned the MIP start instead of the optimum it reported.
+
+    The methods' deadline is frozen and HiGHS's own limit is far above these solves' need (about
+    3 s each on a quiet core), so a loaded machine cannot turn "proven" into "time limit"."""
     bench = _bench_module()
     cov, sph = bench.hard_instance(seed, 776)
     c, s, _ = bench.prepare(cov, sph, 3, False)
-    cover = set_cover(c, time_limit_s=30.0)
+    cover = set_cover(c, time_limit_s=600.0)
     inc = methods.initial_program(c, s, 3, cover)
     assert inc is not None and len(inc) > cover.value     # the start is not optimal
-    r = methods.get("chains")(c, s, 3, time_limit_s=30.0, cover=cover, incumbent=inc)
-    a = methods.get("active_after")(c, s, 3, time_limit_s=30.0, cover=cover, incumbent=inc)
-    ref = methods.get("active_after")(c, s, 3, time_limit_s=30.0, cover=cover)  # no start
+    r = methods.get("chains")(c, s, 3, time_limit_s=600.0, cover=cover, incumbent=inc)
+    a = methods.get("active_after")(c, s, 3, time_limit_s=600.0, cover=cover, incumbent=inc)
+    ref = methods.get("active_after")(c, s, 3, time_limit_s=600.0, cover=cover)  # no start
     assert r.proven and a.proven and ref.proven
     assert r.value == a.value == ref.value == len(r.chosen)
     assert c[r.chosen].any(axis=0).all() and is_feasible(s[r.chosen], 3)
