@@ -401,13 +401,13 @@ def test_beams_exactly_through_mesh_vertices_and_edges_are_blocked(engine: str) 
 
 
 def test_static_scene_per_theta_and_in_cell_frame_agree(monkeypatch: pytest.MonkeyPatch) -> None:
-    import lrplan.visibility.engine
+    from lrplan.visibility.batches import _StaticPerTheta
 
     for seed in (1, 4):
         cell = random_cell(seed)
         conf = grid(cell)
         per_theta = compute_visibility(cell, conf)
-        monkeypatch.setattr(lrplan.visibility.engine._StaticPerTheta, "MAX_TRIANGLES", 0)
+        monkeypatch.setattr(_StaticPerTheta, "MAX_TRIANGLES", 0)
         cell_frame = compute_visibility(cell, conf)
         monkeypatch.undo()
         assert per_theta.stats["rays_static"] > 0 and cell_frame.stats["rays_static"] > 0
@@ -457,7 +457,7 @@ def test_static_column_behind_the_sensor_casts_no_rays(engine: str) -> None:
 
 
 def test_static_boxes_hold_every_triangle() -> None:
-    from lrplan.visibility.engine import _triangle_boxes
+    from lrplan.visibility.batches import _triangle_boxes
 
     rng = np.random.default_rng(8)
     v = rng.uniform(-1000, 1000, (300, 3))
@@ -489,7 +489,7 @@ def test_sphere_behind_another_sphere_is_occluded(engine: str) -> None:
 
 
 def test_rays_against_all_balls_match_the_single_ball_test() -> None:
-    from lrplan.visibility.engine import _ray_sphere_block, _rays_vs_balls
+    from lrplan.visibility.spheres import _ray_sphere_block, _rays_vs_balls
 
     rng = np.random.default_rng(4)
     o = rng.uniform(-3000, 3000, (5000, 3))
@@ -560,7 +560,7 @@ def test_sphere_tests_alone_aim_at_the_sphere_and_respect_other_spheres() -> Non
 
 def test_ray_batches_alone_cast_in_several_batches(monkeypatch: pytest.MonkeyPatch) -> None:
     """_RayBatches: queued rays are cast in the background, in batches, blocked pairs marked."""
-    import lrplan.visibility.engine as vis
+    import lrplan.visibility.batches as vis
 
     monkeypatch.setattr(vis, "RAY_CHUNK", 3)
     monkeypatch.setattr(vis, "MAX_QUEUED", 1)
