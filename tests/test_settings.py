@@ -198,8 +198,11 @@ def test_usd_writes_and_reads_each_setting_under_its_attribute(s: Setting, meter
 @pytest.mark.parametrize("s", [s for s in SETTINGS if s.group in ("instrument", "budget") and s.limits],
                          ids=lambda s: s.yaml)
 def test_the_accuracy_checks_enforce_the_table_limits(s: Setting) -> None:
-    """The YAML file's limits (the JSON Schema, from the table) are the ones the USD reader's
-    checks (lrplan.model.instrument) apply: each bound accepted or refused as the table says."""
+    """Each bound of the table (the YAML file's JSON Schema) is the one the checks every reader
+    runs (lrplan.model.instrument) apply: accepted just inside, refused just outside. The
+    instrument rows take their limits from INSTRUMENT_LIMITS, so this tests how the checks
+    read those keywords (minimum, exclusiveMinimum, exclusiveMaximum, enum); the budget's
+    checks spell theirs out, so for them it also holds the two equal."""
     from lrplan.errors import CellError
     from lrplan.model.instrument import check_budget_value, check_instrument_value
 

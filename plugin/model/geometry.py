@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cell import FloatArray, IntArray
+from ..arrays import FloatArray, IntArray
 
 
 def transform_mesh(vertices: FloatArray, faces: IntArray, linear: FloatArray,

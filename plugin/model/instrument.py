@@ -265,37 +265,46 @@ def _check_number(value: Any, what: str, where: str, *, minimum: float = 0.0,
     return v
 
 
-#: how each Instrument figure is checked: (minimum, strict, maximum)
-_INSTRUMENT_LIMITS: dict[str, tuple[float, bool, float | None]] = {
-    "distance_mpe_um": (0.0, False, None), "distance_mpe_um_per_m": (0.0, False, None),
-    "transverse_mpe_um": (0.0, False, None), "transverse_mpe_um_per_m": (0.0, False, None),
-    "range_um": (0.0, False, None), "range_um_per_m": (0.0, False, None), "transverse_um": (0.0, False, None),
-    "azimuth_urad": (0.0, False, None), "elevation_urad": (0.0, False, None),
-    "incidence_exponent": (0.0, False, None), "sphere_cap_deg": (0.0, True, 90.0),
+#: How each numeric Instrument figure is bounded, in JSON Schema's words (``minimum``,
+#: ``exclusiveMinimum``, ``exclusiveMaximum``): the one home of these limits. The checks
+#: below apply them and the settings table (lrplan.model.settings) gives them to the
+#: JSON Schema; the table sits above the cell model, so it takes them from here.
+INSTRUMENT_LIMITS: dict[str, dict[str, float]] = {
+    "distance_mpe_um": {"minimum": 0}, "distance_mpe_um_per_m": {"minimum": 0},
+    "transverse_mpe_um": {"minimum": 0}, "transverse_mpe_um_per_m": {"minimum": 0},
+    "range_um": {"minimum": 0}, "range_um_per_m": {"minimum": 0}, "transverse_um": {"minimum": 0},
+    "azimuth_urad": {"minimum": 0}, "elevation_urad": {"minimum": 0},
+    "incidence_exponent": {"minimum": 0}, "points_per_sphere": {"minimum": 4},  # a sphere fit needs 4
+    "sphere_cap_deg": {"exclusiveMinimum": 0, "exclusiveMaximum": 90},
 }
 #: the figures that may be unset (None: derived from the MPE)
 OPTIONAL_SIGMAS = ("range_um", "range_um_per_m", "transverse_um", "azimuth_urad", "elevation_urad")
 #: the string-valued figures and their choices
-_INSTRUMENT_CHOICES: dict[str, tuple[str, ...]] = {"mpe_rule": tuple(MPE_RULES),
-                                                   "sphere_pattern": SPHERE_PATTERNS}
+INSTRUMENT_CHOICES: dict[str, tuple[str, ...]] = {"mpe_rule": tuple(MPE_RULES),
+                                                  "sphere_pattern": SPHERE_PATTERNS}
 
 
 def check_instrument_value(name: str, value: Any, where: str) -> Any:
     """One checked :class:`Instrument` figure (``name`` a field), or a CellError at ``where``."""
-    if name in _INSTRUMENT_CHOICES:
-        if value not in _INSTRUMENT_CHOICES[name]:
-            raise CellError(f"{name} must be one of {', '.join(_INSTRUMENT_CHOICES[name])}, got {value!r}",
+    if name in INSTRUMENT_CHOICES:
+        if value not in INSTRUMENT_CHOICES[name]:
+            raise CellError(f"{name} must be one of {', '.join(INSTRUMENT_CHOICES[name])}, got {value!r}",
                             where=where)
         return str(value)
     if name in OPTIONAL_SIGMAS and value is None:
         return None
     if name == "points_per_sphere":
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 4:
-            raise CellError(f"points_per_sphere must be an integer ≥ 4 (a sphere fit needs 4 points), "
+        least = int(INSTRUMENT_LIMITS[name]["minimum"])
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < least:
+            raise CellError(f"points_per_sphere must be an integer ≥ {least} (a sphere fit needs 4 points), "
                             f"got {value!r}", where=where)
         return int(value)
-    minimum, strict, maximum = _INSTRUMENT_LIMITS[name]
-    return _check_number(value, name, where, minimum=minimum, strict=strict, maximum=maximum)
+    limits = INSTRUMENT_LIMITS[name]
+    assert "maximum" not in limits, "an inclusive maximum is not checked: give exclusiveMaximum"
+    strict = "exclusiveMinimum" in limits
+    minimum = float(limits["exclusiveMinimum" if strict else "minimum"])
+    return _check_number(value, name, where, minimum=minimum, strict=strict,
+                         maximum=limits.get("exclusiveMaximum"))
 
 
 def validate_instrument(inst: Instrument, where: str = "instrument") -> Instrument:

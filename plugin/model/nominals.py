@@ -11,7 +11,7 @@ feature cannot be measured as what it is, the documented lesser way, named.
 from __future__ import annotations
 
 from ..arrays import FloatArray
-from .cell import Nominal
+from .shapes import Nominal
 from .strategy import (
     Derivation,
     DerivationOptions,

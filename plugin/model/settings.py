@@ -23,8 +23,9 @@ same dataclass fields), and tests/test_settings.py checks each of them key by ke
 A new setting is written in two places, then generated: its dataclass field (with its
 default) and one row here; then ``--write-schemas``. A value with limits checks them
 where the cell is validated (:func:`lrplan.model.cell.validate_cell`, and for the
-instrument :data:`lrplan.model.instrument._INSTRUMENT_LIMITS`); the YAML file's limits
-come from the row, and tests/test_settings.py checks the accuracy checks enforce them.
+instrument figures the limits' one home, :data:`lrplan.model.instrument.INSTRUMENT_LIMITS`,
+which their rows take); the YAML file's limits come from the row, and tests/test_settings.py
+checks the accuracy checks enforce them.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from .cell import Cell, Sampling, Sensor, Track, Turntable, VisibilityOptions
-from .instrument import Budget, Instrument, Registration
+from .instrument import INSTRUMENT_CHOICES, INSTRUMENT_LIMITS, Budget, Instrument, Registration
 
 
 @dataclass(frozen=True)
@@ -208,48 +209,50 @@ SETTINGS: tuple[Setting, ...] = (
        "A given target off the part is an error; false only warns (synthetic cells)"),
     _s("instrument", "distance_mpe_um", "accuracy.instrument.distance_mpe_um", "instrument:distanceMpeUm",
        "um", "Laser-radar datasheet: the constant term A of the distance MPE A + B*L (ISO 10360-10 form)",
-       minimum=0),
+       **INSTRUMENT_LIMITS["distance_mpe_um"]),
     _s("instrument", "distance_mpe_um_per_m", "accuracy.instrument.distance_mpe_um_per_m",
        "instrument:distanceMpeUmPerM", "um_per_m", "The term B of the distance MPE, per metre of range",
-       minimum=0),
+       **INSTRUMENT_LIMITS["distance_mpe_um_per_m"]),
     _s("instrument", "transverse_mpe_um", "accuracy.instrument.transverse_mpe_um",
        "instrument:transverseMpeUm", "um", "The constant term of the transverse MPE (across the beam)",
-       minimum=0),
+       **INSTRUMENT_LIMITS["transverse_mpe_um"]),
     _s("instrument", "transverse_mpe_um_per_m", "accuracy.instrument.transverse_mpe_um_per_m",
-       "instrument:transverseMpeUmPerM", "um_per_m", "The transverse MPE per metre of range", minimum=0),
+       "instrument:transverseMpeUmPerM", "um_per_m", "The transverse MPE per metre of range",
+       **INSTRUMENT_LIMITS["transverse_mpe_um_per_m"]),
     _s("instrument", "mpe_rule", "accuracy.instrument.mpe_rule", "instrument:mpeRule", "text",
        "MPE to standard uncertainty: rectangular (sigma = MPE/sqrt 3, GUM 4.3.7) or normal_k2 "
        "(sigma = MPE/2)",
-       enum=["rectangular", "normal_k2"]),
+       enum=list(INSTRUMENT_CHOICES["mpe_rule"])),
     _s("instrument", "range_um", "accuracy.instrument.range_um", "instrument:rangeUm", "um",
        "Range standard uncertainty (1 sigma), constant term; replaces the one from the distance MPE",
-       minimum=0),
+       **INSTRUMENT_LIMITS["range_um"]),
     _s("instrument", "range_um_per_m", "accuracy.instrument.range_um_per_m", "instrument:rangeUmPerM",
        "um_per_m", "Range standard uncertainty per metre of range; replaces the one from the distance MPE",
-       minimum=0),
+       **INSTRUMENT_LIMITS["range_um_per_m"]),
     _s("instrument", "transverse_um", "accuracy.instrument.transverse_um", "instrument:transverseUm", "um",
-       "Transverse standard uncertainty, constant term (each direction); replaces the MPE's", minimum=0),
+       "Transverse standard uncertainty, constant term (each direction); replaces the MPE's",
+       **INSTRUMENT_LIMITS["transverse_um"]),
     _s("instrument", "azimuth_urad", "accuracy.instrument.azimuth_urad", "instrument:azimuthUrad", "urad",
        "Standard uncertainty of the head's azimuth angle; replaces the transverse per-metre term along "
-       "azimuth", minimum=0),
+       "azimuth", **INSTRUMENT_LIMITS["azimuth_urad"]),
     _s("instrument", "elevation_urad", "accuracy.instrument.elevation_urad", "instrument:elevationUrad",
        "urad", "Standard uncertainty of the head's elevation angle; replaces the transverse per-metre term "
-       "along elevation", minimum=0),
+       "along elevation", **INSTRUMENT_LIMITS["elevation_urad"]),
     _s("instrument", "incidence_exponent", "accuracy.instrument.incidence_exponent",
        "instrument:incidenceExponent", "number",
        "Incidence model: the range term grows as 1/cos(delta)^p at incidence delta (p >= 0; 0 turns it off)",
-       minimum=0),
+       **INSTRUMENT_LIMITS["incidence_exponent"]),
     _s("instrument", "points_per_sphere", "accuracy.instrument.points_per_sphere",
        "instrument:pointsPerSphere", "count",
        "Sphere-centre model: points fitted per tooling-sphere measurement; the centre's variance "
-       "falls as 1/n", minimum=4),
+       "falls as 1/n", **INSTRUMENT_LIMITS["points_per_sphere"]),
     _s("instrument", "sphere_cap_deg", "accuracy.instrument.sphere_cap_deg", "instrument:sphereCapDeg",
-       "angle", "Sphere-centre model: half-angle of the scanned cap facing the beam", exclusiveMinimum=0,
-       exclusiveMaximum=90),
+       "angle", "Sphere-centre model: half-angle of the scanned cap facing the beam",
+       **INSTRUMENT_LIMITS["sphere_cap_deg"]),
     _s("instrument", "sphere_pattern", "accuracy.instrument.sphere_pattern", "instrument:spherePattern",
        "text",
        "Sphere scan pattern: spiral (Fibonacci points), even (the uniform limit) or random (new random "
-       "points every scan)", enum=["spiral", "even", "random"]),
+       "points every scan)", enum=list(INSTRUMENT_CHOICES["sphere_pattern"])),
     _s("budget", "max_uncertainty_mm", "accuracy.max_uncertainty_mm", "budget:maxUncertainty", "length",
        "Accuracy budget of every feature without its own: the largest u95, the 95 % radius of a "
        "feature's 3-D position error", exclusiveMinimum=0),

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..arrays import FloatArray
-from .cell import (
+from .shapes import (
     CircleNominal,
     CylinderNominal,
     EdgePointNominal,
