@@ -661,13 +661,49 @@ def test_addon_imports_a_mm_plan_at_its_size_in_debians_blender(tmp_path: Path) 
 @needs_bpy
 def test_addon_imports_a_mm_plan_at_its_size_with_bpy(tmp_path: Path) -> None:
     """bpy 4.2's USD importer ignores metersPerUnit (its own defaults bring the mm cell in 1000×
-    too large in a metre scene); the add-on's import applies it: at its size in both scenes."""
+    too large in a metre scene); the add-on's import applies it: at its size in both scenes,
+    the cell-frame beams too."""
     assert BPY_PYTHON is not None
     result, program = _import_plan_in([BPY_PYTHON], tmp_path)
     assert result["usd"] is True
     _check_at_size(result, program)
     if result["blender"].startswith("4.2"):
         assert result["plain_import_metre_scene"]["part_dims_mm"] == pytest.approx([6e5, 4e5, 3e5], rel=1e-6)
+    # the cell-frame beams come in too (purpose render), as the real beams: radar → target
+    for key in ("metre_scene", "mm_scene"):
+        beams = result[key]["cell_beams"]
+        assert sorted(beams) == [f"Station_{st.index:03d}" for st in program.stations], key
+        for st in program.stations:
+            targets = [m.beam.target_mm for m in st.spheres]
+            targets += [b.target_mm for f in st.features for b in f.beams]
+            pts = np.array(beams[f"Station_{st.index:03d}"])
+            np.testing.assert_allclose(pts[0::2], np.tile(st.source_mm, (len(targets), 1)), atol=0.01)
+            np.testing.assert_allclose(pts[1::2], np.array(targets), atol=0.01)
+
+
+def test_plan_layer_beams_are_renderable_and_valid(tmp_path: Path) -> None:
+    """Both beam curves of a station render (the cell-frame ones with purpose render: a DCC
+    importer brings them, a viewer's default purposes leave them out), and the 30 UsdValidation
+    validators find nothing in the plan layer or the composed stage."""
+    from pxr import UsdValidation
+
+    program = lrplan.plan(small_cell(), time_limit_s=30)
+    lrplan.export(program, tmp_path / "p.usda")
+    root = Usd.Stage.Open(str(tmp_path / "p_root.usda"))
+    for st in program.stations:
+        station = next(p for p in root.Traverse() if p.GetName() == f"Station_{st.index:03d}")
+        beams, table = station.GetChild("Beams"), station.GetChild("BeamsTable")
+        assert UsdGeom.Imageable(beams).ComputePurpose() == UsdGeom.Tokens.render
+        assert UsdGeom.Imageable(table).ComputePurpose() == UsdGeom.Tokens.default_
+        for curves in (beams, table):
+            assert UsdGeom.BasisCurves(curves).GetWidthsAttr().Get()[0] > 0  # a width: it renders
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    assert len(validators) >= 30
+    for stage in (root, Usd.Stage.Open(str(tmp_path / "p.usda"))):
+        errors = UsdValidation.ValidationContext(validators).Validate(stage)
+        assert [f"{e.GetName()}: {e.GetMessage()}" for e in errors] == []
+    assert lrplan.exporters.read(tmp_path / "p_root.usda", "usd").n_stations == program.n_stations
 
 
 @needs_freecad

@@ -19,9 +19,11 @@ What is authored, under ``<defaultPrim or /Cell>/InspectionPlan`` (a Scope):
   zMm, thetaDeg, sourceMm, travel/calibration/measuringSeconds, spheresMeasured,
   commonSpheres, features, registrationAreaMm2 (mm²), registrationDepth). Each has two
   BasisCurves (linear, one curve per beam, sphere beams first): ``Beams`` in the **cell
-  frame** (the real beam at that station; purpose ``guide``: drawn over the part at θ = 0
-  it would miss it) and ``BeamsTable`` in the **table frame** at θ = 0, the frame of the
-  stage's part geometry, so these are the ones that land on the part in a viewer; and two
+  frame** (the real beam at that station, where the part stands at the station's θ;
+  purpose ``render``: renderers and DCC importers such as Blender's bring it in, a viewer's
+  default purposes do not draw it, since over the part at θ = 0 it would seem to miss it)
+  and ``BeamsTable`` in the **table frame** at θ = 0, the frame of the stage's part
+  geometry, so these are the ones that land on the part in a viewer; and two
   Meshes a DCC renders: ``Radar``, an octahedron where the table-frame beams start, and
   ``Features``, one small octahedron at each point measured there (the features by
   station, named by ``inspection:features``). Every point is authored in its parent's
@@ -41,7 +43,8 @@ Units: attributes whose names end in ``Mm``/``Deg``/``Seconds`` hold mm, degrees
 seconds (cell frame) whatever the stage units; geometry (translates, curve points,
 widths, sphere radii) is in stage units (every layer written authors ``metersPerUnit``
 and ``upAxis``; an importer that ignores them, as Blender's up to 4.2, takes its
-``scale`` = metersPerUnit) and in the parents' space: the cell frame mapped back
+``scale`` = metersPerUnit, as the Blender add-on's import does:
+lrplan.hosts.blender.import_plan) and in the parents' space: the cell frame mapped back
 through the cell prim's transform, metersPerUnit and upAxis, the inverse of
 :mod:`lrplan.importers.usd`. :func:`read` reads the program back and checks that the
 prims still agree with it.

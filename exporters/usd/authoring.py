@@ -241,7 +241,9 @@ def _author_station(program: Program, stage: Any, path: Any, st: Station, frame:
     _set(table.GetPrim(), "inspection:frame", T.String, "table")
     beams_prim = stage.GetPrimAtPath(path.AppendChild("Beams"))
     _set(beams_prim, "inspection:frame", T.String, "cell")
-    UsdGeom.Imageable(beams_prim).CreatePurposeAttr(UsdGeom.Tokens.guide)
+    # renderable (DCC importers and renderers bring render-purpose curves), but not drawn by a
+    # viewer's default purposes: over the part at θ = 0 the real beams would seem to miss it
+    UsdGeom.Imageable(beams_prim).CreatePurposeAttr(UsdGeom.Tokens.render)
 
 
 _OCTAHEDRON = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],

@@ -40,7 +40,7 @@ def scene_mm(scale_length, plain=False):
         addon.import_plan(scene, stage)
     bpy.context.view_layer.update()
     mm = 1000.0 * scale_length  # mm per Blender unit
-    radar, features = {}, {}
+    radar, features, beams = {}, {}, {}
     for station in [o for o in bpy.data.objects if o.name.startswith("Station_") and "." not in o.name]:
         kids = {c.name.split(".")[0] if c.name.startswith(("Radar", "Features")) else c.name.split(".")[-1]: c
                 for c in station.children}
@@ -49,8 +49,12 @@ def scene_mm(scale_length, plain=False):
         marks = kids.get("Features") or kids.get("features")
         if marks is not None:
             features[station.name] = (world_centre(marks) * mm).tolist()
+        cell_beams = [c for c in station.children if c.name.split(".")[0] == "Beams"]
+        if cell_beams:  # the cell-frame beams (USD purpose render): their points, world, mm
+            ob = cell_beams[0]
+            beams[station.name] = [list(ob.matrix_world @ p.position * mm) for p in ob.data.points]
     part = bpy.data.objects.get("part")
-    return {"radar": radar, "features": features,
+    return {"radar": radar, "features": features, "cell_beams": beams,
             "part_dims_mm": None if part is None else [d * mm for d in part.dimensions],
             "curves": sorted(o.name for o in bpy.data.objects if o.type in ("CURVE", "CURVES")),
             "objects": len(bpy.data.objects)}
