@@ -5,7 +5,11 @@
   the program turned into drawable stations, beams and features-by-station.
 - :mod:`lrplan.hosts.blender`: the Blender add-on (imports ``bpy``; Blender 3.4+ and 4.x).
   :mod:`lrplan.hosts.blender_install` installs it in one step (no ``bpy`` needed).
-- :mod:`lrplan.hosts.freecad`: the FreeCAD command/macro (imports ``FreeCAD``/``Part``).
+- :mod:`lrplan.hosts.freecad`: the FreeCAD macro (imports ``FreeCAD``/``Part``);
+  :mod:`lrplan.hosts.freecad_command` its GUI commands (Plan stations, Cancel planning),
+  :mod:`lrplan.hosts.freecad_install` the workbench's one-step installer.
+- :mod:`lrplan.hosts.faces` (picked CAD faces → features) and :mod:`lrplan.hosts.planrun`
+  (the plan run a host's modal loop drives: progress, cancel, end), with no host import.
 
 Only these host modules import a host's API, so ``import lrplan`` works without a host.
 
