@@ -1,6 +1,9 @@
 """A benchmark family of cells that need many stations (15–35): three part shapes on the
 example cell's fixture, six tooling spheres whose guard plates and posts shadow them, a
-static column shadowing part of the cell, Δ drawn in 30–45°.
+static column shadowing part of the cell, Δ drawn in 30–45°. With the default 900
+features (``FEATURES``) the cells need 18–26 stations at 100 mm × 15° (624
+configurations) and 17–22 at 10 mm × 9° (10,040 configurations), seed 0; 500 features
+gave 12–18, short of the family's span.
 
 Shapes (table frame, mm; every feature a point on one of the part's facets, with that
 facet's outward normal):
@@ -22,9 +25,9 @@ the 20 × 20 grid, and of the benchmark grids ``CHECK_STEPS``: 100 mm × 15° an
 is planned. The fixture, spheres, shields and mesh helpers are that generator's.
 
     from family import family_cell          # benchmarks/ on the path
-    cell = family_cell("nacelle", seed=0, features=300, z_step_mm=60, theta_step_deg=15)
+    cell = family_cell("nacelle", seed=0, z_step_mm=60, theta_step_deg=15)
 
-    python benchmarks/family.py SHAPE -o DIR [--seed 0] [--features 500] [--steps 100 15]
+    python benchmarks/family.py SHAPE -o DIR [--seed 0] [--features 900] [--steps 100 15]
 
 writes the cell as a YAML cell folder (``lrplan plan DIR/cell.yaml`` plans it).
 """
@@ -47,7 +50,8 @@ import example_cells as ex  # noqa: E402
 SHAPES = ("nacelle", "rib_bay", "door")
 Z_MAX_MM = 2500.0          # the track's travel: 26 × 24 = 624 configurations at 100 mm × 15°
 CANDIDATES_PER_FEATURE = 3.0
-CHECK_STEPS = ((100.0, 15.0), (10.0, 9.0))   # the benchmark grids (mm, °): every feature reachable
+CHECK_STEPS = ((100.0, 15.0), (10.0, 9.0))
+FEATURES = 900             # features of a family cell (its station count grows with them)   # the benchmark grids (mm, °): every feature reachable
 
 
 def _shell(name: str, r_out: float, r_in: float, phi_deg: tuple[float, float], z: tuple[float, float],
@@ -157,7 +161,7 @@ def _on_facets(rng: np.random.Generator, part: MeshPart, n: int) -> tuple[np.nda
     return pts, cross[k] / (2.0 * area[k])[:, None]
 
 
-def family_cell(shape: str, seed: int = 0, *, features: int = 300, z_step_mm: float = 100.0,
+def family_cell(shape: str, seed: int = 0, *, features: int = FEATURES, z_step_mm: float = 100.0,
                 theta_step_deg: float = 15.0) -> Cell:
     """The family cell ``shape`` (one of :data:`SHAPES`) for ``seed``, sampled as given."""
     builders = {"nacelle": _nacelle, "rib_bay": _rib_bay, "door": _door}
@@ -204,7 +208,7 @@ def main() -> int:
     ap.add_argument("shape", choices=SHAPES)
     ap.add_argument("-o", "--output", required=True, help="folder for the YAML cell (created)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--features", type=int, default=500)
+    ap.add_argument("--features", type=int, default=FEATURES)
     ap.add_argument("--steps", nargs=2, type=float, default=(100.0, 15.0), metavar=("Z_MM", "THETA_DEG"))
     args = ap.parse_args()
     from lrplan.importers.yaml_cell import write_cell

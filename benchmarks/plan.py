@@ -4,7 +4,7 @@ Cells: the generated industrial example (``generate_cell(0, "industrial")``: 800
 features, 10,836 configurations at 10 mm × 10°, ~733k triangles), the packaged demo
 cell, and a one-feature cell (the demo cell with its first feature only); ``--family``
 adds the many-station family (:mod:`family`: nacelle skin, wing-rib bay, door surround,
-500 features each, 14–18 stations) at 100 mm × 15° (624 configurations) and at
+900 features each, 17–26 stations) at 100 mm × 15° (624 configurations) and at
 10 mm × 9° (10,040 configurations), ``--fine`` the industrial example's uniform
 2 mm × 1° grid (540,360 configurations, one run, with the process's peak RSS). Each is
 written once as a YAML cell (not timed), then planned ``--runs`` times exactly as
@@ -42,7 +42,6 @@ from typing import Any
 from baseline import baseline_s  # benchmarks/baseline.py (this script's folder)
 
 CELLS = ("industrial", "demo", "one_feature")
-FAMILY_FEATURES = 500
 FAMILY = {f"{shape}{suffix}": (shape, steps) for shape in ("nacelle", "rib_bay", "door")
           for suffix, steps in (("", (100.0, 15.0)), ("_fine", (10.0, 9.0)))}
 FINE = "industrial_2x1"
@@ -66,10 +65,10 @@ def write_cell(name: str, folder: Path) -> Path:
     elif name == FINE:
         cell = generate_cell(0, "industrial", z_step_mm=2.0, theta_step_deg=1.0)
     elif name in FAMILY:
-        from family import family_cell  # benchmarks/family.py
+        from family import FEATURES, family_cell  # benchmarks/family.py
 
         shape, (z_step, theta_step) = FAMILY[name]
-        cell = family_cell(shape, 0, features=FAMILY_FEATURES, z_step_mm=z_step, theta_step_deg=theta_step)
+        cell = family_cell(shape, 0, features=FEATURES, z_step_mm=z_step, theta_step_deg=theta_step)
         cell.name = f"{cell.name}-{name}"
     else:
         raise SystemExit(f"unknown cell {name!r}: choose from {', '.join(CELLS)}")

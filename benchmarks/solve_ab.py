@@ -4,7 +4,7 @@ because the machine may be shared; wall time beside).
 
 The older revision's ``plugin/`` is extracted with ``git archive REV plugin`` into a
 temporary folder and imported as ``lrplan_old`` (its imports are relative). Cells: the
-many-station family (``benchmarks/family.py``, 500 features) at ``--steps`` (default
+many-station family (``benchmarks/family.py``, ``FEATURES`` features) at ``--steps`` (default
 100 mm × 15°: 624 configurations), visibility computed once with this tree.
 
     python benchmarks/solve_ab.py --base REV [--json] [--runs 3] [--shapes nacelle rib_bay door]
@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from family import SHAPES, family_cell  # benchmarks/family.py
+from family import FEATURES, SHAPES, family_cell  # benchmarks/family.py
 from lrplan.model.kinematics import grid, motion_of
 from lrplan.solve.flow import solve
 from lrplan.visibility.engine import compute_visibility
@@ -64,7 +64,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         old = old_solver(args.base, Path(tmp))
         for shape in args.shapes:
-            cell = family_cell(shape, 0, features=500, z_step_mm=args.steps[0], theta_step_deg=args.steps[1])
+            cell = family_cell(shape, 0, features=FEATURES, z_step_mm=args.steps[0], theta_step_deg=args.steps[1])
             conf = grid(cell)
             vis = compute_visibility(cell, conf)
             motion = motion_of(cell, conf)
