@@ -146,6 +146,38 @@ def price(stations: IntArray, spheres_rows: BoolArray, n_s: int, motion: Motion,
                   float(tour.lower_bound_s), bool(tour.proven), calib, measuring_s)
 
 
+def polish_price(stations: IntArray, spheres_rows: BoolArray, n_s: int, motion: Motion,
+                 measuring_s: float) -> Priced | None:
+    """Stations (original indices) priced as the cycle search prices a candidate set
+    (:func:`_screen`): an exact order up to 12 stations, else a feasible order (the
+    paper's Algorithm 2 rounds) polished by one bounded descent (POLISH_ORDERS_PER_M3 · m³
+    orders). Not proven shortest beyond 12 stations: the search orders its best set
+    fully at the end, so a set it replaces is never ordered twice. None when the set
+    has no order under the N_s rule."""
+    from .feasibility import feasible_order
+    from .sequence import held_karp_states, order_stations, search
+
+    st = np.asarray(stations, dtype=np.int64)
+    sp = np.asarray(spheres_rows, dtype=bool)
+    m = st.size
+    calib = float(sp.sum()) * motion.time_per_sphere_s
+    if held_karp_states(m) <= SCREEN_EXACT_STATES:
+        tour = order_stations(sp, motion.travel(st), n_s, max_states=SCREEN_EXACT_STATES)
+        if tour is None:
+            return None
+        return Priced(st[np.asarray(tour.order, dtype=np.int64)], float(tour.travel_s),
+                      float(tour.lower_bound_s), bool(tour.proven), calib, measuring_s)
+    start = feasible_order(sp, n_s)
+    if start is None:
+        return None
+    found, _ = search(sp[start], motion.travel(st[start]), n_s, max_orders=POLISH_ORDERS_PER_M3 * m ** 3,
+                      start=np.arange(m, dtype=np.int64), kicks=False)
+    if found is None:
+        return None
+    order = np.asarray(start, dtype=np.int64)[found[0]]
+    return Priced(st[order], float(found[1]), 0.0, False, calib, measuring_s)
+
+
 # --------------------------------------------------------------------------- bounds
 
 def travel_floor_s(cov: BoolArray, z_mm: FloatArray, theta_deg: FloatArray,

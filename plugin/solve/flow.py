@@ -23,10 +23,10 @@ from ..errors import SolverError
 from ..motion import Motion
 from . import methods
 from .bounds import set_cover
-from .cycle import CycleResult, Priced, TimeUp, price, shortest_cycle
+from .cycle import CycleResult, Priced, TimeUp, polish_price, price, shortest_cycle
 from .feasibility import Reach, feasible_order, is_feasible, reach
 from .reduce import Problem, implied_features, reduce, submatrix
-from .sequence import order_stations
+from .sequence import HELD_KARP_STATES, held_karp_states, order_stations
 
 log = logging.getLogger(__name__)
 
@@ -255,8 +255,12 @@ class _Run:
         assert self.reach is not None and self.best is not None
         log.info("%d stations (bound %d%s); looking for the shortest cycle", len(self.best),
                  self.lower, ", proven" if self.proven else "")
-        self.cycle = CycleResult(self.price(self.best), self.measuring, False,
-                                 {"station_sets_compared": 1})
+        # beyond Held-Karp, priced as the search prices its candidates (the set it ends
+        # with is ordered fully then): no full local search on a set the search replaces
+        first = polish_price(self.best, self.sph[self.best], self.n_s, self.motion, self.measuring) \
+            if held_karp_states(len(self.best)) > HELD_KARP_STATES else None
+        self.cycle = CycleResult(first if first is not None else self.price(self.best), self.measuring,
+                                 False, {"station_sets_compared": 1})
         cov, sph, conf = self.travel_rows
         try:
             shortest_cycle(cov, sph, conf, self.n_s, self.motion, self.cycle, self.measuring,

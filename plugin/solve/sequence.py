@@ -88,11 +88,15 @@ def orders_feasible(orders: IntArray, masks: MaskArray, n_s: int) -> BoolArray:
 
 def tour_costs(orders: IntArray, travel: FloatArray) -> FloatArray:
     """Travel (s) home → orders[c] → home for each row (C, m) of station positions."""
-    nodes = np.asarray(orders, dtype=np.int64) + 1
-    c = orders.shape[0]
-    home = np.zeros((c, 1), dtype=np.int64)
-    path = np.concatenate([home, nodes, home], axis=1)
-    return travel[path[:, :-1], path[:, 1:]].sum(axis=1)
+    o = np.asarray(orders, dtype=np.int64)
+    d = np.asarray(travel, dtype=np.float64)
+    if o.shape[1] == 0:
+        return np.full(o.shape[0], d[0, 0])
+    n1 = d.shape[0]
+    flat = d.reshape(-1)        # flat indices: no (C, m + 2) path array (the local search's hot spot)
+    inner = o[:, :-1] * n1 + o[:, 1:] + (n1 + 1)
+    return np.asarray(flat[o[:, 0] + 1] + flat.take(inner).sum(axis=1) + flat[(o[:, -1] + 1) * n1],
+                      dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- Held-Karp
