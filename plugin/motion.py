@@ -29,7 +29,9 @@ def pairwise_travel(z_a: FloatArray, theta_a: FloatArray, z_b: FloatArray, theta
     """d(i, k) = max(|Δθ|/ω, |Δz|/v) in seconds, for all pairs: (len(a), len(b))."""
     dt = theta_distance_deg(np.asarray(theta_a)[:, None], np.asarray(theta_b)[None, :], continuous)
     dz = np.abs(np.asarray(z_a, dtype=np.float64)[:, None] - np.asarray(z_b, dtype=np.float64)[None, :])
-    return np.maximum(dt / speed_deg_s, dz / speed_mm_s)
+    dt /= speed_deg_s                  # in place: the same values, no further (a, b) temporaries
+    dz /= speed_mm_s
+    return np.maximum(dt, dz, out=dt)
 
 
 @dataclass

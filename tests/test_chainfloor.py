@@ -89,6 +89,35 @@ def test_the_rule_raises_the_bound_above_the_plain_tour() -> None:
     assert plain.travel_s == pytest.approx(20.0)
 
 
+def test_travel_by_blocks_gives_the_same_bound(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Travel computed a block at a time (fine grids, no n × n matrix) gives the bound the
+    matrix gives, never above brute force; with one tracked feature and with ten."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for max_features in (1, 10):
+        monkeypatch.setattr(chainfloor_mod, "MAX_FEATURES", max_features)
+        for _ in range(30):
+            inst = _instance(rng, 1)
+            if inst is None or not np.isfinite(inst[-1]):
+                continue
+            cov, sph, n_s, d, home, exact = inst
+            masks = pack_rows(sph)[:, 0].astype(np.int64)
+            calls: list[int] = []
+
+            def block(a: np.ndarray, b: np.ndarray, d: np.ndarray = d) -> np.ndarray:
+                calls.append(a.size * b.size)
+                return d[np.ix_(a, b)]
+
+            dense = chain_floor(cov, masks, d, home, n_s, np.inf, _no_check)
+            blocks = chain_floor(cov, masks, block, home, n_s, np.inf, _no_check)
+            assert calls and max(calls) <= cov.shape[0] ** 2
+            assert (blocks.travel_s, blocks.features, blocks.stopped) == \
+                (dense.travel_s, dense.features, dense.stopped)
+            assert blocks.travel_s <= exact + 1e-9
+            checked += 1
+    assert checked >= 20
+
+
 def test_too_many_configurations_or_spheres_are_skipped(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(chainfloor_mod, "MAX_NODES", 2)
     cov = np.ones((3, 1), dtype=bool)

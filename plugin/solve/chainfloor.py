@@ -13,8 +13,10 @@ sphere union) × the last station, in increasing order of (features, union) as b
 (every move increases one of them). Features are added one at a time: the tracked
 feature that the current shortest path misses by the longest detour, until the path
 covers every feature, the bound reaches the best cycle known (then that cycle is
-proven), or ``MAX_FEATURES`` / ``MAX_CELLS`` are reached (the bound of the last
-complete programme is kept). Size limits, not time: the same input gives the same bound.
+proven), or ``MAX_FEATURES`` / ``MAX_CELLS`` / the work limit are reached (the bound of the last complete programme is
+kept). Size limits, not time: the same input gives the same bound. Up to ``MAX_NODES``
+configurations the travel is an n × n matrix; up to ``MAX_BLOCK_NODES`` (fine grids) it is
+computed a block at a time (the DP's rows × successors, a feature's travel still needed).
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from .bits import bit_count
 
-MAX_NODES = 2000       # candidate configurations (a rows × rows min-plus per state)
+MAX_NODES = 2000       # candidate configurations with an n × n travel matrix
+MAX_BLOCK_NODES = 20_000   # with travel computed a block at a time (see chain_floor)
 MAX_FEATURES = 10      # tracked features (2^10 feature subsets at most)
 MAX_CELLS = 4_000_000  # (features, union) states × configurations of one programme (~64 MB)
 MAX_SPHERES = 48       # the union and the feature subset share one int64 key
@@ -52,16 +55,30 @@ class ChainFloor:
     travel_s: float
     features: int
     states: int
-    stopped: str       # "covered", "met", "features", "states", "size", "none"
+    stopped: str       # "covered", "met", "features", "states", "work", "size", "none"
+
+
+Blocks = Callable[[IntArray, IntArray], FloatArray]   # (a, b) → (|a|, |b|) travel (s)
+_TO_GO_CELLS = 1 << 23      # distances computed at once for a feature's travel still needed
 
 
 @dataclass
 class _Graph:
-    d: FloatArray        # (n, n) travel (s) between candidate configurations
+    block: Blocks        # travel (s) between candidate configurations, a block at a time
     home: FloatArray     # (n,) travel (s) from (and to) home
     spheres: IntArray    # (n,) sphere sets as bit masks
     n_s: int
     work: list[int] = field(default_factory=lambda: [0])   # DP transitions done (all programmes)
+
+    @property
+    def n(self) -> int:
+        return int(self.home.size)
+
+    def legs(self, path: IntArray) -> FloatArray:
+        """Travel (s) of each leg between consecutive configurations of ``path``."""
+        if path.size < 2:
+            return np.zeros(0)
+        return np.asarray(np.diag(self.block(path[:-1], path[1:])), dtype=np.float64)
 
     @property
     def union_bits(self) -> int:
@@ -69,7 +86,7 @@ class _Graph:
         return max(1, int(np.max(self.spheres)).bit_length())
 
 
-def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray, home: FloatArray,
+def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray | Blocks, home: FloatArray,
                 n_s: int, upper_s: float, check: Callable[[], None],
                 on_bound: Callable[[float], None] | None = None,
                 max_work: int | None = None) -> ChainFloor:
@@ -77,7 +94,8 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray, home: Flo
 
     cov (n, F): what each candidate configuration sees (every column seen by some row);
     sphere_masks (n,): its spheres as bits; d (n, n) / home (n,): travel times (s), a
-    metric. ``upper_s``: a travel that, once reached, proves the best program known
+    metric — or ``d(a, b)``, a function giving the (|a|, |b|) block (beyond
+    ``MAX_NODES`` configurations, up to ``MAX_BLOCK_NODES``: no n × n matrix is held). ``upper_s``: a travel that, once reached, proves the best program known
     (the search prunes above it; the bound returned never exceeds it). ``check`` may
     raise (time limit, Ctrl-C) between programmes; ``on_bound`` gets every bound (s) as
     it is proven, so a caller stopped that way keeps the last one.
@@ -88,9 +106,11 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray, home: Flo
     n, n_feat = cov.shape
     if n == 0 or n_feat == 0:
         return ChainFloor(0.0, 0, 0, "none")
-    if n > MAX_NODES or int(np.max(sphere_masks)) >= 1 << MAX_SPHERES:
+    dense = not callable(d)
+    if n > (MAX_NODES if dense else MAX_BLOCK_NODES) or int(np.max(sphere_masks)) >= 1 << MAX_SPHERES:
         return ChainFloor(0.0, 0, 0, "size")
-    g = _Graph(d, home, np.asarray(sphere_masks, dtype=np.int64), n_s)
+    block: Blocks = (lambda a, b: np.asarray(d, dtype=np.float64)[np.ix_(a, b)]) if dense else d  # type: ignore[assignment,operator]
+    g = _Graph(block, np.asarray(home, dtype=np.float64), np.asarray(sphere_masks, dtype=np.int64), n_s)
     g.work[0] = 0
     limit = work_limit(n) if max_work is None else int(max_work)
     max_feat = min(MAX_FEATURES, 62 - g.union_bits)
@@ -145,8 +165,13 @@ def _programme(g: _Graph, cov: BoolArray, chosen: list[int], to_go: dict[int, Fl
 def _to_go(g: _Graph, sees: BoolArray) -> FloatArray:
     """(n,): from each configuration, the least travel (s) to one that sees the feature
     and on to home (every path still to cover it is at least that long: a metric)."""
-    return np.asarray(np.where(sees[None, :], g.d + g.home[None, :], np.inf).min(axis=1),
-                      dtype=np.float64)
+    cand = np.flatnonzero(sees)
+    out = np.empty(g.n)
+    step = max(1, _TO_GO_CELLS // max(1, cand.size))
+    for a in range(0, g.n, step):         # rows in chunks: no n × n matrix
+        rows = np.arange(a, min(g.n, a + step))
+        out[rows] = (g.block(rows, cand) + g.home[cand][None, :]).min(axis=1)
+    return out
 
 
 def _insert(g: _Graph, path: IntArray, sees: BoolArray) -> tuple[float, IntArray] | None:
@@ -159,8 +184,8 @@ def _insert(g: _Graph, path: IntArray, sees: BoolArray) -> tuple[float, IntArray
     ok = _pop(g.spheres[cand][None, :] & before[:, None]) >= g.n_s              # (L+1, C)
     ok[0] = (_pop(g.spheres[cand]) >= g.n_s) & \
         (_pop(g.spheres[cand] & g.spheres[path[0]]) >= g.n_s)    # the old first one follows it
-    nodes_d = np.concatenate([g.home[None, cand], g.d[np.ix_(path, cand)], g.home[None, cand]])
-    legs = np.concatenate([[g.home[path[0]]], g.d[path[:-1], path[1:]], [g.home[path[-1]]]])
+    nodes_d = np.concatenate([g.home[None, cand], g.block(path, cand), g.home[None, cand]])
+    legs = np.concatenate([[g.home[path[0]]], g.legs(path), [g.home[path[-1]]]])
     cost = np.where(ok, nodes_d[:-1] + nodes_d[1:] - legs[:, None], np.inf)
     if not np.isfinite(cost).any():
         return None
@@ -175,15 +200,15 @@ def _pop(masks: IntArray) -> NDArray[np.uint8]:
 
 
 def _travel(g: _Graph, path: IntArray) -> float:
-    return float(g.home[path[0]] + g.d[path[:-1], path[1:]].sum() + g.home[path[-1]])
+    return float(g.home[path[0]] + g.legs(path).sum() + g.home[path[-1]])
 
 
 def _farthest_missed(g: _Graph, cov: BoolArray, path: IntArray, missed: BoolArray,
                      count: int) -> list[int]:
     """The ``count`` missed features whose cheapest insertion into the path (home … home)
     is longest, longest first (ties: lowest index)."""
-    to_rows = np.concatenate([g.home[None, :], g.d[path]])                 # (L+1, n)
-    legs = np.concatenate([[g.home[path[0]]], g.d[path[:-1], path[1:]], [g.home[path[-1]]]])
+    to_rows = np.concatenate([g.home[None, :], g.block(path, np.arange(g.n))])   # (L+1, n)
+    legs = np.concatenate([[g.home[path[0]]], g.legs(path), [g.home[path[-1]]]])
     nodes = np.concatenate([to_rows, g.home[None, :]])                    # home, path, home
     insert = (nodes[:-1] + nodes[1:] - legs[:, None]).min(axis=0)          # (n,)
     cost = np.where(cov[:, missed], insert[:, None], np.inf).min(axis=0)
@@ -239,7 +264,7 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
     None when none is shorter than upper_s —, states), or None past MAX_CELLS states or
     ``limit`` DP transitions (counted in ``g.work`` over all programmes).
     ``start``: a known such path (travel, configurations) to prune with."""
-    n = g.d.shape[0]
+    n = g.n
     full = (1 << to_go.shape[0]) - 1
     table = _States(n)
     ub = g.union_bits
@@ -276,9 +301,9 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
         g.work[0] += alive.size * to.size
         if alive.size == 1:
             arg = np.zeros(to.size, dtype=np.int64)
-            arrive = row[alive[0]] + g.d[alive[0], to]
+            arrive = row[alive[0]] + g.block(alive[:1], to)[0]
         else:
-            step = row[alive][:, None] + g.d[alive][:, to]      # rows first: contiguous
+            step = row[alive][:, None] + g.block(alive, to)
             arg = np.argmin(step, axis=0)
             arrive = step[arg, np.arange(to.size)]
         nm = fm[to] | mask

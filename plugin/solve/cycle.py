@@ -49,8 +49,8 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
-from .chainfloor import MAX_SPHERES, chain_floor
 from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
@@ -764,11 +764,13 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
         state.lower_bound_s = max(state.lower_bound_s, calib_lb + travel_s + measuring_s)
 
     try:
-        if r.z.size <= MAX_CHAIN_NODES and r.sph.shape[1] <= MAX_SPHERES:
+        if r.z.size <= MAX_BLOCK_NODES and r.sph.shape[1] <= MAX_SPHERES:
             state.stats["chain_floor"] = "stopped"       # until it ends by itself
             rows = np.arange(r.z.size, dtype=np.int64)
             upper = state.best.cycle_s - measuring_s - calib_lb   # a travel that proves the best
-            found = chain_floor(r.cov, r.sph_words[:, 0].astype(np.int64), r.dist(rows, rows),
+            # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
+            d = r.dist(rows, rows) if r.z.size <= MAX_CHAIN_NODES else r.dist
+            found = chain_floor(r.cov, r.sph_words[:, 0].astype(np.int64), d,
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
