@@ -80,7 +80,7 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     from lrplan import exporters
     from lrplan.app.pipeline import load, run
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cell = load(str(path))
     t_load = time.perf_counter() - t0
     planned = run(cell)
@@ -96,6 +96,7 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
         "load_s": t_load, "visibility_s": vis, "solve_s": planned.timings["solve_s"],
         **phases, "assemble_s": planned.timings["total_s"] - vis - planned.timings["solve_s"],
         "export_s": t_export, "total_s": total, "total_over_visibility": total / vis,
+        "cpu_total_s": time.process_time() - c0,      # all threads: read it on a shared machine
         "program": {"configurations": len(planned.configurations), "features": len(cell.features),
                     "triangles": cell.n_triangles, "stations": p.n_stations,
                     "status": p.status, "stations_proven": p.stations_proven,
@@ -139,9 +140,15 @@ def cli_once(path: Path, out: Path) -> float:
     return time.perf_counter() - t0
 
 
+TARGETS = {"cycle_gap_le_2pct": "cycle gap ≤ 2 %",
+           "solve_le_visibility_plus_1s": "solve ≤ visibility + 1 s",
+           "total_le_2x_visibility": "total ≤ 2 × visibility",
+           "cli_wall_le_total_plus_1s": "the command ≤ in-process total + 1 s"}
+
+
 def _missed(targets: dict[str, bool]) -> str:
-    missed = [k for k, v in targets.items() if not v]
-    return "met" if not missed else "NOT met: " + ", ".join(missed)
+    """Each target of the cell, by name, as met / NOT met."""
+    return "; ".join(f"{TARGETS.get(k, k)}: {'met' if v else 'NOT met'}" for k, v in targets.items())
 
 
 def main() -> int:
@@ -173,7 +180,8 @@ def main() -> int:
               f"visibility ({c['visibility_s']:.2f} s); solve {c['solve_s']:.3f} s ({phases}); "
               f"{p['stations']} station(s), cycle {p['cycle_s']:.1f} s, gap {100 * p['cycle_gap']:.2f} %"
               f"{' (proven)' if p['cycle_time_proven'] else ''}; "
-              f"the command {c.get('cli_wall_s', math.nan):.2f} s; targets {_missed(c['targets'])}")
+              f"the command {c.get('cli_wall_s', math.nan):.2f} s")
+        print(f"{'':12s} targets: {_missed(c['targets'])}")
     print(f"baseline sort {result['baseline_sort_s']:.3f} s")
     return 0
 
