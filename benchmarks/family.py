@@ -50,8 +50,8 @@ import example_cells as ex  # noqa: E402
 SHAPES = ("nacelle", "rib_bay", "door")
 Z_MAX_MM = 2500.0          # the track's travel: 26 × 24 = 624 configurations at 100 mm × 15°
 CANDIDATES_PER_FEATURE = 3.0
-CHECK_STEPS = ((100.0, 15.0), (10.0, 9.0))
-FEATURES = 900             # features of a family cell (its station count grows with them)   # the benchmark grids (mm, °): every feature reachable
+CHECK_STEPS = ((100.0, 15.0), (10.0, 9.0))   # the benchmark grids (mm, °): every feature reachable
+FEATURES = 900             # features of a family cell (its station count grows with them)
 
 
 def _shell(name: str, r_out: float, r_in: float, phi_deg: tuple[float, float], z: tuple[float, float],

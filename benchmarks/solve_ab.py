@@ -64,7 +64,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         old = old_solver(args.base, Path(tmp))
         for shape in args.shapes:
-            cell = family_cell(shape, 0, features=FEATURES, z_step_mm=args.steps[0], theta_step_deg=args.steps[1])
+            cell = family_cell(shape, 0, features=FEATURES, z_step_mm=args.steps[0],
+                               theta_step_deg=args.steps[1])
             conf = grid(cell)
             vis = compute_visibility(cell, conf)
             motion = motion_of(cell, conf)

@@ -104,7 +104,8 @@ def test_travel_by_blocks_gives_the_same_bound(monkeypatch: pytest.MonkeyPatch) 
             masks = pack_rows(sph)[:, 0].astype(np.int64)
             calls: list[int] = []
 
-            def block(a: np.ndarray, b: np.ndarray, d: np.ndarray = d) -> np.ndarray:
+            def block(a: np.ndarray, b: np.ndarray, d: np.ndarray = d,
+                      calls: list[int] = calls) -> np.ndarray:
                 calls.append(a.size * b.size)
                 return d[np.ix_(a, b)]
 

@@ -13,10 +13,11 @@ sphere union) × the last station, in increasing order of (features, union) as b
 (every move increases one of them). Features are added one at a time: the tracked
 feature that the current shortest path misses by the longest detour, until the path
 covers every feature, the bound reaches the best cycle known (then that cycle is
-proven), or ``MAX_FEATURES`` / ``MAX_CELLS`` / the work limit are reached (the bound of the last complete programme is
-kept). Size limits, not time: the same input gives the same bound. Up to ``MAX_NODES``
-configurations the travel is an n × n matrix; up to ``MAX_BLOCK_NODES`` (fine grids) it is
-computed a block at a time (the DP's rows × successors, a feature's travel still needed).
+proven), or ``MAX_FEATURES`` / ``MAX_CELLS`` / the work limit are reached (the bound of
+the last complete programme is kept). Size limits, not time: the same input gives the
+same bound. Up to ``MAX_NODES`` configurations the travel is an n × n matrix; up to
+``MAX_BLOCK_NODES`` (fine grids) it is computed a block at a time (the DP's rows ×
+successors, a feature's travel still needed).
 """
 
 from __future__ import annotations
@@ -95,8 +96,9 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray | Blocks, 
     cov (n, F): what each candidate configuration sees (every column seen by some row);
     sphere_masks (n,): its spheres as bits; d (n, n) / home (n,): travel times (s), a
     metric — or ``d(a, b)``, a function giving the (|a|, |b|) block (beyond
-    ``MAX_NODES`` configurations, up to ``MAX_BLOCK_NODES``: no n × n matrix is held). ``upper_s``: a travel that, once reached, proves the best program known
-    (the search prunes above it; the bound returned never exceeds it). ``check`` may
+    ``MAX_NODES`` configurations, up to ``MAX_BLOCK_NODES``: no n × n matrix is held).
+    ``upper_s``: a travel that, once reached, proves the best program known (the search
+    prunes above it; the bound returned never exceeds it). ``check`` may
     raise (time limit, Ctrl-C) between programmes; ``on_bound`` gets every bound (s) as
     it is proven, so a caller stopped that way keeps the last one.
 
@@ -109,7 +111,7 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray | Blocks, 
     dense = not callable(d)
     if n > (MAX_NODES if dense else MAX_BLOCK_NODES) or int(np.max(sphere_masks)) >= 1 << MAX_SPHERES:
         return ChainFloor(0.0, 0, 0, "size")
-    block: Blocks = (lambda a, b: np.asarray(d, dtype=np.float64)[np.ix_(a, b)]) if dense else d  # type: ignore[assignment,operator]
+    block: Blocks = (lambda a, b: np.asarray(d, dtype=np.float64)[np.ix_(a, b)]) if dense else d  # type: ignore[assignment]
     g = _Graph(block, np.asarray(home, dtype=np.float64), np.asarray(sphere_masks, dtype=np.int64), n_s)
     g.work[0] = 0
     limit = work_limit(n) if max_work is None else int(max_work)

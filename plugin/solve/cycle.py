@@ -16,7 +16,7 @@ Lower bound, valid for every minimal program (``cycle_lower_bound_s``):
   min(home, the nearest such position) to max(…) and back; a move takes the longer of
   its axis times. Also ≥ the round trip to the farthest feature's nearest station,
   ≥ an exact tour through one configuration for each of six remote features, and —
-  while the gap is open, on ≤ 2,000 candidates — ≥ the shortest tour that obeys the
+  while the gap is open, on ≤ 20,000 candidates — ≥ the shortest tour that obeys the
   N_s rule through up to 10 tracked features (:mod:`lrplan.solve.chainfloor`).
 
 Upper bound: each candidate set is ordered exactly (Held-Karp, :mod:`lrplan.solve.sequence`),
