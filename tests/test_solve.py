@@ -542,3 +542,37 @@ def test_cycle_search_effort_is_counted_not_timed(monkeypatch: pytest.MonkeyPatc
         assert other.stats == a.stats
     _check_program(a, cov, sph, 3)
     assert a.cycle_lower_bound_s <= a.cycle_time_s
+
+
+def test_polish_price_gives_a_real_order_exact_where_cheap() -> None:
+    """The cycle phase's start beyond Held-Karp (``polish_price``): a feasible order whose
+    travel and calibration are its own; up to 12 stations the exact shortest one."""
+    from lrplan.solve.bits import pack_rows
+    from lrplan.solve.cycle import polish_price
+    from lrplan.solve.sequence import held_karp, tour_costs
+
+    rng = np.random.default_rng(4)
+    checked = 0
+    for n in (6, 9, 12, 15, 24):
+        for _ in range(6):
+            sph = rng.random((n, 6)) < 0.8
+            motion = _motion(n, seed=int(rng.integers(1 << 30)), per_sphere=2.0)
+            st = np.arange(n, dtype=np.int64)
+            got = polish_price(st, sph, 3, motion, 7.0)
+            exact = held_karp(pack_rows(sph), motion.travel(st), 3) if n <= 15 else None
+            if got is None:             # no order obeys the rule
+                assert n > 15 or exact is None
+                continue
+            order = got.stations
+            assert sorted(order.tolist()) == list(range(n))
+            assert order_ok(sph, tuple(order.tolist()), 3)
+            travel = motion.travel(order)
+            assert got.travel_s == pytest.approx(float(tour_costs(np.arange(n)[None], travel)[0]))
+            assert got.calibration_s == pytest.approx(2.0 * sph.sum())
+            assert got.measuring_s == 7.0
+            if exact is not None:
+                assert got.travel_s >= exact[1] - 1e-9
+                if n <= 12:
+                    assert got.sequence_proven and got.travel_s == pytest.approx(exact[1])
+            checked += 1
+    assert checked >= 12
