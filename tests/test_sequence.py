@@ -311,3 +311,15 @@ def test_held_karp_past_the_time_limit_falls_back_to_local_search() -> None:
     exact = order_stations(spheres, travel, 3)
     assert exact is not None and exact.method == HELD_KARP
     assert tour.travel_s >= exact.travel_s - 1e-9 >= tour.lower_bound_s - 2e-9
+
+
+def test_assignment_bound_is_the_least_derangement() -> None:
+    """The assignment bound against brute force: the least Σ d(i, p(i)) over permutations
+    without a fixed point (no node assigned to itself), ties and zero legs included."""
+    rng = np.random.default_rng(8)
+    for n in range(2, 8):
+        for k in range(6):
+            d = rng.random((n, n)) * 50 if k % 2 else np.round(rng.random((n, n)) * 3)
+            best = min(sum(d[i, p[i]] for i in range(n)) for p in itertools.permutations(range(n))
+                       if all(p[i] != i for i in range(n)))
+            assert assignment_bound(d) == pytest.approx(best, abs=1e-9)

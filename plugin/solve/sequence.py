@@ -190,13 +190,22 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
 # --------------------------------------------------------------------------- bounds
 
 def assignment_bound(travel: FloatArray) -> float:
-    """Assignment-problem lower bound (s) on any home-to-home tour through all nodes."""
-    from scipy.optimize import linear_sum_assignment
+    """Assignment-problem lower bound (s) on any home-to-home tour through all nodes.
+
+    No node is assigned to itself (the diagonal is no edge). scipy's sparse matching, not
+    ``scipy.optimize`` (whose import alone takes ~0.65 s more in a fresh process; csgraph
+    is loaded for the 1-tree bound anyway). Sparse entries must be non-zero, so every edge
+    is shifted by one constant (each assignment has n edges: same argmin).
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
     d = np.array(travel, dtype=np.float64)
-    big = 1.0 + 2.0 * float(np.abs(d).sum())
-    np.fill_diagonal(d, big)
-    r, c = linear_sum_assignment(d)
+    if d.shape[0] < 2:
+        return 0.0
+    w = d + (1.0 - float(d.min()))
+    np.fill_diagonal(w, 0.0)                     # dropped by csr_matrix: no self-assignment
+    r, c = min_weight_full_bipartite_matching(csr_matrix(w))
     return float(d[r, c].sum())
 
 
