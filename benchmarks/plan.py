@@ -4,7 +4,7 @@ Cells: the generated industrial example (``generate_cell(0, "industrial")``: 800
 features, 10,836 configurations at 10 mm × 10°, ~733k triangles), the packaged demo
 cell, and a one-feature cell (the demo cell with its first feature only); ``--family``
 adds the many-station family (:mod:`family`: nacelle skin, wing-rib bay, door surround,
-500 features each, 14–18 stations) at 100 mm × 15° (624 configurations) and at
+900 features each, 17–26 stations) at 100 mm × 15° (624 configurations) and at
 10 mm × 9° (10,040 configurations), ``--fine`` the industrial example's uniform
 2 mm × 1° grid (540,360 configurations, one run, with the process's peak RSS). Each is
 written once as a YAML cell (not timed), then planned ``--runs`` times exactly as
@@ -18,7 +18,7 @@ visibility (10,000 or more), cycle gap ≤ 2 %. Also
 reported: the program (stations, cycle time, its bound and gap, what is proven) and a
 fixed numpy kernel (``baseline_sort_s``) measuring the machine in the same run, and
 ``cli_wall_s``: the same plan as the command an engineer types, in a fresh process
-(``cli_cpu_s`` its CPU time beside the in-process ``total_cpu_s``).
+(``cli_cpu_s`` its CPU time beside the in-process ``cpu_total_s``).
 
     python benchmarks/plan.py [--json] [--runs 3] [--cells industrial demo one_feature]
                               [--family] [--fine] [--no-cli]
@@ -43,7 +43,6 @@ from typing import Any
 from baseline import baseline_s  # benchmarks/baseline.py (this script's folder)
 
 CELLS = ("industrial", "demo", "one_feature")
-FAMILY_FEATURES = 500
 FAMILY = {f"{shape}{suffix}": (shape, steps) for shape in ("nacelle", "rib_bay", "door")
           for suffix, steps in (("", (100.0, 15.0)), ("_fine", (10.0, 9.0)))}
 FINE = "industrial_2x1"
@@ -67,10 +66,10 @@ def write_cell(name: str, folder: Path) -> Path:
     elif name == FINE:
         cell = generate_cell(0, "industrial", z_step_mm=2.0, theta_step_deg=1.0)
     elif name in FAMILY:
-        from family import family_cell  # benchmarks/family.py
+        from family import FEATURES, family_cell  # benchmarks/family.py
 
         shape, (z_step, theta_step) = FAMILY[name]
-        cell = family_cell(shape, 0, features=FAMILY_FEATURES, z_step_mm=z_step, theta_step_deg=theta_step)
+        cell = family_cell(shape, 0, features=FEATURES, z_step_mm=z_step, theta_step_deg=theta_step)
         cell.name = f"{cell.name}-{name}"
     else:
         raise SystemExit(f"unknown cell {name!r}: choose from {', '.join(CELLS)}")
@@ -82,7 +81,7 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     from lrplan import exporters
     from lrplan.app.pipeline import load, run
 
-    t0, cpu0 = time.perf_counter(), time.process_time()
+    t0, c0 = time.perf_counter(), time.process_time()
     cell = load(str(path))
     t_load = time.perf_counter() - t0
     planned = run(cell)
@@ -90,14 +89,15 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     for name in ("program.lrp.xml", "program.json"):
         exporters.write(planned.program, out / name)
     t_export = time.perf_counter() - t1
-    total, cpu = time.perf_counter() - t0, time.process_time() - cpu0
+    total = time.perf_counter() - t0
     sol, p = planned.solution, planned.program
     phases = {f"solve_{k}_s": float(v) for k, v in sol.timings_s.items() if k != "total"}
     vis = planned.timings["visibility_s"]
     return {
         "load_s": t_load, "visibility_s": vis, "solve_s": planned.timings["solve_s"],
         **phases, "assemble_s": planned.timings["total_s"] - vis - planned.timings["solve_s"],
-        "export_s": t_export, "total_s": total, "total_over_visibility": total / vis, "total_cpu_s": cpu,
+        "export_s": t_export, "total_s": total, "total_over_visibility": total / vis,
+        "cpu_total_s": time.process_time() - c0,      # all threads: read it on a shared machine
         "program": {"configurations": len(planned.configurations), "features": len(cell.features),
                     "triangles": cell.n_triangles, "stations": p.n_stations,
                     "status": p.status, "stations_proven": p.stations_proven,
@@ -133,7 +133,7 @@ def cli_once(path: Path, out: Path) -> tuple[float, float]:
     """Wall and CPU time (s, every thread) of the command itself, ``lrplan plan CELL -o
     program.lrp.xml -o program.json``, in a fresh process: Python's start, the imports and
     the scene build (nothing cached) come on top of the in-process phases. On a loaded
-    machine compare ``cli_cpu_s`` with ``total_cpu_s``: a fresh process's one-thread
+    machine compare ``cli_cpu_s`` with ``cpu_total_s``: a fresh process's one-thread
     start waits longer for a core than the in-process phases, which cast rays on two."""
     script = Path(sys.executable).parent / "lrplan"  # the console script, as typed
     command = [str(script)] if script.is_file() else [sys.executable, "-m", "lrplan.app.cli"]
@@ -147,9 +147,15 @@ def cli_once(path: Path, out: Path) -> tuple[float, float]:
     return time.perf_counter() - t0, cpu
 
 
+TARGETS = {"cycle_gap_le_2pct": "cycle gap ≤ 2 %",
+           "solve_le_visibility_plus_1s": "solve ≤ visibility + 1 s",
+           "total_le_2x_visibility": "total ≤ 2 × visibility",
+           "cli_wall_le_total_plus_1s": "the command ≤ in-process total + 1 s"}
+
+
 def _missed(targets: dict[str, bool]) -> str:
-    missed = [k for k, v in targets.items() if not v]
-    return "met" if not missed else "NOT met: " + ", ".join(missed)
+    """Each target of the cell, by name, as met / NOT met."""
+    return "; ".join(f"{TARGETS.get(k, k)}: {'met' if v else 'NOT met'}" for k, v in targets.items())
 
 
 def main() -> int:
@@ -181,7 +187,8 @@ def main() -> int:
               f"visibility ({c['visibility_s']:.2f} s); solve {c['solve_s']:.3f} s ({phases}); "
               f"{p['stations']} station(s), cycle {p['cycle_s']:.1f} s, gap {100 * p['cycle_gap']:.2f} %"
               f"{' (proven)' if p['cycle_time_proven'] else ''}; "
-              f"the command {c.get('cli_wall_s', math.nan):.2f} s; targets {_missed(c['targets'])}")
+              f"the command {c.get('cli_wall_s', math.nan):.2f} s")
+        print(f"{'':12s} targets: {_missed(c['targets'])}")
     print(f"baseline sort {result['baseline_sort_s']:.3f} s")
     return 0
 
