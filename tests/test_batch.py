@@ -374,3 +374,16 @@ def test_each_mesh_goes_to_the_cluster_once_and_the_cells_arrive_whole(client: A
     assert [o.state for o in out] == ["done"] * 3
     # repr: NaN fields compare equal
     assert [repr(bare(o.result.program)) for o in out] == [repr(bare(h.program)) for h in here]
+
+
+def test_the_warm_up_plans_a_valid_tiny_cell_on_every_worker(client: Any) -> None:
+    """What a local cluster's workers plan once when it starts: a real cell, planned to a
+    valid proven program, whose box shares nothing with the cells of a batch."""
+    from lrplan.app.distributed import _warm_up_cell, warm_up
+    from lrplan.app.pipeline import run
+    from lrplan.assembly.program import check_program
+
+    program = run(_warm_up_cell(), time_limit_s=60.0, clock=_frozen).program
+    assert program.stations_proven and program.n_stations == 4 and not check_program(program)
+    seconds = client.run(warm_up)  # every worker, at once
+    assert len(seconds) == 2 and all(s > 0 for s in seconds.values())

@@ -156,9 +156,19 @@ def client_for(workers: int | None = None, scheduler: str | None = None) -> Iter
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=level)
         with cluster, Client(cluster) as client:
-            client.wait_for_workers(n)
-            client.run(warm_up)  # each worker at once: the first tasks then cost what the others do
+            _warm(client, n)
             yield client
+
+
+def _warm(client: Any, n: int) -> None:
+    """Warm up the cluster's ``n`` workers, all at once (:func:`warm_up`): the first tasks
+    then cost what the others do. Not a condition: a worker that is slow to come or fails
+    here plans its tasks all the same, and their outcomes say what went wrong."""
+    try:
+        client.wait_for_workers(n, timeout=120)
+        client.run(warm_up)
+    except Exception as exc:  # the tasks report any real fault themselves
+        log.debug("warming up the workers: %s", _error_text(exc))
 
 
 @contextlib.contextmanager
