@@ -20,7 +20,9 @@ from lrplan.solve.sequence import (
     Tour,
     _moves,
     assignment_bound,
+    held_karp,
     held_karp_bytes,
+    is_metric,
     local_search,
     one_tree_bound,
     order_stations,
@@ -323,3 +325,45 @@ def test_assignment_bound_is_the_least_derangement() -> None:
             best = min(sum(d[i, p[i]] for i in range(n)) for p in itertools.permutations(range(n))
                        if all(p[i] != i for i in range(n)))
             assert assignment_bound(d) == pytest.approx(best, abs=1e-9)
+
+
+def test_held_karp_bounded_by_a_known_order_gives_the_same_order() -> None:
+    """A known feasible order's travel (``upper_s``) only drops states: on cell-like
+    (metric) travel, ties included (integer grid positions), and on non-metric matrices
+    (no pruning then), the order and travel are those of the unbounded programme and of
+    brute force; a wrong hint (below the optimum) never loses the order."""
+    rng = np.random.default_rng(11)
+    checked = 0
+    for trial in range(90):
+        n = int(rng.integers(3, 9))
+        spheres, travel, n_s = random_instance(rng, n)
+        if trial % 3 == 0:  # many equal travels: ties between orders
+            z, th = rng.integers(0, 4, n + 1) * 100.0, rng.integers(-2, 3, n + 1) * 30.0
+            travel = np.maximum(np.abs(z[:, None] - z) / 100.0, np.abs(th[:, None] - th) / 10.0)
+        masks = sphere_masks(spheres)
+        plain = held_karp(masks, travel, n_s)
+        expect = brute_force(spheres, travel, n_s)
+        assert (plain is None) == (expect is None)
+        if plain is None:
+            continue
+        assert plain[1] == pytest.approx(expect, rel=1e-12)
+        perms = np.array(list(itertools.permutations(range(n))))
+        ok = orders_feasible(perms, masks, n_s)
+        costs = tour_costs(perms[ok], travel)
+        for upper in (plain[1], float(np.median(costs)), float(costs.max())):
+            got = held_karp(masks, travel, n_s, upper_s=upper)
+            assert got is not None and np.array_equal(got[0], plain[0]) and got[1] == plain[1]
+            tour = order_stations(spheres, travel, n_s, upper_s=upper)
+            assert tour is not None and np.array_equal(tour.order, plain[0]) and tour.travel_s == plain[1]
+        low = order_stations(spheres, travel, n_s, upper_s=plain[1] * 0.5)   # a wrong hint
+        assert low is not None and np.array_equal(low.order, plain[0])
+        checked += int(is_metric(travel))
+    assert checked >= 30  # the pruning really ran on many of them (metric matrices)
+
+
+def test_is_metric() -> None:
+    z = np.array([0.0, 300.0, 100.0])
+    d = np.abs(z[:, None] - z) / 100.0
+    assert is_metric(d)
+    d[0, 1] = d[1, 0] = 10.0  # longer than going through node 2
+    assert not is_metric(d)

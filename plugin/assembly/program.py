@@ -649,8 +649,11 @@ def for_output(program: Program) -> Program:
     rounded = dataclasses.replace(out, cell=info)
     # each exporter of one `plan -o A -o B` asks for the same program: round it once
     # (Program is frozen; the weak reference tells a reused id from the same program)
+    # and the rounded program is its own rounding (idempotent): an exporter that hashes the
+    # program it has rounded (the run identity) does not round it again
     _OUTPUT_CACHE.clear()
-    _OUTPUT_CACHE[id(program)] = (weakref.ref(program, lambda _: _OUTPUT_CACHE.clear()), rounded)
+    for key in (program, rounded):
+        _OUTPUT_CACHE[id(key)] = (weakref.ref(key, lambda _: _OUTPUT_CACHE.clear()), rounded)
     return rounded
 
 

@@ -130,15 +130,18 @@ class CycleResult:
 
 
 def price(stations: IntArray, spheres_rows: BoolArray, n_s: int, motion: Motion,
-          orderer: Orderer, measuring_s: float, time_limit_s: float) -> Priced:
-    """Order stations (original indices; ``spheres_rows`` their sphere rows), price them."""
+          orderer: Orderer, measuring_s: float, time_limit_s: float, upper_s: float = np.inf) -> Priced:
+    """Order stations (original indices; ``spheres_rows`` their sphere rows), price them.
+    ``upper_s``: the travel (s) of a feasible order of them known already, a hint for
+    the orderer (the same order, less work: :func:`lrplan.solve.sequence.held_karp`)."""
     from ..errors import SolverError
 
     st = np.asarray(stations, dtype=np.int64)
     calib = float(np.asarray(spheres_rows, dtype=bool).sum()) * motion.time_per_sphere_s
     if st.size == 0:
         return Priced(st, 0.0, 0.0, True, 0.0, measuring_s)
-    tour = orderer(spheres_rows, motion.travel(st), n_s, time_limit_s=time_limit_s)
+    hint = {"upper_s": upper_s} if np.isfinite(upper_s) else {}
+    tour = orderer(spheres_rows, motion.travel(st), n_s, time_limit_s=time_limit_s, **hint)
     if tour is None:
         raise SolverError("internal: a feasible station set has no order under the N_s rule",
                           hint="please report this with the cell")
@@ -742,7 +745,7 @@ def _final_order(r: _Rows, state: CycleResult, n_s: int, orderer: Orderer) -> No
     is kept, with the orderer's bound on this set's travel."""
     b = state.best
     rows = r.rows_of(b.stations)
-    again = price(b.stations, r.sph[rows], n_s, r.motion, orderer, b.measuring_s, np.inf)
+    again = price(b.stations, r.sph[rows], n_s, r.motion, orderer, b.measuring_s, np.inf, b.travel_s)
     if again.travel_s <= b.travel_s + _EPS * max(1.0, b.travel_s):
         state.best = again
     else:                      # keep the polished order; the bound holds for the set

@@ -26,7 +26,7 @@ from .bounds import set_cover
 from .cycle import CycleResult, Priced, TimeUp, polish_price, price, shortest_cycle
 from .feasibility import Reach, feasible_order, is_feasible, reach
 from .reduce import Problem, implied_features, reduce, submatrix
-from .sequence import HELD_KARP_STATES, held_karp_states, order_stations
+from .sequence import HELD_KARP_STATES, held_karp_states, local_search, order_stations
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +40,8 @@ EMPTY = "empty"                # nothing coverable at all
 
 Progress = Callable[[int, int], None]
 Orderer = Callable[..., Any]
+HINT_STATIONS = 16       # from here a minimal program's exact order is bounded by a local search's first
+HINT_ORDERS_PER_M3 = 10  # orders that local search may evaluate (m = stations): ~0.05 s at m = 19
 PHASES = ("reachability", "pruning", "bound", "exact", "cycle_time")
 
 
@@ -145,9 +147,12 @@ class _Run:
         self.quick_cycle = quick_cycle
         self.method, self.clock, self.progress = method, clock, progress
 
-        def bounded(sp: BoolArray, travel: FloatArray, n_s: int, *, time_limit_s: float) -> Any:
-            # an order search never runs past the time limit (but gets a moment to finish)
-            return orderer(sp, travel, n_s, time_limit_s=min(time_limit_s, max(0.05, clock.left())))
+        def bounded(sp: BoolArray, travel: FloatArray, n_s: int, *, time_limit_s: float,
+                    upper_s: float = np.inf) -> Any:
+            # an order search never runs past the time limit (but gets a moment to finish);
+            # the known travel is a hint only the default orderer takes
+            hint = {"upper_s": upper_s} if orderer is order_stations and np.isfinite(upper_s) else {}
+            return orderer(sp, travel, n_s, time_limit_s=min(time_limit_s, max(0.05, clock.left())), **hint)
 
         self.orderer: Orderer = bounded
         self.solver = methods.get(method)
@@ -259,8 +264,8 @@ class _Run:
         # with is ordered fully then): no full local search on a set the search replaces
         first = polish_price(self.best, self.sph[self.best], self.n_s, self.motion, self.measuring) \
             if held_karp_states(len(self.best)) > HELD_KARP_STATES else None
-        self.cycle = CycleResult(first if first is not None else self.price(self.best), self.measuring,
-                                 False, {"station_sets_compared": 1})
+        self.cycle = CycleResult(first if first is not None else self.price(self.best, self.hint(self.best)),
+                                 self.measuring, False, {"station_sets_compared": 1})
         cov, sph, conf = self.travel_rows
         try:
             shortest_cycle(cov, sph, conf, self.n_s, self.motion, self.cycle, self.measuring,
@@ -282,9 +287,21 @@ class _Run:
         calib = float(self.sph[st].sum()) * self.motion.time_per_sphere_s
         return Priced(st, travel, 0.0, st.size <= 1, calib, self.measuring)
 
-    def price(self, stations: IntArray) -> Priced:
+    def hint(self, stations: IntArray) -> float:
+        """The travel (s) of a good order of ``stations`` (a short local search: HINT_ORDERS_PER_M3
+        · m³ orders), which bounds Held-Karp's states (the same exact order, less work);
+        ∞ below HINT_STATIONS stations, where Held-Karp is cheap anyway."""
+        m = len(stations)
+        if m < HINT_STATIONS or held_karp_states(m) > HELD_KARP_STATES:
+            return np.inf
+        st = np.asarray(stations, dtype=np.int64)
+        found = local_search(self.sph[st], self.motion.travel(st), self.n_s,
+                             max_orders=HINT_ORDERS_PER_M3 * m ** 3)
+        return np.inf if found is None else float(found[1])
+
+    def price(self, stations: IntArray, upper_s: float = np.inf) -> Priced:
         return price(stations, self.sph[stations], self.n_s, self.motion, self.orderer,
-                     self.measuring, self.clock.left())
+                     self.measuring, self.clock.left(), upper_s)
 
 
 def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,

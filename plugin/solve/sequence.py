@@ -110,8 +110,22 @@ def held_karp_bytes(n: int, n_words: int = 1) -> int:
     return tables + subsets + work
 
 
+def is_metric(travel: FloatArray) -> bool:
+    """d(i, k) ≤ d(i, j) + d(j, k) for all nodes (to 1e-9 relative): the travel of a
+    machine's axes (max of per-axis times) is one; a matrix read from a file may not be."""
+    d = np.asarray(travel, dtype=np.float64)
+    tol = _EPS * max(1.0, float(np.max(d, initial=0.0)))
+    return bool((d[:, None, :] <= d[:, :, None] + d[None, :, :] + tol).all())
+
+
+def _rest(back: FloatArray, twice_far: FloatArray) -> FloatArray:
+    """The least travel still to come after a state ending at each k (held_karp's bound)."""
+    out: FloatArray = np.maximum(back[None, :], twice_far - back[None, :])
+    return out
+
+
 def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
-              deadline: float | None = None) -> tuple[IntArray, float] | None:
+              deadline: float | None = None, upper_s: float = np.inf) -> tuple[IntArray, float] | None:
     """Algorithm 1: the shortest order under the N_s rule, exactly.
 
     Returns (order, travel_s), or None when no order is feasible. Raises TimeoutError
@@ -121,11 +135,25 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     φ(B ∪ {i}, i) = min_k φ(B, k) + d(k, i) + p(B, i), with p(B, i) = ∞ when
     |S(i) ∩ ∪_{k∈B} S(k)| < N_s. The order is recovered from φ itself (the argmin
     is recomputed along the optimal path), so no parent table is stored.
+
+    ``upper_s``: the travel of a known feasible order. On a metric travel matrix a state
+    with φ(B, k) + d(k, home) above it (plus a 1e-7 relative slack) lies on no shortest
+    order, nor does any state it leads to, and is dropped: every state on a shortest
+    order, and every predecessor an argmin can pick there, keeps its value, so the order
+    and travel returned are the same as without it, with fewer states pushed.
     """
     n = masks.shape[0]
     n_states = 1 << n
     d = np.asarray(travel, dtype=np.float64)
     d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
+    back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
+    limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) if np.isfinite(upper_s) and is_metric(d) else np.inf
+    if np.isfinite(limit):
+        # far[S] = max over r ∈ S of d(r, home): from (B, k) the rest of a tour reaches the
+        # farthest r ∉ B and comes home, ≥ max(d(k, home), 2 · far[B̄] − d(k, home)) (a metric)
+        far = np.zeros(n_states)
+        for b in range(n):
+            np.maximum(far[:1 << b], back[b], out=far[1 << b:1 << (b + 1)])
 
     # Sphere union of every subset: union[B + 2^b] = union[B] | S(b) for B < 2^b.
     union = subset_or(masks)
@@ -151,7 +179,9 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
         for c0 in range(0, prev_all.size, _CHUNK_ROWS):
             prev = prev_all[c0: c0 + _CHUNK_ROWS]
             rows = phi[prev]
-            alive = np.isfinite(rows).any(axis=1)   # prefixes that broke the rule stay ∞
+            # prefixes that broke the rule stay ∞, those that cannot beat upper_s go
+            alive = (rows + _rest(back, 2.0 * far[(n_states - 1) ^ prev][:, None]) <= limit).any(axis=1) \
+                if np.isfinite(limit) else np.isfinite(rows).any(axis=1)
             if not alive.all():
                 prev, rows = prev[alive], rows[alive]
             m = prev.size
@@ -167,7 +197,11 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
             if n_s > 0:
                 common = popcount(union[prev][:, None, :] & masks[None, :, :])
                 ok &= common >= n_s
-            ok &= out < np.inf
+            if np.isfinite(limit):
+                rest = _rest(back, 2.0 * far[(n_states - 1) ^ (prev[:, None] | bits[None, :])])
+                ok &= out + rest <= limit
+            else:
+                ok &= out < np.inf
             target = (prev[:, None] | bits[None, :]) * n + cols[None, :]
             phi_flat[target[ok]] = out[ok]
 
@@ -530,7 +564,8 @@ def _check(spheres: BoolArray, travel: FloatArray, n_s: int) -> tuple[BoolArray,
 def order_stations(spheres: BoolArray, travel: FloatArray, n_s: int, *,
                    time_limit_s: float = np.inf, max_exact: int = 20,
                    memory_limit_bytes: int = 4 * 2**30, max_states: int = HELD_KARP_STATES,
-                   max_orders: int | None = None, start: IntArray | None = None) -> Tour | None:
+                   max_orders: int | None = None, start: IntArray | None = None,
+                   upper_s: float = np.inf) -> Tour | None:
     """Order the chosen stations: shortest travel (s) under the N_s-sphere rule.
 
     spheres: bool (n, S), the spheres each chosen station measures.
@@ -543,6 +578,8 @@ def order_stations(spheres: BoolArray, travel: FloatArray, n_s: int, *,
     bound. Effort is counted, not timed: the same input gives the same tour.
     ``time_limit_s`` is only a safety stop (a caller's time limit): when it passes inside
     Held-Karp, local search takes over. Returns None when no order obeys the N_s rule.
+    ``upper_s``: the travel of a known feasible order, if any: it bounds Held-Karp's
+    states (:func:`held_karp`: the same tour, found with less work).
     """
     sp, d = _check(spheres, travel, n_s)
     n = sp.shape[0]
@@ -561,7 +598,9 @@ def order_stations(spheres: BoolArray, travel: FloatArray, n_s: int, *,
     if exact and need <= memory_limit_bytes:
         deadline = t0 + time_limit_s if np.isfinite(time_limit_s) else None
         try:
-            found = held_karp(masks, d, n_s, deadline=deadline)
+            found = held_karp(masks, d, n_s, deadline=deadline, upper_s=upper_s)
+            if found is None and np.isfinite(upper_s):     # a wrong hint never loses the order
+                found = held_karp(masks, d, n_s, deadline=deadline)
         except TimeoutError:
             log.warning("Held-Karp on %d stations passed the %.1f s limit; using local search",
                         n, time_limit_s)
