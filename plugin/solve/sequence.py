@@ -150,7 +150,8 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) if np.isfinite(upper_s) and is_metric(d) else np.inf
     if np.isfinite(limit):
         # far[S] = max over r ∈ S of d(r, home): from (B, k) the rest of a tour reaches the
-        # farthest r ∉ B and comes home, ≥ max(d(k, home), 2 · far[B̄] − d(k, home)) (a metric)
+        # farthest r ∉ B and comes home, ≥ d(k, r) + d(r, home) ≥ max(d(k, home),
+        # 2 · far[B̄] − d(k, home)) (a metric: d(k, r) ≥ d(r, home) − d(k, home))
         far = np.zeros(n_states)
         for b in range(n):
             np.maximum(far[:1 << b], back[b], out=far[1 << b:1 << (b + 1)])
@@ -180,10 +181,12 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
             prev = prev_all[c0: c0 + _CHUNK_ROWS]
             rows = phi[prev]
             # prefixes that broke the rule stay ∞, those that cannot beat upper_s go
-            alive = (rows + _rest(back, 2.0 * far[(n_states - 1) ^ prev][:, None]) <= limit).any(axis=1) \
-                if np.isfinite(limit) else np.isfinite(rows).any(axis=1)
+            rest = _rest(back, 2.0 * far[(n_states - 1) ^ prev][:, None]) if np.isfinite(limit) else back
+            alive = (rows + rest <= limit).any(axis=1) if np.isfinite(limit) else \
+                np.isfinite(rows).any(axis=1)
             if not alive.all():
                 prev, rows = prev[alive], rows[alive]
+                rest = rest[alive] if np.isfinite(limit) else rest
             m = prev.size
             if m == 0:
                 continue
@@ -197,11 +200,9 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
             if n_s > 0:
                 common = popcount(union[prev][:, None, :] & masks[None, :, :])
                 ok &= common >= n_s
-            if np.isfinite(limit):
-                rest = _rest(back, 2.0 * far[(n_states - 1) ^ (prev[:, None] | bits[None, :])])
-                ok &= out + rest <= limit
-            else:
-                ok &= out < np.inf
+            # the state (B ∪ {i}, i) has B's bound: its rest still covers B̄ ∖ {i}, and at
+            # r = i the bound is d(i, home), which that rest has too
+            ok &= (out + rest <= limit) if np.isfinite(limit) else (out < np.inf)
             target = (prev[:, None] | bits[None, :]) * n + cols[None, :]
             phi_flat[target[ok]] = out[ok]
 
