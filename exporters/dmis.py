@@ -50,9 +50,17 @@ from lrplan.model.cell import (
 )
 from lrplan.model.kinematics import rotation_matrices
 from lrplan.model.strategy import edge_circle_of, measured_as, strategy_comments
+from lrplan.visibility.onpart import RUNOUT_WITHOUT_DATUM, RUNOUTS
 
 from . import Format, register_format
-from .dmis_tol import DATUM_FORMS, missing_datums, tol_statement
+from .dmis_tol import (
+    DATUM_FORMS,
+    SIZE_FORMS,
+    compound_datum,
+    compound_statements,
+    missing_datums,
+    tol_statement,
+)
 
 log = logging.getLogger(__name__)
 
@@ -269,6 +277,10 @@ class _Labels:
     feature: dict[str, str]  # features with a nominal
     point: dict[tuple[str, int], str]  # points of points-only features
     tol: dict[int, str] = field(default_factory=dict)  # characteristic index → T label (those with a form)
+    #: a datum on several features → the F label of its construction
+    datum: dict[str, str] = field(default_factory=dict)
+    #: feature name → the statements that establish the compound datums it is the last measured member of
+    after: dict[str, list[str]] = field(default_factory=dict)
 
 
 def _allocate(program: Program, labels: LabelAllocator) -> _Labels:
@@ -285,7 +297,43 @@ def _allocate(program: Program, labels: LabelAllocator) -> _Labels:
         n = len(f.points_mm)
         for k in range(n):
             out.point[(f.name, k)] = labels.allocate(f.name, "P", "" if n == 1 else f"_{k + 1}")
+    for d in program.datums:
+        if len(d.features) > 1:
+            out.datum[d.label] = labels.allocate(f"DATUM_{d.label}", "D")
     return out
+
+
+def _compound_datums(emit: _Writer, program: Program, lab: _Labels) -> None:
+    """The nominal of every datum on several features (a width's centre plane, a common plane
+    or axis, a pattern: exporters/dmis_tol.py), or a named warning when DMIS cannot combine
+    them; its construction and DATDEF follow its last member's measurement (``lab.after``)."""
+    order = [fm.feature for st in program.stations for fm in st.features]
+    what = {"PARPLN": "the centre plane of two opposite parallel planes (a width)",
+            "PLANE": "one plane best fitted through its coplanar planes",
+            "AXIAL": "the common axis of its coaxial features", "PATERN": "the pattern of its features"}
+    for d in program.datums:
+        if d.label not in lab.datum:
+            continue
+        names = ", ".join(_comment(n) for n in d.features)
+        cd = compound_datum(program, d)
+        if not cd.form:
+            emit(f"$$ WARNING DATUM_NOT_CONSTRUCTED: datum {d.label} on {names}: {cd.why}; "
+                 "its tolerances are not evaluable here")
+            continue
+        missing = [n for n in d.features if n not in order or n not in lab.feature]
+        if missing:
+            emit(f"$$ NOT EVALUABLE: datum {d.label} on {names}: " + ", ".join(_comment(n) for n in missing)
+                 + " not measured")
+            continue
+        label = lab.datum[d.label]
+        members = [lab.feature[n] for n in d.features]
+        define, establish = compound_statements(program, cd, label, members, _num)
+        emit(_label_comment(label, "datum", d.label))
+        emit(f"$$ datum {d.label} on {names}: {what[cd.form]}")
+        for st in define:
+            emit(st)
+        last = max(d.features, key=order.index)
+        lab.after.setdefault(last, []).extend(establish)
 
 
 def _definitions(emit: _Writer, program: Program, lab: _Labels) -> None:
@@ -335,6 +383,7 @@ def to_lines(program: Program) -> list[str]:
     lab = _allocate(program, LabelAllocator())
     _left_out(emit, program)
     _definitions(emit, program, lab)
+    _compound_datums(emit, program, lab)
     _tolerances(emit, program, lab)
     features = {f.name: f for f in program.features}
     theta_now = c.home_theta_deg
@@ -397,6 +446,8 @@ def _station(emit: _Writer, program: Program, st: Station, theta_from: float, la
             for d in program.datums:
                 if d.features == (f.name,):
                     emit(f"DATDEF/FA({lab.feature[f.name]}),DAT({d.label})")
+            for stmt in lab.after.get(f.name, []):
+                emit(stmt)
             continue
         for k in range(len(pts)):
             _meas(emit, "POINT", lab.point[(f.name, k)], pts[k:k + 1], nrm[k:k + 1])
@@ -448,6 +499,13 @@ def _tolerances(emit: _Writer, program: Program, lab: _Labels) -> None:
             no_datum = missing_datums(program, ch)
             if no_datum:
                 emit("$$ NOT EVALUABLE: datum(s) " + ", ".join(no_datum) + " not established by the program")
+            elif ch.kind in SIZE_FORMS and ch.tolerance.upper is None and ch.tolerance.lower is None:
+                emit(f"$$ NO TOLERANCE: the source gives this {ch.kind} no limits (a basic or "
+                     "reference size): nothing to evaluate")
+            elif ch.kind in RUNOUTS and ch.datum_frame is None:
+                emit(f"$$ WARNING {RUNOUT_WITHOUT_DATUM}: the source gives this {ch.kind} no datum "
+                     "reference frame, and a runout is evaluated about a datum axis: NOT EVALUABLE "
+                     "until the drawing's datum axis is added")
             elif ch.kind in DATUM_FORMS and ch.datum_frame is None:
                 emit(f"$$ NO DMIS TOLERANCE FORM for {ch.kind} without a datum reference frame: "
                      "evaluate it from the QIF or program XML")

@@ -12,12 +12,17 @@ recalled and are marked unverified in docs/formats.md. A characteristic with no 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
-from lrplan.assembly.program import Program
-from lrplan.model.cell import Characteristic
+import numpy as np
+from lrplan.assembly.program import NominalFeature, Program
+from lrplan.model.cell import Characteristic, CircleNominal, CylinderNominal, Datum, PlaneNominal
+from lrplan.visibility.onpart import RUNOUTS
 
 #: QIF characteristic kind → DMIS tolerance word, and how its values are written
-SIZE_FORMS = {"Diameter": "DIAM", "Radius": "RAD", "Width": "WIDTH"}
+#: (a sphere's diameter is a diameter: DMIS's TOL/DIAM is not bound to a feature type)
+SIZE_FORMS = {"Diameter": "DIAM", "SphericalDiameter": "DIAM", "Radius": "RAD", "SphericalRadius": "RAD",
+              "Width": "WIDTH"}
 ZONE_FORMS = {"Flatness": "FLAT", "Straightness": "STRGHT", "Circularity": "CIRLTY", "Cylindricity": "CYLCTY"}
 DATUM_FORMS = {
     "Perpendicularity": "PERP",
@@ -33,10 +38,114 @@ PROFILE_FORMS = {"SurfaceProfile": "PROFS", "LineProfile": "PROFL", "SurfaceProf
 MODIFIERS = {"MAXIMUM": "MMC", "LEAST": "LMC", "REGARDLESS": "RFS"}
 
 
+#: how close two directions must be to count as parallel (coaxial, coplanar, opposite planes)
+PARALLEL_DEG = 0.5
+#: how far apart two axes or planes may be and still count as one (mm)
+COINCIDENT_MM = 0.01
+
+
+@dataclass(frozen=True)
+class CompoundDatum:
+    """How DMIS establishes a datum that spans several features: ``form`` "PARPLN" (the
+    centre plane of two opposite parallel planes, a width), "PLANE" (one plane best fitted
+    through coplanar planes), "AXIAL" (a common axis of coaxial cylinders or circles),
+    "PATERN" (a pattern of features of size); "" when none fits, ``why`` says so."""
+
+    datum: str
+    features: tuple[str, ...]
+    form: str
+    why: str = ""
+
+
+def _unit(v: object) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    return a / float(np.linalg.norm(a))
+
+
+def _parallel(a: np.ndarray, b: np.ndarray) -> float:
+    """cos of the angle between two directions (signed)."""
+    return float(_unit(a) @ _unit(b))
+
+
+def _axis(f: NominalFeature) -> tuple[np.ndarray, np.ndarray] | None:
+    """(point, unit direction) of a feature of size's axis (a cylinder or circle), else None."""
+    g = f.nominal.to_nominal() if f.nominal is not None else None
+    if isinstance(g, CylinderNominal):
+        return np.asarray(g.axis_point_mm, dtype=np.float64), _unit(g.direction)
+    if isinstance(g, CircleNominal):
+        return np.asarray(g.centre_mm, dtype=np.float64), _unit(g.axis)
+    return None
+
+
+def _planes(feats: list[NominalFeature]) -> list[PlaneNominal] | None:
+    gs = [f.nominal.to_nominal() if f.nominal is not None else None for f in feats]
+    return [g for g in gs if isinstance(g, PlaneNominal)] if all(isinstance(g, PlaneNominal) for g in gs) \
+        else None
+
+
+def compound_datum(program: Program, datum: Datum) -> CompoundDatum:
+    """The DMIS construction of a datum on several features (docs/formats.md, DMIS datums)."""
+    by_name = {f.name: f for f in program.features}
+    feats = [by_name[n] for n in datum.features if n in by_name]
+    if len(feats) != len(datum.features):
+        return CompoundDatum(datum.label, datum.features, "", "a feature of it is not in the program")
+    cos_tol = float(np.cos(np.radians(PARALLEL_DEG)))
+    planes = _planes(feats)
+    if planes is not None:
+        n0, p0 = _unit(planes[0].normal), np.asarray(planes[0].point_mm, dtype=np.float64)
+        if len(planes) == 2 and _parallel(n0, planes[1].normal) <= -cos_tol:
+            return CompoundDatum(datum.label, datum.features, "PARPLN")
+        if all(_parallel(n0, g.normal) >= cos_tol and abs(float((g.point_mm - p0) @ n0)) <= COINCIDENT_MM
+               for g in planes):
+            return CompoundDatum(datum.label, datum.features, "PLANE")
+        return CompoundDatum(datum.label, datum.features, "", "its planes are neither opposite nor coplanar")
+    axes = [_axis(f) for f in feats]
+    if any(a is None for a in axes):
+        return CompoundDatum(datum.label, datum.features, "",
+                             "it mixes features of size with other features")
+    p0, d0 = axes[0]  # type: ignore[misc]
+    coaxial = all(abs(_parallel(d0, d)) >= cos_tol
+                  and float(np.linalg.norm((p - p0) - ((p - p0) @ d0) * d0)) <= COINCIDENT_MM
+                  for p, d in axes)  # type: ignore[misc]
+    return CompoundDatum(datum.label, datum.features, "AXIAL" if coaxial else "PATERN")
+
+
+def compound_statements(program: Program, cd: CompoundDatum, label: str, members: list[str],
+                        num: Callable[..., str]) -> tuple[list[str], list[str]]:
+    """(the nominal definition, the statements after the last member is measured: the
+    construction and the DATDEF) of a compound datum; ``members`` are the members' F labels."""
+    refs = ",".join(f"F({m})" for m in members)
+    actuals = ",".join(f"FA({m})" for m in members)
+    datdef = f"DATDEF/FA({label}),DAT({cd.datum})"
+    if cd.form in ("AXIAL", "PATERN"):  # defined by its members: nothing to construct
+        kind = "COMPOUND,AXIAL" if cd.form == "AXIAL" else "PATERN"
+        return [f"F({label})=FEAT/{kind},{refs}"], [datdef]
+    by_name = {f.name: f for f in program.features}
+    planes = _planes([by_name[n] for n in cd.features])
+    assert planes is not None
+    pts = np.array([g.point_mm for g in planes], dtype=np.float64)
+    n0 = _unit(planes[0].normal)
+    vec = ",".join(num(float(v), 6) for v in n0)
+    if cd.form == "PLANE":
+        centre = ",".join(num(float(v)) for v in pts.mean(axis=0))
+        return ([f"F({label})=FEAT/PLANE,CART,{centre},{vec}"],
+                [f"CONST/PLANE,F({label}),BF,{actuals}", datdef])
+    gap = float((pts[1] - pts[0]) @ n0)  # > 0: the first side's outward normal faces the other: a slot
+    side = "INNER" if gap > 0 else "OUTER"
+    mid = ",".join(num(float(v)) for v in pts[0] + 0.5 * gap * n0)
+    return ([f"F({label})=FEAT/PARPLN,{side},CART,{mid},{vec},{num(abs(gap))}"],
+            [f"CONST/PARPLN,F({label}),BF,{actuals}", datdef])
+
+
+def _constructible(program: Program, d: Datum) -> bool:
+    return len(d.features) == 1 or bool(compound_datum(program, d).form)
+
+
 def defined_datums(program: Program) -> set[str]:
-    """The part datums the program DATDEFs: those on one feature that a station measures."""
+    """The part datums the program DATDEFs: those whose features a station measures all of,
+    on one feature or on several that DMIS can combine (:func:`compound_datum`)."""
     measured = {fm.feature for st in program.stations for fm in st.features}
-    return {d.label for d in program.datums if len(d.features) == 1 and d.features[0] in measured}
+    return {d.label for d in program.datums if set(d.features) <= measured and _constructible(program, d)}
 
 
 def missing_datums(program: Program, ch: Characteristic) -> list[str]:
@@ -83,7 +192,7 @@ def tol_statement(
     """``T(label)=TOL/…`` of one characteristic, or None when DMIS has no form for it here
     (or a datum of its frame is not established by the program)."""
     t = ch.tolerance
-    if missing_datums(program, ch):
+    if missing_datums(program, ch) or (ch.kind in RUNOUTS and ch.datum_frame is None):
         return None
     if ch.kind in SIZE_FORMS:
         limits = _size_limits(ch)

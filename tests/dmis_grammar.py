@@ -53,6 +53,15 @@ QIF_DEMO = ("qif-community bindings/Python/demoQIFin.py (the QIF consortium's pu
             "OUTPUT/FA(..),TA(..))")
 UNVERIFIED_TOL = "DMIS 5.x tolerance words as recalled (docs/formats.md, DMIS tolerances: unverified)"
 DATUMS = r"(?:,DAT\([A-Z][A-Z0-9_]{0,15}\)(?:,(?:MMC|LMC|RFS))?)*"
+#: a best-fit construction from measured features: a public DMIS generator writes
+#: F(PLN)=FEAT/PLANE,… then CONST/PLANE,F(PLN),BF,FA(a),FA(b),… (search corpus, a DMIS
+#: "module plane" template); Creo's "Supported DMIS Commands" list CONST with BF (FORMATS.md §2)
+CONST_BF = ("public DMIS generator listing 'CONST/PLANE,F(PLN),BF,FA(..),FA(..)' after its "
+            "'F(PLN)=FEAT/PLANE' nominal; Creo 'Supported DMIS Commands' (CONST … BF, FORMATS.md §2)")
+MIDPT = "cmm-quarterly 'POINT - Mid Point': F(PT5)=FEAT/POINT,… then CONST/POINT,F(PT5),MIDPT,FA(PT3),FA(PT4)"
+UNVERIFIED_DATUM = ("DMIS 5.x compound features as recalled (FEAT/PARPLN, a width; FEAT/COMPOUND,AXIAL, "
+                    "a common axis; FEAT/PATERN, a pattern): the same words a public DMIS 5 parser's "
+                    "tests in the search corpus accept; unverified against the standard (docs/formats.md)")
 
 FORMS: tuple[Form, ...] = (
     _f("DMISMN", rf"DMISMN/{TEXT},{VERSION}", CMMTS),
@@ -72,6 +81,12 @@ FORMS: tuple[Form, ...] = (
     _f("FEAT/SPHERE", rf"F\(({LABEL})\)=FEAT/SPHERE,(?:INNER|OUTER),CART,{nums(4)}", CMMTS, "F"),
     _f("FEAT/CPARLN", rf"F\(({LABEL})\)=FEAT/CPARLN,(?:INNER|OUTER),(?:ROUND|FLAT),CART,{nums(11)}",
        MBC_SLOT, "F"),
+    _f("FEAT/PARPLN", rf"F\(({LABEL})\)=FEAT/PARPLN,(?:INNER|OUTER),CART,{nums(7)}", UNVERIFIED_DATUM, "F"),
+    _f("FEAT/COMPOUND", rf"F\(({LABEL})\)=FEAT/COMPOUND,AXIAL(?:,F\({LABEL}\)){{2,}}", UNVERIFIED_DATUM, "F"),
+    _f("FEAT/PATERN", rf"F\(({LABEL})\)=FEAT/PATERN(?:,F\({LABEL}\)){{2,}}", UNVERIFIED_DATUM, "F"),
+    _f("CONST/PLANE", rf"CONST/PLANE,F\(({LABEL})\),BF(?:,FA\({LABEL}\)){{2,}}", CONST_BF),
+    _f("CONST/PARPLN", rf"CONST/PARPLN,F\(({LABEL})\),BF,FA\({LABEL}\),FA\({LABEL}\)",
+       CONST_BF + "; " + MIDPT + " (the two-feature form); " + UNVERIFIED_DATUM),
     _f("MEAS", rf"MEAS/(?:POINT|PLANE|CIRCLE|CYLNDR|SPHERE|CPARLN),F\(({LABEL})\),\d+", CMMTS),
     _f("PTMEAS", rf"PTMEAS/CART,{nums(6)}", CMMTS),
     _f("ENDMES", r"ENDMES", CMMTS),

@@ -81,7 +81,11 @@ def test_dmis_carries_every_tolerance_datum_and_actual(ctc05: tuple) -> None:  #
     assert said == len(cell.characteristics)  # every one carried: a TOL or a comment saying why not
     # each characteristic: its TOL, or a comment saying why DMIS cannot evaluate it
     assert len(tols) + text.count("$$ NOT EVALUABLE: datum") + text.count("$$ NO DMIS TOLERANCE FORM") \
+        + text.count("$$ WARNING RUNOUT_WITHOUT_DATUM") + text.count("$$ NO TOLERANCE:") \
         == len(cell.characteristics)
+    # CTC-05's three circular runouts have no datum frame in the source: a named warning, never a TOL
+    bare = [ch for ch in cell.characteristics if ch.kind.endswith("Runout") and ch.datum_frame is None]
+    assert len(bare) == 3 and text.count("$$ WARNING RUNOUT_WITHOUT_DATUM") == 3
     assert "OUTPUT/TA" in forms and ("DATDEF" in forms)
     measured = {fm.feature for st in program.stations for fm in st.features}
     datums = [d for d in cell.datums if len(d.features) == 1 and d.features[0] in measured]
@@ -90,4 +94,7 @@ def test_dmis_carries_every_tolerance_datum_and_actual(ctc05: tuple) -> None:  #
     stats = {k: json.loads(v) for k, v in program.stats}
     unreached = {u.name for u in program.unreached if u.what == "feature"}
     flagged = {x["characteristic"] for x in stats["not_evaluable"]}
-    assert flagged == {ch.name for ch in cell.characteristics if unreached & set(ch.features)}
+    assert flagged == {ch.name for ch in cell.characteristics if unreached & set(ch.features)} | {
+        ch.name for ch in bare}
+    assert all("RUNOUT_WITHOUT_DATUM" in x["reason"] for x in stats["not_evaluable"] if x["characteristic"]
+               in {ch.name for ch in bare})

@@ -236,6 +236,12 @@ def leave_out_features(cell: Cell, names: list[str]) -> None:
     cell.characteristics = kept
 
 
+#: a runout is controlled about a datum axis (ASME Y14.5); a runout characteristic whose
+#: source gives no datum reference frame cannot be evaluated, and every output says so by name
+RUNOUTS = ("CircularRunout", "TotalRunout")
+RUNOUT_WITHOUT_DATUM = "RUNOUT_WITHOUT_DATUM"
+
+
 def left_out_stats(cell: Cell, moved: list[str], unreached: set[str] | None = None) -> dict[str, object]:
     """The program statistics that say what the plan does not carry (``left_out``: what, id,
     reason; always present, maybe empty), which characteristics are not evaluable (on the
@@ -245,6 +251,13 @@ def left_out_stats(cell: Cell, moved: list[str], unreached: set[str] | None = No
     out["not_evaluable"] = [{"characteristic": ch.name, "reason": "not evaluable: features "
                              + ", ".join(n for n in ch.features if n in gone) + " unreached"}
                             for ch in cell.characteristics if gone & set(ch.features)]
+    for ch in cell.characteristics:
+        if ch.kind in RUNOUTS and ch.datum_frame is None:
+            log.warning("%s: characteristic %r (%s) has no datum reference frame: %s",
+                        cell.source or cell.name, ch.name, ch.kind, RUNOUT_WITHOUT_DATUM)
+            out["not_evaluable"].append(  # type: ignore[attr-defined]
+                {"characteristic": ch.name, "reason": f"not evaluable: {RUNOUT_WITHOUT_DATUM} (the source "
+                 "gives this runout no datum reference frame; a runout is evaluated about a datum axis)"})
     if cell.qif_sources:
         out["qif_sources"] = [{"file": f, "qpid": q, "id_max": m} for f, q, m in cell.qif_sources]
     if moved:

@@ -1,0 +1,80 @@
+"""DMIS datums on several features (FTC-06): datum B on two opposite parallel planes (a
+width: its centre plane, FEAT/PARPLN built from the two measured sides) and datum F on a
+pattern of four holes (FEAT/PATERN), each DATDEFed after its last member is measured, so
+every tolerance whose datum frame names B or F becomes a real T(..)=TOL/… statement."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import dmis_grammar
+import lrplan
+import numpy as np
+import pytest
+from conftest import shared_path
+from lrplan.exporters import dmis
+from lrplan.exporters.dmis_tol import compound_datum, defined_datums
+from lrplan.importers.step import step_cell
+
+CELL = Path(__file__).parent / "data" / "step" / "cell.yaml"
+
+
+@pytest.fixture(scope="module")
+def ftc06() -> tuple[lrplan.Cell, lrplan.Program, str]:
+    cell = step_cell(shared_path("data", "cad", "nist_ftc_06_asme1_ap242-e2.stp"),
+                     shared_path("data", "cad", "nist_ftc_06_asme1_ap242.qif"), CELL,
+                     translate_mm=(0, 0, 100))
+    program = lrplan.plan(cell, time_limit_s=30)
+    return cell, program, dmis.dumps(program)
+
+
+def _statement(parsed: dmis_grammar.Parsed, start: str) -> tuple[int, str]:
+    return next((i, s) for i, (_, s) in enumerate(parsed.statements) if s.startswith(start))
+
+
+def test_compound_datums_are_constructed_and_defined(ftc06: tuple) -> None:  # type: ignore[type-arg]
+    cell, program, text = ftc06
+    parsed = dmis_grammar.check(text)
+    datums = {d.label: d for d in program.datums}
+    assert len(datums["B"].features) == 2 and len(datums["F"].features) == 4
+    assert compound_datum(program, datums["B"]).form == "PARPLN"
+    assert compound_datum(program, datums["F"]).form == "PATERN"
+    assert {"B", "F"} <= defined_datums(program)
+    # B: the width's nominal centre plane: midway between the sides, their distance apart
+    _, feat = _statement(parsed, "F(DATUM_B)=FEAT/PARPLN,")
+    words = feat.split(",")
+    sides = [f for f in program.features if f.name in datums["B"].features]
+    mid = np.mean([np.asarray(dict(f.nominal.fields)["point_mm"]) for f in sides], axis=0)  # type: ignore[union-attr]
+    gap = abs(float(np.subtract(*[dict(f.nominal.fields)["point_mm"][0] for f in sides])))  # type: ignore[union-attr]
+    assert words[1] == "OUTER"  # the sides' outward normals face away from each other: a tab
+    assert np.allclose([float(w) for w in words[3:6]][0], mid[0], atol=1e-3)
+    assert float(words[9]) == pytest.approx(gap, abs=1e-3)
+    # constructed from the sides' actuals after both are measured, then made datum B
+    i_const, const = _statement(parsed, "CONST/PARPLN,F(DATUM_B),BF,")
+    i_def, _ = _statement(parsed, "DATDEF/FA(DATUM_B),DAT(B)")
+    assert i_def == i_const + 1
+    for label in re.findall(r"FA\(([A-Z0-9_]+)\)", const):
+        i_meas, _ = _statement(parsed, f"MEAS/PLANE,F({label}),")
+        assert i_meas < i_const
+    _, pattern = _statement(parsed, "F(DATUM_F)=FEAT/PATERN,")
+    i_f, _ = _statement(parsed, "DATDEF/FA(DATUM_F),DAT(F)")
+    members = re.findall(r"F\(([A-Z0-9_]+)\)", pattern)[1:]
+    assert len(members) == 4
+    for label in members:  # each hole measured before the pattern becomes datum F
+        assert any(s.startswith("MEAS/") and f",F({label})," in s and k < i_f
+                   for k, (_, s) in enumerate(parsed.statements)), label
+
+
+def test_every_tolerance_on_b_or_f_is_a_tol_statement(ftc06: tuple) -> None:  # type: ignore[type-arg]
+    cell, program, text = ftc06
+    frames = {f.id: {r.datum for r in f.datums} for f in program.datum_frames}
+    unreached = {u.name for u in program.unreached if u.what == "feature"}
+    on_compound = [ch for ch in program.characteristics if ch.datum_frame
+                   and frames[ch.datum_frame] & {"B", "F"} and not unreached & set(ch.features)]
+    assert len(on_compound) >= 8
+    tols = [s for n, s in dmis_grammar.check(text).statements if n.startswith("TOL/")]
+    for ch in on_compound:
+        want = {d: f"DAT({d})" for d in frames[ch.datum_frame]}
+        assert any(all(w in s for w in want.values()) for s in tols), ch.name
+    assert "not established by the program" not in text.replace("\n$$", "") or unreached
