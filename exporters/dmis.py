@@ -44,12 +44,13 @@ from lrplan.model.cell import (
     CircleNominal,
     CylinderNominal,
     EdgePointNominal,
+    LineNominal,
     PlaneNominal,
     PointNominal,
     SlotNominal,
 )
 from lrplan.model.kinematics import rotation_matrices
-from lrplan.model.strategy import edge_circle_of, measured_as, strategy_comments
+from lrplan.model.strategy import edge_circle_of, is_segment, measured_as, strategy_comments
 from lrplan.visibility.onpart import RUNOUT_WITHOUT_DATUM, RUNOUTS
 
 from . import Format, register_format
@@ -159,7 +160,7 @@ def sphere_probe_points(centre: np.ndarray, source: np.ndarray,
 
 MAX_LINE = 80  # characters per line; longer statements continue with "$" (RationalDMIS, VisualDMIS)
 DMIS_SHAPE = {"point": "POINT", "edge_point": "POINT", "circle": "CIRCLE", "cylinder": "CYLNDR",
-              "plane": "PLANE", "slot": "CPARLN", "sphere": "SPHERE"}
+              "plane": "PLANE", "slot": "CPARLN", "sphere": "SPHERE", "line": "LINE"}
 
 
 def wrap(statement: str) -> list[str]:
@@ -263,6 +264,9 @@ def _feature_statement(label: str, f: NominalFeature, k: int | None) -> str:
                 f"{_num(g.diameter_mm)}{length}")
     if isinstance(g, PlaneNominal):
         return f"F({label})=FEAT/PLANE,CART,{_nums(g.point_mm)},{_nums(_unit(g.normal), 6)}"
+    if isinstance(g, LineNominal):  # bounded: its two ends, then the normal of the face it lies on
+        end = g.start_mm + g.length_mm * _unit(g.direction)
+        return f"F({label})=FEAT/LINE,BND,CART,{_nums(g.start_mm)},{_nums(end)},{_nums(_unit(g.normal), 6)}"
     if isinstance(g, SlotNominal):
         return (f"F({label})=FEAT/CPARLN,{side},ROUND,CART,{_nums(g.centre_mm)},{_nums(_unit(g.axis), 6)},"
                 f"{_nums(_unit(g.length_direction), 6)},{_num(g.length_mm)},{_num(g.width_mm)}")
@@ -309,7 +313,7 @@ def _compound_datums(emit: _Writer, program: Program, lab: _Labels) -> None:
     them; its construction and DATDEF follow its last member's measurement (``lab.after``)."""
     order = [fm.feature for st in program.stations for fm in st.features]
     what = {"PARPLN": "the centre plane of two opposite parallel planes (a width)",
-            "PLANE": "one plane best fitted through its coplanar planes",
+            "PLANE": "one plane best fitted through its coplanar planes or targets",
             "AXIAL": "the common axis of its coaxial features", "PATERN": "the pattern of its features"}
     for d in program.datums:
         if d.label not in lab.datum:
@@ -354,8 +358,14 @@ def _definitions(emit: _Writer, program: Program, lab: _Labels) -> None:
             shape = f.nominal.shape if f.nominal is not None else "points"
             emit(_label_comment(lab.feature[f.name], "feature", f.name))
             emit(f"$$ a {shape}, measured as {f.kind}{src}")
-            for line in strategy_comments(f.kind, None if f.nominal is None else f.nominal.to_nominal()):
+            g = None if f.nominal is None else f.nominal.to_nominal()
+            for line in strategy_comments(f.kind, g):
                 emit(f"$$ {line}")
+            if isinstance(g, CylinderNominal) and is_segment(g) and g.arc_start is not None:
+                emit(f"$$ SEGMENT ARC: from {_nums(_unit(g.arc_start), 6)} over {_num(g.arc_deg or 360.0)} "
+                     f"deg, right-handed about {_nums(_unit(g.direction), 6)} "
+                     f"through {_nums(g.axis_point_mm)}; "
+                     "written as its cylinder (FEAT/CYLNDR), every hit inside the arc")
             emit(_feature_statement(lab.feature[f.name], f, None))
             continue
         for k in range(len(f.points_mm)):

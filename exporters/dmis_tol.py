@@ -16,7 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 from lrplan.assembly.program import NominalFeature, Program
-from lrplan.model.cell import Characteristic, CircleNominal, CylinderNominal, Datum, PlaneNominal
+from lrplan.model.cell import (
+    Characteristic,
+    CircleNominal,
+    CylinderNominal,
+    Datum,
+    LineNominal,
+    PlaneNominal,
+    PointNominal,
+)
 from lrplan.visibility.onpart import RUNOUTS
 
 #: QIF characteristic kind → DMIS tolerance word, and how its values are written
@@ -83,6 +91,31 @@ def _planes(feats: list[NominalFeature]) -> list[PlaneNominal] | None:
         else None
 
 
+def _target_plane(feats: list[NominalFeature]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(centroid, unit normal facing the features' normals) of datum targets (lines and
+    points) lying in one plane; None when they are not all lines and points or not coplanar."""
+    gs = [f.nominal.to_nominal() if f.nominal is not None else None for f in feats]
+    pts, normals = [], []
+    for g in gs:
+        if isinstance(g, LineNominal):
+            pts += [g.start_mm, g.start_mm + g.length_mm * _unit(g.direction)]
+            normals.append(_unit(g.normal))
+        elif isinstance(g, PointNominal):
+            pts.append(g.position_mm)
+            normals.append(_unit(g.normal))
+        else:
+            return None
+    p = np.asarray(pts, dtype=np.float64)
+    if len(p) < 3:
+        return None
+    c = p.mean(axis=0)
+    _, sv, vt = np.linalg.svd(p - c)
+    if sv[1] <= COINCIDENT_MM or sv[2] > COINCIDENT_MM:
+        return None
+    n = vt[2] if float(vt[2] @ np.sum(normals, axis=0)) >= 0 else -vt[2]
+    return c, n
+
+
 def compound_datum(program: Program, datum: Datum) -> CompoundDatum:
     """The DMIS construction of a datum on several features (docs/formats.md, DMIS datums)."""
     by_name = {f.name: f for f in program.features}
@@ -99,6 +132,12 @@ def compound_datum(program: Program, datum: Datum) -> CompoundDatum:
                for g in planes):
             return CompoundDatum(datum.label, datum.features, "PLANE")
         return CompoundDatum(datum.label, datum.features, "", "its planes are neither opposite nor coplanar")
+    if all(f.kind == "datum_target" for f in feats):
+        if _target_plane(feats) is not None:
+            return CompoundDatum(datum.label, datum.features, "PLANE")
+        return CompoundDatum(datum.label, datum.features, "",
+                             "its targets do not lie in one plane (a datum feature simulator such as a "
+                             "V-block touches them), which lrplan does not construct in DMIS")
     axes = [_axis(f) for f in feats]
     if any(a is None for a in axes):
         return CompoundDatum(datum.label, datum.features, "",
@@ -121,10 +160,15 @@ def compound_statements(program: Program, cd: CompoundDatum, label: str, members
         kind = "COMPOUND,AXIAL" if cd.form == "AXIAL" else "PATERN"
         return [f"F({label})=FEAT/{kind},{refs}"], [datdef]
     by_name = {f.name: f for f in program.features}
-    planes = _planes([by_name[n] for n in cd.features])
-    assert planes is not None
-    pts = np.array([g.point_mm for g in planes], dtype=np.float64)
-    n0 = _unit(planes[0].normal)
+    feats = [by_name[n] for n in cd.features]
+    planes = _planes(feats)
+    on_targets = _target_plane(feats) if planes is None else None
+    if on_targets is not None:
+        pts, n0 = on_targets[0][None], on_targets[1]
+    else:
+        assert planes is not None
+        pts = np.array([g.point_mm for g in planes], dtype=np.float64)
+        n0 = _unit(planes[0].normal)
     vec = ",".join(num(float(v), 6) for v in n0)
     if cd.form == "PLANE":
         centre = ",".join(num(float(v)) for v in pts.mean(axis=0))

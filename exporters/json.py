@@ -204,7 +204,7 @@ FRAME_KEYS: dict[tuple[type, str], str] = {
     (CellInfo, "track_direction"): "track_direction_cell",
     (CellInfo, "sensor_offset_mm"): "sensor_offset_cell_mm",
 }
-_SCALAR_NOMINAL_FIELDS = ("diameter_mm", "width_mm", "length_mm", "internal")
+_SCALAR_NOMINAL_FIELDS = ("diameter_mm", "width_mm", "length_mm", "internal", "arc_deg")
 
 
 def key_of(tp: Any, name: str) -> str:

@@ -51,13 +51,15 @@ from lrplan.model.cell import (
     CircleNominal,
     CylinderNominal,
     EdgePointNominal,
+    LineNominal,
+    Nominal,
     PlaneNominal,
     PointNominal,
     SlotNominal,
     SphereNominal,
 )
 from lrplan.model.kinematics import rotation_matrices
-from lrplan.model.strategy import is_edge_scan, measured_as
+from lrplan.model.strategy import is_edge_scan, is_segment, measured_as
 from lxml import etree
 
 from . import Format, register_format
@@ -154,7 +156,15 @@ def _units(b: _Builder, root: etree._Element) -> None:
 # QIF element family of each nominal shape (…FeatureDefinition/Nominal/Item)
 QIF_SHAPE = {"point": "PointFeature", "edge_point": "EdgePointFeature", "circle": "CircleFeature",
              "cylinder": "CylinderFeature", "plane": "PlaneFeature", "slot": "ElongatedCircleFeature",
-             "sphere": "SphereFeature"}
+             "sphere": "SphereFeature", "line": "LineFeature"}
+
+
+def qif_family(nominal: Nominal) -> str:
+    """The QIF element family of a nominal: its shape's, a cylinder swept over less than a
+    turn being a CylindricalSegmentFeature (with its Sweep)."""
+    if isinstance(nominal, CylinderNominal) and is_segment(nominal):
+        return "CylindricalSegmentFeature"
+    return QIF_SHAPE[nominal.shape]
 
 
 @dataclass
@@ -195,9 +205,9 @@ class _Ids:
 def _assign_ids(b: _Builder, program: Program) -> _Ids:
     ids = _Ids(b)
     taken: set[int] = set()
-    for f in program.features:
+    for f in program.features:  # a datum target's source id is its DatumTarget's, kept for that
         if f.nominal is not None and f.source.format == "qif":
-            ids.keep("feature", f.source.id, taken)
+            ids.keep("target" if f.kind == "datum_target" else "feature", f.source.id, taken)
     for ch in program.characteristics:
         ids.keep("characteristic", ch.source.id, taken)
         ids.keep("definition", ch.definition_id, taken)
@@ -215,7 +225,8 @@ def _assign_ids(b: _Builder, program: Program) -> _Ids:
                               f"{len(f.normals)} normals", where="program", hint="give one normal per point")
         ids.feature_def[f.name] = b.new_id()
         if f.nominal is not None:
-            key = f.source.id if f"feature:{f.source.id}" in ids.kept and f.source.format == "qif" else f.name
+            key = (f.source.id if f"feature:{f.source.id}" in ids.kept and f.source.format == "qif"
+                   and f.kind != "datum_target" else f.name)
             ids.feature_nom[f.name] = ids.of("feature", key)
             ids.point_set[f.name] = b.new_id()
         else:
@@ -229,6 +240,9 @@ def _assign_ids(b: _Builder, program: Program) -> _Ids:
         ids.of("characteristic", ch.source.id)
     for d in program.datums:
         ids.of("datum", d.id)
+    for f in program.features:
+        if f.kind == "datum_target":
+            ids.of("target", f.source.id or f.name)
     for fr in program.datum_frames:
         ids.of("frame", fr.id)
     return ids
@@ -280,7 +294,7 @@ def to_element(program: Program) -> etree._Element:
     if program.characteristics:
         _standards(b, root, program, ids)
     _units(b, root)
-    if program.datums:
+    if program.datums or any(f.kind == "datum_target" for f in program.features):
         _datum_definitions(b, root, program, ids)
     if program.stations:
         _coordinate_systems(b, root, program, ids)
@@ -486,7 +500,7 @@ def _feature_definition(b: _Builder, parent: etree._Element, f: NominalFeature, 
         b.sub(parent, "PointFeatureDefinition", id=str(def_id))
         return
     nominal = f.nominal.to_nominal()
-    d = b.sub(parent, QIF_SHAPE[nominal.shape] + "Definition", id=str(def_id))
+    d = b.sub(parent, qif_family(nominal) + "Definition", id=str(def_id))
     if isinstance(nominal, CircleNominal | CylinderNominal | SphereNominal | SlotNominal):
         b.sub(d, "InternalExternal", "INTERNAL" if nominal.internal else "EXTERNAL")
     elif isinstance(nominal, EdgePointNominal):
@@ -526,7 +540,7 @@ def _shape_nominal(b: _Builder, parent: etree._Element, f: NominalFeature, ids: 
     """A feature's shape nominal with its geometry, and its planned points as its PointList."""
     assert f.nominal is not None
     nominal = f.nominal.to_nominal()
-    el = b.sub(parent, QIF_SHAPE[nominal.shape] + "Nominal", id=str(ids.feature_nom[f.name]))
+    el = b.sub(parent, qif_family(nominal) + "Nominal", id=str(ids.feature_nom[f.name]))
     b.attributes(el, _nominal_attributes(f, unreached))
     b.sub(el, "Name", f.name)
     b.sub(el, "FeatureDefinitionId", str(ids.feature_def[f.name]))
@@ -544,6 +558,16 @@ def _shape_nominal(b: _Builder, parent: etree._Element, f: NominalFeature, ids: 
         axis = b.sub(el, "Axis")
         b.sub(axis, "AxisPoint", _v(nominal.axis_point_mm))
         b.sub(axis, "Direction", _v(_unit(nominal.direction, what)))
+        if is_segment(nominal):  # DirBeg at the arc's start, the arc from 0 (degrees, FileUnits)
+            assert nominal.arc_start is not None
+            sweep = b.sub(el, "Sweep")
+            b.sub(sweep, "DirBeg", _v(_unit(nominal.arc_start, what)))
+            b.sub(sweep, "DomainAngle", f"0 {fmt(nominal.arc_deg)}")
+    elif isinstance(nominal, LineNominal):
+        b.sub(el, "Location", _v(nominal.start_mm))
+        b.sub(el, "Direction", _v(_unit(nominal.direction, what)))
+        b.sub(el, "Length", fmt(nominal.length_mm))
+        b.sub(el, "Normal", _v(_unit(nominal.normal, what)))
     elif isinstance(nominal, PlaneNominal):
         b.sub(el, "Location", _v(nominal.point_mm))
         b.sub(el, "Normal", _v(_unit(nominal.normal, what)))
@@ -607,7 +631,7 @@ def _feature_items(b: _Builder, fitems: etree._Element, program: Program, ids: _
                 label = _point_name(name, k, len(f.points_mm))
             else:
                 assert f.nominal is not None
-                family, nom_id, label = QIF_SHAPE[f.nominal.shape], ids.feature_nom[name], name
+                family, nom_id, label = qif_family(f.nominal.to_nominal()), ids.feature_nom[name], name
                 attrs.append(("AttributeD1", "worstIncidenceDeg", fmt(fm.incidence_deg)))
             it = b.sub(fitems, family + "Item", id=str(item_id))
             b.attributes(it, attrs)
@@ -639,13 +663,37 @@ def _standards(b: _Builder, root: etree._Element, program: Program, ids: _Ids) -
     b.sub(st, "Designator", designator or standard)
 
 
+def target_label(feature: str) -> str:
+    """A datum target's label from its feature's name ("datum target A1" → "A1")."""
+    return feature.removeprefix("datum target ")
+
+
 def _datum_definitions(b: _Builder, root: etree._Element, program: Program, ids: _Ids) -> None:
+    """The datums: on their features, or on datum targets (DatumTargetIds, then the targets'
+    DatumTargetDefinitions, each on its feature nominal)."""
     noms = _nominal_ids_by_name(program, ids)
-    defs = b.listed(root, "DatumDefinitions", len(program.datums))
+    by_name = {f.name: f for f in program.features}
+    targets = [f for f in program.features if f.kind == "datum_target"]
+
+    def target_id(name: str) -> int:
+        f = by_name[name]
+        return ids.of("target", f.source.id or f.name)
+
+    defs = b.listed(root, "DatumDefinitions", len(program.datums)) if program.datums else None
     for d in program.datums:
+        assert defs is not None
         dd = b.sub(defs, "DatumDefinition", id=str(ids.of("datum", d.id)))
         b.sub(dd, "DatumLabel", d.label)
-        b.ids(dd, "FeatureNominalIds", [i for name in d.features for i in noms[name]])
+        if d.features and all(by_name[n].kind == "datum_target" for n in d.features if n in by_name):
+            b.ids(dd, "DatumTargetIds", [target_id(n) for n in d.features])
+        else:
+            b.ids(dd, "FeatureNominalIds", [i for name in d.features for i in noms[name]])
+    if targets:
+        tdefs = b.listed(root, "DatumTargetDefinitions", len(targets))
+        for f in targets:
+            dt = b.sub(tdefs, "DatumTarget", id=str(target_id(f.name)))
+            b.sub(dt, "DatumTargetLabel", target_label(f.name))
+            b.sub(dt, "FeatureNominalId", str(noms[f.name][0]))
 
 
 def _datum_frames(b: _Builder, root: etree._Element, program: Program, ids: _Ids) -> None:

@@ -203,6 +203,8 @@ def author_nominal(au: _Author, prim: Any, values: Mapping[str, object]) -> None
             au.put(prim, name, T.Bool, bool(value))
         elif how == "length":
             au.put(prim, name, T.Double, float(value) * au.k)  # type: ignore[arg-type]
+        elif how == "angle":
+            au.put(prim, name, T.Double, float(value))  # type: ignore[arg-type]
         elif how == "points":
             au.put(prim, name, T.Point3dArray, au.vec3d_array(np.asarray(value) * au.k))
         elif how == "point":

@@ -157,7 +157,7 @@ def _read_nominal(r: _Reader, el: etree._Element) -> NominalGeometry:
             continue
         elif f.name == "internal":
             items.append((f.name, r.b(el, attr)))
-        elif f.name in ("diameter_mm", "width_mm", "length_mm"):
+        elif f.name in ("diameter_mm", "width_mm", "length_mm", "arc_deg"):
             items.append((f.name, r.d(el, attr)))
         else:
             items.append((f.name, r.v3(el, attr)))

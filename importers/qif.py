@@ -37,6 +37,7 @@ from lrplan.model.cell import (
     Feature,
     FeatureSource,
     FloatArray,
+    LineNominal,
     Nominal,
     PlaneNominal,
     PointNominal,
@@ -47,8 +48,8 @@ from lrplan.model.cell import (
     source_file,
 )
 from lrplan.model.nominals import DerivationOptions, derive_points
-from lrplan.model.strategy import choose, segment_candidates
-from lrplan.visibility.onpart import keep_filter
+from lrplan.model.strategy import candidates, choose, ring, target_candidates
+from lrplan.visibility.onpart import face_normals_near, keep_filter
 
 from . import Format, register_format
 
@@ -74,6 +75,7 @@ class QifReport:
     datum_frames: list[DatumReferenceFrame] = field(default_factory=list)
     skipped_ids: dict[str, str] = field(default_factory=dict)  # QIF id → nominal type of skipped features
     dropped: list[str] = field(default_factory=list)  # characteristics/datums left out, each with why
+    skip_reasons: dict[str, str] = field(default_factory=dict)  # QIF id → why a supported type was skipped
     qpid: str = ""  # the document's QPId
     id_max: int = 0  # its largest id (idMax, or the largest @id found)
 
@@ -211,10 +213,11 @@ def _nominal(ctx: _Ctx, tag: str, nom: Any, d: Any, where: str) -> Nominal | Non
         return EdgePointNominal(ctx.point(nom, "q:Location", where), ctx.unit_vec(nom, "q:Normal", where),
                                 ctx.unit_vec(nom, "q:AdjacentNormal", where, required=False))
     if tag in ("CylinderFeatureNominal", "CylindricalSegmentFeatureNominal"):
-        return CylinderNominal(ctx.point(nom, "q:Axis/q:AxisPoint", where),
-                               ctx.unit_vec(nom, "q:Axis/q:Direction", where),
+        axis = ctx.unit_vec(nom, "q:Axis/q:Direction", where)
+        start, arc = _sweep(ctx, nom, axis, where) if tag.startswith("CylindricalSegment") else (None, None)
+        return CylinderNominal(ctx.point(nom, "q:Axis/q:AxisPoint", where), axis,
                                ctx.size(d, "Diameter", where) or 0.0,
-                               ctx.size(d, "Length", where, required=False) or 0.0, internal)
+                               ctx.size(d, "Length", where, required=False) or 0.0, internal, start, arc)
     if tag == "CircleFeatureNominal":
         return CircleNominal(ctx.point(nom, "q:Location", where), ctx.unit_vec(nom, "q:Normal", where),
                              ctx.size(d, "Diameter", where) or 0.0, internal)
@@ -236,6 +239,72 @@ def _nominal(ctx: _Ctx, tag: str, nom: Any, d: Any, where: str) -> Nominal | Non
     return None
 
 
+def _sweep(ctx: _Ctx, nom: Any, axis: FloatArray, where: str) -> tuple[FloatArray | None, float | None]:
+    """(the arc's start direction, its sweep in degrees) of a cylindrical segment: QIF's
+    Sweep gives DirBeg and the DomainAngle limits from it about the axis (right-handed);
+    the start is DirBeg turned by the first limit. A full turn is a cylinder (None, None)."""
+    begin = ctx.unit_vec(nom, "q:Sweep/q:DirBeg", where)
+    dom = _numbers(nom.find("q:Sweep/q:DomainAngle", _NS), 2, f"{where} Sweep/DomainAngle")
+    dom = dom * ctx.deg_per_angle
+    arc = float(dom[1] - dom[0])
+    if not 0.0 < arc <= 360.0 + 1e-9:
+        raise FormatError(f"its Sweep DomainAngle {dom[0]:g}..{dom[1]:g} deg is not an arc", where=where,
+                          hint="give the start and end angles, the end above the start, at most a turn apart")
+    if arc >= 360.0 - 1e-9:
+        return None, None
+    begin = begin - (begin @ axis) * axis
+    if float(np.linalg.norm(begin)) < 1e-9:
+        raise FormatError("its Sweep DirBeg lies along the axis", where=where,
+                          hint="give a direction across it")
+    start, _ = ring(np.zeros(3), axis, 1.0, np.radians([dom[0]]), begin / np.linalg.norm(begin))
+    return start[0], arc
+
+
+#: a line's face: its normal within this of perpendicular to the line (deg)
+LINE_FACE_DEG = 5.0
+
+
+def _faces_of_line(ctx: _Ctx, start: FloatArray, d: FloatArray, length: float,
+                   given: list[FloatArray]) -> list[FloatArray]:
+    """The normals of the faces a line may be measured on: those the file gives (its own
+    Normal, the face a datum target names) when the line lies in them, then the part's
+    faces along it (lrplan.visibility.onpart.face_normals_near)."""
+    sin = np.sin(np.radians(LINE_FACE_DEG))
+    out = [g for g in given if abs(float(g @ d)) <= sin]
+    mid = start + 0.5 * length * d
+    for n in face_normals_near(ctx.surface, mid, d):
+        if all(float(n @ m) < np.cos(np.radians(LINE_FACE_DEG)) for m in out):
+            out.append(n)
+    return out
+
+
+def _pick(ctx: _Ctx, noms: list[Nominal], target: bool = False) -> Nominal:
+    """The first nominal (of one feature's candidate faces) a pattern of which lies on the part."""
+    keep = _keep(ctx)
+    pick = target_candidates if target else candidates
+    for nominal in noms:
+        if keep is None or any(bool(np.all(keep(c.points, c.normals))) for c in pick(nominal, ctx.options)):
+            return nominal
+    return noms[0]
+
+
+def _line_feature(ctx: _Ctx, nom: Any, where: str) -> tuple[LineNominal | None, str]:
+    """A QIF line nominal (Location, Direction, Length, Normal?) measured on a face it lies on:
+    its Normal, else a face of the part along it; (None, why) when neither is known."""
+    start, d = ctx.point(nom, "q:Location", where), ctx.unit_vec(nom, "q:Direction", where)
+    txt = nom.findtext("q:Length", namespaces=_NS)
+    length = parse_number(txt, f"{where} Length") * ctx.scale if txt is not None else 0.0
+    if length <= 0:
+        return None, "its length is unknown, so its hits cannot be spread along it"
+    given = ctx.unit_vec(nom, "q:Normal", where, required=False)
+    faces = _faces_of_line(ctx, start, d, length, [] if given is None else [given])
+    if not faces:
+        return None, ("the file gives no Normal and no face of the part lies along it (import it with its "
+                      "part, lrplan import-step, to find the face)" if ctx.surface is None else
+                      "no face of the part lies along it")
+    return _pick(ctx, [LineNominal(start, d, length, n) for n in faces]), ""  # type: ignore[return-value]
+
+
 def _keep(ctx: _Ctx) -> Any:
     return keep_filter(ctx.surface)
 
@@ -248,14 +317,6 @@ def _points(ctx: _Ctx, tag: str, nom: Any, nominal: Nominal,
     given = _listed_points(ctx, nom, nominal, where)
     if given is not None:
         return (*given, False)
-    if tag == "CylindricalSegmentFeatureNominal":
-        assert isinstance(nominal, CylinderNominal)
-        start = ctx.vec(nom, "q:Sweep/q:DirBeg", where)
-        dom = _numbers(nom.find("q:Sweep/q:DomainAngle", _NS), 2, f"{where} Sweep/DomainAngle")
-        cands = segment_candidates(nominal, start, dom * np.pi / 180.0 * ctx.deg_per_angle, ctx.options)
-        keep = _keep(ctx)
-        seg = next((c for c in cands if keep is None or bool(np.all(keep(c.points, c.normals)))), cands[0])
-        return seg.kind, seg.points, seg.normals, True
     keep = _keep(ctx)
     chosen = choose(nominal, ctx.options, keep)
     if chosen is None:  # nothing on the part: the first pattern, reported off the surface
@@ -344,6 +405,14 @@ def _features(ctx: _Ctx, root: Any, report: QifReport, max_incidence_deg: float)
             faces = _opposite_planes(ctx, nom, d, where)  # the first face keeps the source id
             parts: list[tuple[Nominal, str, str]] = [
                 (pl, f"{base} side {k + 1}", nid if k == 0 else f"{nid}/2") for k, pl in enumerate(faces)]
+        elif tag == "LineFeatureNominal":
+            line, why = _line_feature(ctx, nom, where)
+            if line is None:
+                report.skipped[tag] = report.skipped.get(tag, 0) + 1
+                report.skipped_ids[nid], report.skip_reasons[nid] = tag, why
+                log.warning("%s: left out: %s", where, why)
+                continue
+            parts = [(line, base, nid)]
         else:
             nominal = _nominal(ctx, tag, nom, d, where)
             if nominal is None:
@@ -427,14 +496,115 @@ def _feature_names(ids: list[str], names: dict[str, list[str]],
     return [n for i in ids if i in names for n in names[i]], skipped
 
 
-def _datums(ctx: _Ctx, root: Any, names: dict[str, list[str]], report: QifReport) -> dict[str, str]:
-    """Datums on supported features; returns datum definition id → label."""
+def _target_normals(ctx: _Ctx, feature: Any, point: FloatArray, along: FloatArray | None,
+                    where: str) -> list[FloatArray]:
+    """A point or line target's candidate normals: the face it names (its Normal), then the
+    part's faces there."""
+    given = ctx.unit_vec(feature, "q:Normal", where, required=False) if feature is not None else None
+    hints = [] if given is None else [given]
+    if along is not None:
+        return _faces_of_line(ctx, point, along, 0.0, hints)
+    out = hints
+    for n in face_normals_near(ctx.surface, point):
+        if all(float(n @ m) < np.cos(np.radians(LINE_FACE_DEG)) for m in out):
+            out.append(n)
+    return out
+
+
+def _rectangle(ctx: _Ctx, rect: Any, where: str) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(centre, unit normal, corners (4, 3)) of a QIF Rectangle (CornerPoint, Length along
+    LengthDirection, Width along WidthDirection)."""
+    corner = ctx.point(rect, "q:CornerPoint", where)
+    ld, wd = ctx.unit_vec(rect, "q:LengthDirection", where), ctx.unit_vec(rect, "q:WidthDirection", where)
+    length = parse_number(rect.findtext("q:Length", namespaces=_NS), f"{where} Length") * ctx.scale
+    width = parse_number(rect.findtext("q:Width", namespaces=_NS), f"{where} Width") * ctx.scale
+    corners = np.array([corner, corner + length * ld, corner + length * ld + width * wd, corner + width * wd])
+    n = np.cross(wd, ld)
+    return corners.mean(axis=0), n / np.linalg.norm(n), corners
+
+
+def _target_nominals(ctx: _Ctx, zone: Any, feature: Any, where: str) -> tuple[list[Nominal], str]:
+    """A datum target's candidate nominals (point, line or area; its faces in order), or why none."""
+    from lxml import etree
+
+    if zone is None:
+        tag = etree.QName(feature).localname if feature is not None else "nothing"
+        if tag == "PointFeatureNominal":
+            p = ctx.point(feature, "q:Location", where)
+            noms: list[Nominal] = [PointNominal(p, n) for n in _target_normals(ctx, feature, p, None, where)]
+            return noms, "no face at it"
+        return [], f"it has no target zone and names a {tag}: lrplan reads point, line and area targets"
+    ztag = etree.QName(zone).localname
+    if ztag == "FeatureZonePoint" and zone.find("q:Point", _NS) is not None:
+        p = ctx.point(zone, "q:Point", where)
+        return [PointNominal(p, n) for n in _target_normals(ctx, feature, p, None, where)], "no face there"
+    if ztag == "FeatureZoneCurveLine":
+        a, b = ctx.point(zone, "q:Line/q:StartPoint", where), ctx.point(zone, "q:Line/q:EndPoint", where)
+        length = float(np.linalg.norm(b - a))
+        if length <= 0:
+            return [], "its target line has no length"
+        d = (b - a) / length
+        given = ctx.unit_vec(feature, "q:Normal", where, required=False) if feature is not None else None
+        faces = _faces_of_line(ctx, a, d, length, [] if given is None else [given])
+        return [LineNominal(a, d, length, n) for n in faces], "no face of the part lies along its line"
+    if ztag == "FeatureZoneAreaRectangular":
+        centre, n, corners = _rectangle(ctx, zone.find("q:Rectangle", _NS), where)
+        return [PlaneNominal(centre, s * n, corners) for s in (1.0, -1.0)], ""
+    if ztag == "FeatureZoneAreaCircular":
+        centre = ctx.point(zone, "q:Circle/q:CenterPoint", where)
+        n = ctx.unit_vec(zone, "q:Circle/q:Normal", where)
+        r = parse_number(zone.findtext("q:Circle/q:Diameter", namespaces=_NS), f"{where} Diameter")
+        r *= ctx.scale / 2
+        pts, _ = ring(centre, n, r, 2 * np.pi * np.arange(24) / 24)
+        return [PlaneNominal(centre, s * n, pts) for s in (1.0, -1.0)], ""
+    return [], f"its target zone is a {ztag}, which lrplan does not read"
+
+
+def _datum_targets(ctx: _Ctx, root: Any, report: QifReport, max_incidence_deg: float) -> dict[str, str]:
+    """Datum targets as features to measure (kind ``datum_target``, named "datum target
+    <label>"): point, line and area targets measured as the standard defines them; returns
+    DatumTarget id → feature name. One lrplan cannot read is left out, with why."""
+    by_id = {el.get("id"): el for el in root.iterfind("q:Features/q:FeatureNominals/*", _NS)}
+    by_id |= {el.get("id"): el for el in root.iterfind("q:FeatureZones/*", _NS)}
+    out: dict[str, str] = {}
+    for dt in root.iterfind("q:DatumTargetDefinitions/q:DatumTarget", _NS):
+        tid, label = dt.get("id", "?"), (dt.findtext("q:DatumTargetLabel", namespaces=_NS) or "").strip()
+        where = f"{ctx.path}: DatumTarget {label} id={tid}"
+        feature = by_id.get((dt.findtext("q:FeatureNominalId", namespaces=_NS) or "").strip())
+        zone = by_id.get((dt.findtext("q:TargetZoneId", namespaces=_NS) or "").strip())
+        noms, why = _target_nominals(ctx, zone, feature, where)
+        if not noms:
+            _drop(report, ctx.path, f"datum target {label!r} (DatumTarget id={tid})", why)
+            continue
+        nominal = _pick(ctx, noms, target=True)
+        cands = target_candidates(nominal, ctx.options)
+        keep = _keep(ctx)
+        d = next((c for c in cands if keep is None or bool(np.all(keep(c.points, c.normals)))), cands[0])
+        feature_ = Feature(f"datum target {label}", "datum_target", d.points, d.normals,
+                           float(max_incidence_deg), nominal, FeatureSource(ctx.file, tid, "qif"), True)
+        if ctx.surface is not None and not on_surface(ctx.surface, d.points, d.normals).all():
+            report.off_surface.append(feature_.name)
+        report.features.append(feature_)
+        out[tid] = feature_.name
+    return out
+
+
+def _datums(ctx: _Ctx, root: Any, names: dict[str, list[str]], report: QifReport,
+            targets: dict[str, str]) -> dict[str, str]:
+    """Datums on supported features or on datum targets; returns datum definition id → label."""
     labels: dict[str, str] = {}
     for dd in root.iterfind("q:DatumDefinitions/q:DatumDefinition", _NS):
         did, label = dd.get("id", "?"), (dd.findtext("q:DatumLabel", namespaces=_NS) or "").strip()
         what = f"datum {label!r} (DatumDefinition id={did})"
         if dd.find("q:FeatureNominalIds", _NS) is None:
-            _drop(report, ctx.path, what, "defined by datum targets, which lrplan does not read")
+            ids = _ids(dd, "q:DatumTargetIds")
+            lost = [i for i in ids if i not in targets]
+            if not ids or lost:
+                _drop(report, ctx.path, what, "on no datum target" if not ids
+                      else f"its datum target(s) id={', '.join(lost)} were left out")
+                continue
+            report.datums.append(Datum(label, tuple(targets[i] for i in ids), did))
+            labels[did] = label
             continue
         try:
             feats, skipped = _feature_names(_ids(dd, "q:FeatureNominalIds"), names, report)
@@ -553,7 +723,8 @@ def read_characteristics(ctx: _Ctx, root: Any, names: dict[str, list[str]], repo
     """
     from lxml import etree
 
-    labels = _datums(ctx, root, names, report)
+    targets = _datum_targets(ctx, root, report, float(ctx.options.max_incidence_deg))
+    labels = _datums(ctx, root, names, report, targets)
     frames = _datum_frames(ctx, root, labels, report)
     deg = _angular_factor(root, ctx.path)
     standard = _standard(root)

@@ -312,7 +312,8 @@ def step_cell(step_path: str | os.PathLike[str], features_path: str | os.PathLik
         cell.left_out += [_left_out_item(d) for d in report.dropped]
         name = report.features[0].source.file if report.features else Path(features_path).name
         cell.qif_sources.append((name, report.qpid, report.id_max))
-        cell.left_out += [("feature", f"{tag} id={i}", "lrplan does not measure this feature type")
+        cell.left_out += [("feature", f"{tag} id={i}",
+                           report.skip_reasons.get(i, "lrplan does not measure this feature type"))
                           for i, tag in report.skipped_ids.items()]
     else:
         features = importers.read_features(features_path)

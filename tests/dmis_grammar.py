@@ -63,6 +63,10 @@ UNVERIFIED_DATUM = ("DMIS 5.x compound features as recalled (FEAT/PARPLN, a widt
                     "a common axis; FEAT/PATERN, a pattern): the same words a public DMIS 5 parser's "
                     "tests in the search corpus accept; unverified against the standard (docs/formats.md)")
 
+UNVERIFIED_LINE = ("DMIS 5.x bounded line as recalled: F(..)=FEAT/LINE,BND,CART,x1,y1,z1,x2,y2,z2,i,j,k (its "
+                   "ends and the normal of the plane it lies in; PTMEAS and MEAS/LINE as for the other "
+                   "features, CMMTS); unverified against the standard (docs/formats.md)")
+
 FORMS: tuple[Form, ...] = (
     _f("DMISMN", rf"DMISMN/{TEXT},{VERSION}", CMMTS),
     _f("FILNAM", rf"FILNAM/{TEXT},{VERSION}", LISTINGS),
@@ -87,7 +91,8 @@ FORMS: tuple[Form, ...] = (
     _f("CONST/PLANE", rf"CONST/PLANE,F\(({LABEL})\),BF(?:,FA\({LABEL}\)){{2,}}", CONST_BF),
     _f("CONST/PARPLN", rf"CONST/PARPLN,F\(({LABEL})\),BF,FA\({LABEL}\),FA\({LABEL}\)",
        CONST_BF + "; " + MIDPT + " (the two-feature form); " + UNVERIFIED_DATUM),
-    _f("MEAS", rf"MEAS/(?:POINT|PLANE|CIRCLE|CYLNDR|SPHERE|CPARLN),F\(({LABEL})\),\d+", CMMTS),
+    _f("FEAT/LINE", rf"F\(({LABEL})\)=FEAT/LINE,BND,CART,{nums(9)}", UNVERIFIED_LINE, "F"),
+    _f("MEAS", rf"MEAS/(?:POINT|PLANE|CIRCLE|CYLNDR|SPHERE|CPARLN|LINE),F\(({LABEL})\),\d+", CMMTS),
     _f("PTMEAS", rf"PTMEAS/CART,{nums(6)}", CMMTS),
     _f("ENDMES", r"ENDMES", CMMTS),
     _f("TEXT", rf"TEXT/OPER,{TEXT}", CMMTS),

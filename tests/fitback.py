@@ -4,6 +4,11 @@ the declared type through the hits (lrplan.model.fit). The fit must recover the 
 within 0.01 mm (centre, diameter, width, length) and 0.1° (axis, normal), with at least
 the hits the strategy asks for (lrplan.model.strategy.MIN_HITS).
 
+A cylindrical segment ("cylinder segment": QIF CylindricalSegment with its Sweep, the program
+XML's cylinder with arcStartTable/arcDeg, DMIS's CYLNDR with its "SEGMENT ARC" comment) fits as
+a cylinder whose hits all lie inside its arc; a line (QIF Line, XML shape line, DMIS LINE) fits
+as a line along its nominal, its hits within its length and spread over at least half of it.
+
 Declared types: QIF the feature nominal's element (a ``measuredAs`` attribute names the
 lesser measurement, e.g. a bore's "edge circle"), DMIS the MEAS statement and its FEAT
 nominal, program XML the nominal's shape with the feature kind (kind "hole" on a
@@ -18,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from dmis_grammar import statements
-from lrplan.model.fit import fit_circle, fit_cylinder, fit_plane, fit_slot, fit_sphere
+from lrplan.model.fit import fit_circle, fit_cylinder, fit_line, fit_plane, fit_slot, fit_sphere
 from lrplan.model.strategy import CIRCLE_WALL_OFFSET_MM, MIN_HITS
 from lxml import etree
 
@@ -29,7 +34,8 @@ ANGLE_DEG = 0.1
 @dataclass
 class Declared:
     """One feature as a file declares it: ``kind`` of fit ("circle", "edge circle", "wall
-    circle", "cylinder", "plane", "sphere", "slot", "point"), the nominal's numbers by name
+    circle", "cylinder", "cylinder segment", "line", "plane", "sphere", "slot", "point"), the
+    nominal's numbers by name
     (mm, unit vectors) and the hits (P, 3)."""
 
     name: str
@@ -54,7 +60,7 @@ def _off_axis(p: np.ndarray, point: np.ndarray, d: np.ndarray) -> tuple[float, f
 def problems(f: Declared) -> list[str]:
     """What is wrong with a declared feature's hits (empty: the fit recovers the nominal)."""
     n = f.nominal
-    need = MIN_HITS.get(f.kind.replace("wall ", ""), 1)
+    need = MIN_HITS.get(f.kind.replace("wall ", "").replace(" segment", ""), 1)
     if len(f.hits) < need:
         return [f"{f.name}: {len(f.hits)} hits for a {f.kind}, at least {need} needed"]
     out: list[str] = []
@@ -74,11 +80,24 @@ def problems(f: Declared) -> list[str]:
             fit = fit_sphere(f.hits)
             near("centre", float(np.linalg.norm(fit.centre - n["centre"])), POSITION_MM)
             near("diameter", abs(fit.diameter - float(n["diameter"])), POSITION_MM)  # type: ignore[arg-type]
-        elif f.kind == "cylinder":
+        elif f.kind in ("cylinder", "cylinder segment"):
             fit = fit_cylinder(f.hits, n["direction"])  # type: ignore[arg-type]
             near("axis °", _angle(fit.direction, n["direction"]), ANGLE_DEG)  # type: ignore[arg-type]
             near("axis offset", _off_axis(fit.centre, n["point"], n["direction"])[0], POSITION_MM)  # type: ignore[arg-type]
             near("diameter", abs(fit.diameter - float(n["diameter"])), POSITION_MM)  # type: ignore[arg-type]
+            if f.kind == "cylinder segment":
+                outside = float(np.max(_arc_angles(f.hits, n)) - float(n["arc_deg"]))  # type: ignore[arg-type]
+                near("hit outside the arc by (deg)", max(outside, 0.0), 1e-6)
+        elif f.kind == "line":
+            fit = fit_line(f.hits)
+            d = n["direction"] / np.linalg.norm(n["direction"])  # type: ignore[operator]
+            near("direction °", _angle(fit.direction, d), ANGLE_DEG)  # type: ignore[arg-type]
+            near("offset", _off_axis(fit.centre, n["start"], d)[0], POSITION_MM)  # type: ignore[arg-type]
+            along = (f.hits - n["start"]) @ d
+            length = float(n["length"])  # type: ignore[arg-type]
+            beyond = max(float(-along.min()), float(along.max()) - length, 0.0)
+            near("hit beyond its ends by", beyond, POSITION_MM)
+            near("spread short of half its length by", max(0.0, 0.5 - float(np.ptp(along)) / length), 0.0)
         elif f.kind in ("circle", "edge circle", "wall circle"):
             fit = fit_circle(f.hits)
             near("axis °", _angle(fit.direction, n["axis"]), ANGLE_DEG)  # type: ignore[arg-type]
@@ -99,6 +118,16 @@ def problems(f: Declared) -> list[str]:
     except ValueError as exc:
         out.append(f"{f.name} ({f.kind}): the hits do not determine it ({exc})")
     return out
+
+
+def _arc_angles(hits: np.ndarray, n: dict[str, np.ndarray | float]) -> np.ndarray:
+    """Each hit's angle (deg, [0, 360)) about the axis from the arc's start, right-handed."""
+    d = np.asarray(n["direction"]) / np.linalg.norm(n["direction"])
+    u = np.asarray(n["arc_start"]) - (np.asarray(n["arc_start"]) @ d) * d
+    u = u / np.linalg.norm(u)
+    v = np.cross(d, u)
+    w = hits - np.asarray(n["point"])
+    return np.degrees(np.arctan2(w @ v, w @ u)) % 360.0
 
 
 # --------------------------------------------------------------------------- QIF
@@ -139,7 +168,22 @@ def from_qif(data: bytes) -> list[Declared]:
             continue  # a tooling sphere
         hits = sets[ref]
         kind = attrs.get("featureKind", "")
-        if tag == "Cylinder":
+        if tag == "CylindricalSegment":
+            axis = {
+                "point": _v(nom.find(f"{_Q}Axis/{_Q}AxisPoint")),
+                "direction": _v(nom.find(f"{_Q}Axis/{_Q}Direction")),
+                "diameter": size["Diameter"],
+                "arc_start": _v(nom.find(f"{_Q}Sweep/{_Q}DirBeg")),
+            }
+            lo, hi = (float(x) for x in (nom.findtext(f"{_Q}Sweep/{_Q}DomainAngle") or "").split())
+            assert lo == 0.0, "lrplan writes the sweep from its start"
+            axis["arc_deg"] = hi
+            out.append(Declared(name, "cylinder segment", axis, hits))
+        elif tag == "Line":
+            out.append(Declared(name, "line", {"start": _v(nom.find(f"{_Q}Location")),
+                                               "direction": _v(nom.find(f"{_Q}Direction")),
+                                               "length": float(nom.findtext(f"{_Q}Length") or 0)}, hits))
+        elif tag == "Cylinder":
             axis = {
                 "point": _v(nom.find(f"{_Q}Axis/{_Q}AxisPoint")),
                 "direction": _v(nom.find(f"{_Q}Axis/{_Q}Direction")),
@@ -259,18 +303,13 @@ def from_xml(data: bytes) -> list[Declared]:
                 )
             )
         elif shape == "cylinder":
-            out.append(
-                Declared(
-                    name,
-                    "cylinder",
-                    {
-                        "point": g["axisPointTable"],
-                        "direction": g["directionTable"],
-                        "diameter": g["diameter"],
-                    },
-                    hits,
-                )
-            )
+            axis = {"point": g["axisPointTable"], "direction": g["directionTable"], "diameter": g["diameter"]}
+            if "arcDeg" in g:
+                axis |= {"arc_start": g["arcStartTable"], "arc_deg": g["arcDeg"]}
+            out.append(Declared(name, "cylinder segment" if "arcDeg" in g else "cylinder", axis, hits))
+        elif shape == "line":
+            out.append(Declared(name, "line", {"start": g["startTable"], "direction": g["directionTable"],
+                                               "length": g["length"]}, hits))
         elif shape == "circle":
             out.append(
                 Declared(
@@ -316,6 +355,7 @@ def from_dmis(text: str) -> list[Declared]:
     current: Declared | None = None
     hits: list[list[float]] = []
     spheres = set(re.findall(r"^\$\$ LABEL F\(([A-Z0-9_]+)\) = sphere ", text, flags=re.M))
+    arcs = _dmis_arcs(text)
     for st in statements(text[:-1].split("\n")):
         m = re.match(r"^F\(([A-Z0-9_]+)\)=FEAT/([A-Z]+),(.*)$", st)
         if m:
@@ -329,7 +369,7 @@ def from_dmis(text: str) -> list[Declared]:
             current = (
                 Declared(label, "tooling sphere")
                 if label in spheres
-                else _dmis_declared(label, shape, feat, v)
+                else _dmis_declared(label, shape, feat, v, arcs.get(label))
             )
             hits = []
             continue
@@ -344,7 +384,32 @@ def from_dmis(text: str) -> list[Declared]:
     return out
 
 
-def _dmis_declared(label: str, shape: str, feat: str, v: list[float]) -> Declared:
+_ARC = re.compile(rf"SEGMENT ARC: from ({_NUM}),({_NUM}),({_NUM}) over ({_NUM}) deg, right-handed about "
+                  rf"({_NUM}),({_NUM}),({_NUM}) ")
+
+
+def _dmis_arcs(text: str) -> dict[str, dict[str, np.ndarray | float]]:
+    """The "SEGMENT ARC" comment of each cylindrical segment (its comment lines joined), by label."""
+    out: dict[str, dict[str, np.ndarray | float]] = {}
+    label, comment = "", ""
+    for line in text.split("\n") + [""]:
+        if line.startswith("$$ "):
+            m = re.match(r"^\$\$ LABEL F\(([A-Z0-9_]+)\) = feature ", line)
+            if m:
+                label, comment = m.group(1), ""
+                continue
+            comment = (comment + " " + line[3:]).strip()
+            continue
+        m = _ARC.search(comment)
+        if m and label:
+            x = [float(g) for g in m.groups()]
+            out[label] = {"arc_start": np.array(x[:3]), "arc_deg": x[3], "arc_axis": np.array(x[4:7])}
+        comment = ""
+    return out
+
+
+def _dmis_declared(label: str, shape: str, feat: str, v: list[float],
+                   arc: dict[str, np.ndarray | float] | None = None) -> Declared:
     a = np.array
     if shape == "POINT":
         return Declared(label, "point", {"position": a(v[:3])})
@@ -352,8 +417,16 @@ def _dmis_declared(label: str, shape: str, feat: str, v: list[float]) -> Declare
         return Declared(label, "plane", {"point": a(v[:3]), "normal": a(v[3:6])})
     if shape == "CIRCLE":
         return Declared(label, "circle", {"centre": a(v[:3]), "axis": a(v[3:6]), "diameter": v[6]})
+    if shape == "CYLNDR" and arc is not None:  # the arc is right-handed about the nominal's own axis
+        return Declared(label, "cylinder segment", {"point": a(v[:3]), "direction": arc["arc_axis"],
+                                                    "diameter": v[6], "arc_start": arc["arc_start"],
+                                                    "arc_deg": arc["arc_deg"]})
     if shape == "CYLNDR":
         return Declared(label, "cylinder", {"point": a(v[:3]), "direction": a(v[3:6]), "diameter": v[6]})
+    if shape == "LINE":
+        start, end = a(v[:3]), a(v[3:6])
+        return Declared(label, "line", {"start": start, "direction": end - start,
+                                        "length": float(np.linalg.norm(end - start))})
     if shape == "SPHERE":
         return Declared(label, "sphere", {"centre": a(v[:3]), "diameter": v[3]})
     if shape == "CPARLN":

@@ -78,3 +78,42 @@ def test_every_tolerance_on_b_or_f_is_a_tol_statement(ftc06: tuple) -> None:  # 
         want = {d: f"DAT({d})" for d in frames[ch.datum_frame]}
         assert any(all(w in s for w in want.values()) for s in tols), ch.name
     assert "not established by the program" not in text.replace("\n$$", "") or unreached
+
+
+def test_the_ftc06_outputs_validate_and_carry_lines_segments_and_targets(ftc06: tuple) -> None:  # type: ignore[type-arg]
+    """The QIF (official XSD, byte-identical on rerun) and the program XML (its XSD) of a
+    program with cylindrical segments, lines and line datum targets; the QIF's datums J and
+    K are on their DatumTargets, each on its own feature nominal."""
+    from lrplan.exporters import qif, xml
+    from lxml import etree
+
+    cell, program, text = ftc06
+    data = qif.dumps(program)
+    assert data == qif.dumps(program)
+    schema = qif.load_schema(shared_path("qif3", "xsd"))
+    root = etree.fromstring(data)
+    assert schema.validate(etree.ElementTree(root)), schema.error_log.last_error
+    assert not qif.check_document(root)
+    q = "{http://qifstandards.org/xsd/qif3}"
+    assert len(root.findall(f"{q}Features/{q}FeatureNominals/{q}CylindricalSegmentFeatureNominal")) == 18
+    assert all(el.find(f"{q}Sweep/{q}DomainAngle") is not None
+               for el in root.iter(f"{q}CylindricalSegmentFeatureNominal"))
+    assert len(root.findall(f"{q}Features/{q}FeatureNominals/{q}LineFeatureNominal")) == 4 + 4  # + targets
+    targets = {t.findtext(f"{q}DatumTargetLabel"): t for t in root.iter(f"{q}DatumTarget")}
+    assert sorted(targets) == ["J1", "J2", "K1", "K2"]
+    noms = {el.get("id") for el in root.iter(f"{q}*") if el.tag.endswith("FeatureNominal")}
+    assert all(t.findtext(f"{q}FeatureNominalId") in noms for t in targets.values())
+    by_label = {d.findtext(f"{q}DatumLabel"): d for d in root.iter(f"{q}DatumDefinition")}
+    ids = {t.get("id") for t in targets.values()}
+    assert {i.text for i in by_label["J"].iter(f"{q}Id")} <= ids
+    x = xml.dumps(program)
+    xml.schema().assertValid(etree.fromstring(x))
+    assert x == xml.dumps(program)
+    # J: two parallel target lines (on the two faces of a V) span the datum plane through them
+    j = next(d for d in program.datums if d.label == "J")
+    assert compound_datum(program, j).form == "PLANE"
+    parsed = dmis_grammar.check(text)
+    _, feat = _statement(parsed, "F(DATUM_J)=FEAT/PLANE,CART,")
+    assert [float(w) for w in feat.split(",")[5:8]] == [0.0, 1.0, 0.0]  # facing the targets' normals
+    i_const, _ = _statement(parsed, "CONST/PLANE,F(DATUM_J),BF,FA(DATUM_TARGET_J1),FA(DATUM_TARGET_J2)")
+    assert parsed.statements[i_const + 1][1] == "DATDEF/FA(DATUM_J),DAT(J)"

@@ -14,7 +14,14 @@ import pytest
 from conftest import shared_path
 from fitback import Declared, from_dmis, from_qif, from_xml, problems
 from lrplan.exporters import dmis, qif, xml
-from lrplan.model.cell import CircleNominal, CylinderNominal, PlaneNominal, SlotNominal, SphereNominal
+from lrplan.model.cell import (
+    CircleNominal,
+    CylinderNominal,
+    LineNominal,
+    PlaneNominal,
+    SlotNominal,
+    SphereNominal,
+)
 from lrplan.model.strategy import DerivationOptions, candidates, hits, measured_as
 
 CELL = Path(__file__).parent / "data" / "step" / "cell.yaml"
@@ -90,6 +97,39 @@ def test_the_nist_parts_declare_what_they_measure(outputs: tuple) -> None:  # ty
             assert len(levels) >= 2, f.name
 
 
+#: what the NIST parts' QIF files hold that is neither a full cylinder nor a plain feature:
+#: cylindrical segments, lines and datum targets (point, line, area), by part
+SPECIAL = {"ctc01": (0, 2, 0), "ctc05": (3, 6, 2), "ftc06": (18, 4, 4)}
+
+
+def test_segments_lines_and_targets_are_declared_as_what_they_are(outputs: tuple) -> None:  # type: ignore[type-arg]
+    """Every cylindrical segment is declared a segment (its hits inside its arc), every line a
+    line, every datum target a target, in each format (the fit-back test checks their hits)."""
+    cell, _, declared = outputs
+    name = cell.source.rsplit("/", 1)[-1]
+    part = next((k for k, (step, _) in NIST.items() if step == name), None)
+    if part is None:
+        pytest.skip("no QIF source")
+    segments, lines, targets = SPECIAL[part]
+    got = [f for f in cell.features if isinstance(f.nominal, CylinderNominal) and f.nominal.arc_deg]
+    assert len(got) == segments
+    assert sum(isinstance(f.nominal, LineNominal) and f.kind == "line" for f in cell.features) == lines
+    assert sum(f.kind == "datum_target" for f in cell.features) == targets
+    for fmt in ("qif", "xml", "dmis"):
+        kinds = Counter(f.kind for f in declared[fmt])
+        measured = {f.name for f in declared[fmt]}
+        want_seg = segments if fmt != "dmis" else sum(1 for f in got if _label(f.name) in measured)
+        assert kinds["cylinder segment"] == want_seg, fmt
+        if fmt != "dmis":
+            assert kinds["line"] >= lines, fmt  # lines, and line datum targets
+
+
+def _label(name: str) -> str:
+    from lrplan.exporters.dmis import LabelAllocator
+
+    return LabelAllocator.sanitize(name, "F")
+
+
 NOMINALS = {
     "hole circle": CircleNominal(np.array([10.0, 5.0, 3.0]), np.array([0.0, 0.0, 1.0]), 20.0),
     "boss circle": CircleNominal(np.array([10.0, 5.0, 3.0]), np.array([0.0, 0.6, 0.8]), 12.0, internal=False),
@@ -102,6 +142,12 @@ NOMINALS = {
         np.array([[0, 0, 0], [100, 0, 0], [100, 50, 0], [0, 50, 0]], dtype=float),
     ),
     "sphere": SphereNominal(np.array([5.0, 5.0, 5.0]), 25.4),
+    "fillet segment": CylinderNominal(np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), 10.0, 20.0, False,
+                                      np.array([1.0, 0.0, 0.0]), 90.0),
+    "bore segment": CylinderNominal(np.array([5.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 30.0, 8.0, True,
+                                    np.array([0.0, 0.0, -1.0]), 141.0),
+    "edge line": LineNominal(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, -1.0]), 31.75,
+                             np.array([1.0, 0, 0])),
     "slot": SlotNominal(
         np.array([0.0, 0.0, 0.0]),
         np.array([0.0, 0.0, 1.0]),
@@ -126,6 +172,10 @@ def _declared(name: str, kind: str, nominal: object, pts: np.ndarray) -> Declare
             },
             pts,
         )
+    if isinstance(n, CylinderNominal) and n.arc_start is not None:
+        return Declared(name, "cylinder segment", {"point": n.axis_point_mm, "direction": n.direction,
+                                                   "diameter": n.diameter_mm, "arc_start": n.arc_start,
+                                                   "arc_deg": float(n.arc_deg or 0)}, pts)
     if isinstance(n, CylinderNominal):
         return Declared(
             name,
@@ -133,6 +183,9 @@ def _declared(name: str, kind: str, nominal: object, pts: np.ndarray) -> Declare
             {"point": n.axis_point_mm, "direction": n.direction, "diameter": n.diameter_mm},
             pts,
         )
+    if isinstance(n, LineNominal):
+        return Declared(name, "line", {"start": n.start_mm, "direction": n.direction, "length": n.length_mm},
+                        pts)
     if isinstance(n, CircleNominal):
         return Declared(
             name,
@@ -167,6 +220,25 @@ def test_every_candidate_pattern_of_every_kind_fits_back(name: str) -> None:
     assert cands
     for c in cands:
         assert not problems(_declared(name, c.kind, nominal, hits(c.kind, nominal, c.points)))
+
+
+def test_a_hit_outside_a_segments_arc_or_a_lines_ends_fails_the_fit_back() -> None:
+    """The check itself: a segment's hit moved outside its arc, a line's hits bunched or past
+    its end, are caught (so a full-cylinder pattern on a segment could not pass)."""
+    seg = NOMINALS["fillet segment"]
+    c = candidates(seg, DerivationOptions())[0]
+    assert not problems(_declared("s", c.kind, seg, c.points))
+    whole = CylinderNominal(seg.axis_point_mm, seg.direction, 10.0, 20.0, False)
+    full = candidates(whole, DerivationOptions())
+    assert any(problems(_declared("s", d.kind, seg, d.points)) for d in full if d.kind == "cylinder")
+    line = NOMINALS["edge line"]
+    c = candidates(line, DerivationOptions())[0]
+    h = hits(c.kind, line, c.points)
+    assert np.allclose(np.ptp((h - line.start_mm) @ line.direction), 0.8 * line.length_mm)
+    assert not problems(_declared("l", c.kind, line, h))
+    assert problems(_declared("l", c.kind, line, h + 2.0 * line.length_mm * line.direction))
+    bunched = h[:1].repeat(3, axis=0) + [[0, 0, 0.1], [0, 0, 0], [0, 0, 0.2]]
+    assert problems(_declared("l", c.kind, line, bunched))
 
 
 def test_a_bore_too_deep_for_delta_is_measured_as_its_edge_circle_and_says_so() -> None:

@@ -18,9 +18,13 @@ CASES = {  # qif → (step, expected feature kinds, skipped nominal types)
     # within Δ 45° reaches enough of the wall, kind "cylinder"; else the edge circle, kind "hole")
     # (opposite parallel planes: one plane feature per face)
     "nist_ctc_01_asme1_ap242.qif": ("nist_ctc_01_asme1_ap242-e1.stp", {"cylinder": 7, "plane": 2 + 4}),
-    "nist_ctc_05_asme1_ap242.qif": ("nist_ctc_05_asme1_ap242-e1.stp", {"plane": 4 + 2, "cylinder": 6}),
+    # (datum targets: CTC-05's two areas, FTC-06's four lines; lines only with the part, which
+    # gives the face they lie on: the files give them no Normal)
+    "nist_ctc_05_asme1_ap242.qif": ("nist_ctc_05_asme1_ap242-e1.stp",
+                                    {"plane": 4 + 2, "cylinder": 6, "datum_target": 2}),
     "nist_ftc_06_asme1_ap242.qif": ("nist_ftc_06_asme1_ap242-e2.stp",
-                                    {"plane": 27 + 6, "hole": 18, "cylinder": 26, "sphere": 2}),
+                                    {"plane": 27 + 6, "hole": 18, "cylinder": 26, "sphere": 2,
+                                     "datum_target": 4}),
 }
 
 
@@ -81,7 +85,10 @@ def test_surface_check_moves_points_onto_the_part() -> None:
     assert on_fraction(checked.features) > on_fraction(plain.features)
     # the circles whose face is not at them (3647, 3648, 3709, 3711) are measured on their wall
     assert on_fraction(checked.features) == 1.0 and not checked.off_surface
-    assert len(checked.features) == len(plain.features)
+    lines = [f for f in checked.features if f.kind == "line"]
+    assert len(lines) == 4 and len(checked.features) == len(plain.features) + len(lines)
+    assert sorted(plain.skip_reasons) == sorted(f.source.id for f in lines)  # no face without the part
+    assert all("no Normal" in why for why in plain.skip_reasons.values())
     walls = [f for f in checked.features if f.kind == "cylinder" and f.nominal.shape == "circle"]
     assert sorted(f.source.id for f in walls) == ["3647", "3648", "3709", "3711"]
 

@@ -54,7 +54,11 @@ def test_decimal_places_follow_the_converted_values(ctc05: tuple) -> None:  # ty
 
 def test_what_is_left_out_is_listed_in_the_qif_and_the_dmis(ctc05: tuple) -> None:  # type: ignore[type-arg]
     cell, program = ctc05
-    assert cell.left_out
+    # CTC-05's six lines and its two area datum targets (C1, D1) are carried now, and with them
+    # datums C and D, their frames and every characteristic on them: nothing is left out
+    assert not cell.left_out
+    assert sum(f.kind == "line" for f in cell.features) == 6
+    assert {d.label: d.features for d in cell.datums}["C"] == ("datum target C1",)
     text = qif.dumps(program).decode()
     assert f"lrplan left out {len(cell.left_out)} item(s)" in text
     d = dmis.dumps(program)
@@ -96,5 +100,6 @@ def test_dmis_carries_every_tolerance_datum_and_actual(ctc05: tuple) -> None:  #
     flagged = {x["characteristic"] for x in stats["not_evaluable"]}
     assert flagged == {ch.name for ch in cell.characteristics if unreached & set(ch.features)} | {
         ch.name for ch in bare}
-    assert all("RUNOUT_WITHOUT_DATUM" in x["reason"] for x in stats["not_evaluable"] if x["characteristic"]
-               in {ch.name for ch in bare})
+    for ch in bare:
+        assert any("RUNOUT_WITHOUT_DATUM" in x["reason"] for x in stats["not_evaluable"]
+                   if x["characteristic"] == ch.name), ch.name

@@ -52,7 +52,7 @@ FEATURE_MAX_INCIDENCE = "inspection:maxIncidenceDeg"
 #: what the feature is: its nominal shape and, per field of that shape's
 #: lrplan.model.cell nominal, an attribute and how it maps into the cell frame: "point" (stage
 #: units, local space), "normal" (inverse transpose), "direction", "points" (point3d[]),
-#: "length" (stage units), "flag" (bool)
+#: "length" (stage units), "angle" (degrees, as is), "flag" (bool)
 FEATURE_NOMINAL_SHAPE = "inspection:nominal:shape"
 NOMINAL_ATTRIBUTES: dict[str, tuple[str, str]] = {
     "position_mm": ("inspection:nominal:position", "point"),
@@ -64,6 +64,9 @@ NOMINAL_ATTRIBUTES: dict[str, tuple[str, str]] = {
     "direction": ("inspection:nominal:direction", "direction"),
     "length_direction": ("inspection:nominal:lengthDirection", "direction"),
     "point_mm": ("inspection:nominal:point", "point"),
+    "start_mm": ("inspection:nominal:start", "point"),
+    "arc_start": ("inspection:nominal:arcStart", "direction"),
+    "arc_deg": ("inspection:nominal:arcDeg", "angle"),
     "extent_mm": ("inspection:nominal:extent", "points"),
     "diameter_mm": ("inspection:nominal:diameter", "length"),
     "width_mm": ("inspection:nominal:width", "length"),

@@ -55,6 +55,7 @@ from .shapes import (
     CircleNominal,
     CylinderNominal,
     EdgePointNominal,
+    LineNominal,
     Nominal,
     PlaneNominal,
     PointNominal,
@@ -69,13 +70,14 @@ from .validation import MAX_LENGTH_MM, require_features, validate_cell
 
 __all__ = [
     "FEATURE_KINDS", "MAX_LENGTH_MM", "NOMINAL_POINT_TOLERANCE_MM", "NOMINAL_SHAPES", "NOMINAL_TYPES",
-    "REQUIREMENTS_ATTR", "Budget", "Cell", "CellError", "Characteristic", "CircleNominal", "CylinderNominal",
-    "Datum", "DatumReference", "DatumReferenceFrame", "EdgePointNominal", "Feature", "FeatureSource",
-    "FloatArray", "Instrument", "IntArray", "MeshPart", "Nominal", "PlaneNominal", "PointNominal",
-    "Registration", "Sampling", "Sensor", "SlotNominal", "SphereNominal", "Tolerance", "ToolingSphere",
-    "Track", "Turntable", "VisibilityOptions", "feature_points", "left_out_from_json", "nominal_deviation_mm",
-    "nominal_fields", "nominal_from_fields", "qif_sources_from_json", "require_features",
-    "requirements_from_json", "requirements_to_json", "source_file", "transform_nominal", "validate_cell",
+    "REQUIREMENTS_ATTR", "Budget", "Cell", "CellError", "Characteristic", "CircleNominal",
+    "CylinderNominal", "Datum", "DatumReference", "DatumReferenceFrame", "EdgePointNominal", "Feature",
+    "FeatureSource", "FloatArray", "Instrument", "IntArray", "LineNominal", "MeshPart", "Nominal",
+    "PlaneNominal", "PointNominal", "Registration", "Sampling", "Sensor", "SlotNominal",
+    "SphereNominal", "Tolerance", "ToolingSphere", "Track", "Turntable", "VisibilityOptions",
+    "feature_points", "left_out_from_json", "nominal_deviation_mm", "nominal_fields",
+    "nominal_from_fields", "qif_sources_from_json", "require_features", "requirements_from_json",
+    "requirements_to_json", "source_file", "transform_nominal", "validate_cell",
 ]
 
 

@@ -1,4 +1,4 @@
-"""Least-squares fits of the features lrplan plans: plane, circle (in 3-D), sphere,
+"""Least-squares fits of the features lrplan plans: line, plane, circle (in 3-D), sphere,
 cylinder and slot, through measured points (mm).
 
 Each fit minimises the sum of squared orthogonal (geometric) distances, the Gaussian
@@ -48,6 +48,20 @@ def _perpendicular(axis: FloatArray) -> tuple[FloatArray, FloatArray]:
     u = np.cross(axis, ref)
     u /= np.linalg.norm(u)
     return u, np.cross(axis, u)
+
+
+def fit_line(points: FloatArray) -> Fit:
+    """Total least squares: the centroid and the largest principal direction (a line's
+    ``length`` is the hits' extent along it)."""
+    p = _points(points, 2, "line")
+    c = p.mean(axis=0)
+    _, s, vt = np.linalg.svd(p - c)
+    if s[0] <= 1e-9 * max(float(np.abs(p).max()), 1.0):
+        raise ValueError("the points coincide: no line is determined")
+    d = vt[0]
+    w = p - c
+    res = np.linalg.norm(w - np.outer(w @ d, d), axis=1)
+    return Fit(c, d, 0.0, float(np.sqrt(np.mean(res**2))), float(np.ptp(w @ d)))
 
 
 def fit_plane(points: FloatArray) -> Fit:

@@ -17,7 +17,8 @@ from ..arrays import FloatArray, IntArray
 from .requirements import FeatureSource
 from .shapes import Nominal
 
-FEATURE_KINDS = ("surface_point", "hole", "cylinder", "plane", "slot", "edge_point", "sphere")
+FEATURE_KINDS = ("surface_point", "hole", "cylinder", "plane", "slot", "edge_point", "sphere", "line",
+                 "datum_target")
 
 
 @dataclass

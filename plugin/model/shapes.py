@@ -59,14 +59,32 @@ class CircleNominal:
 class CylinderNominal:
     """A cylinder: ``axis_point_mm`` (one end of the axis), unit ``direction`` along the
     axis (QIF: into the material for a hole), ``diameter_mm``, ``length_mm`` along
-    ``direction`` from ``axis_point_mm`` (0 when unknown); ``internal`` for a bore."""
+    ``direction`` from ``axis_point_mm`` (0 when unknown); ``internal`` for a bore. A
+    cylindrical segment (QIF CylindricalSegment) also has its arc: from the unit
+    ``arc_start`` (across the axis) right-handed about ``direction`` over ``arc_deg``
+    (0 < arc_deg < 360; both None for a full cylinder)."""
 
     axis_point_mm: FloatArray
     direction: FloatArray
     diameter_mm: float
     length_mm: float = 0.0
     internal: bool = True
+    arc_start: FloatArray | None = None
+    arc_deg: float | None = None
     shape: ClassVar[str] = "cylinder"
+
+
+@dataclass
+class LineNominal:
+    """A straight line (an edge, or a line on a face): ``start_mm``, unit ``direction``,
+    ``length_mm`` (> 0) from the start, and the outward unit ``normal`` of the face it is
+    measured on (perpendicular to the line)."""
+
+    start_mm: FloatArray
+    direction: FloatArray
+    length_mm: float
+    normal: FloatArray
+    shape: ClassVar[str] = "line"
 
 
 @dataclass
@@ -107,15 +125,18 @@ class SphereNominal:
 
 
 Nominal = (PointNominal | EdgePointNominal | CircleNominal | CylinderNominal | PlaneNominal
-           | SlotNominal | SphereNominal)
+           | SlotNominal | SphereNominal | LineNominal)
 NOMINAL_TYPES: dict[str, type] = {t.shape: t for t in (
-    PointNominal, EdgePointNominal, CircleNominal, CylinderNominal, PlaneNominal, SlotNominal, SphereNominal)}
+    PointNominal, EdgePointNominal, CircleNominal, CylinderNominal, PlaneNominal, SlotNominal, SphereNominal,
+    LineNominal)}
 NOMINAL_SHAPES = tuple(NOMINAL_TYPES)
 # the vector fields of each shape that are directions (normalised by validate_cell)
-DIRECTION_FIELDS = ("normal", "edge_normal", "axis", "direction", "length_direction")
+DIRECTION_FIELDS = ("normal", "edge_normal", "axis", "direction", "length_direction", "arc_start")
 # the size fields that must be positive (length_mm may be 0 = unknown); all scalar fields
 SIZE_FIELDS = ("diameter_mm", "width_mm")
 SCALAR_FIELDS = ("diameter_mm", "width_mm", "length_mm")
+# angles (degrees): numbers that a placement does not scale
+ANGLE_FIELDS = ("arc_deg",)
 
 
 def _number(value: object, where: str) -> float:
@@ -157,8 +178,9 @@ def nominal_from_fields(values: dict[str, object], where: str = "nominal") -> No
         v = values[f.name]
         if f.name == "internal":
             kwargs[f.name] = bool(v)
-        elif f.name in SCALAR_FIELDS:
-            kwargs[f.name] = _number(v, f"{where} {f.name}")
+        elif f.name in SCALAR_FIELDS or f.name in ANGLE_FIELDS:
+            angle = f.name in ANGLE_FIELDS
+            kwargs[f.name] = None if v is None and angle else _number(v, f"{where} {f.name}")
         else:
             kwargs[f.name] = None if v is None else np.asarray(v, dtype=np.float64)
     try:
@@ -179,7 +201,8 @@ def nominal_deviation_mm(nominal: Nominal, points_mm: FloatArray) -> FloatArray:
     - circle, slot: the distance to the face plane (rim points lie on the face);
     - cylinder: the smaller of the distance to the wall (within its length) and the
       distance to either end face outside a bore or inside a pin (edge-scan targets);
-    - plane: the distance to the plane; sphere: the distance to the sphere.
+    - plane: the distance to the plane; sphere: the distance to the sphere;
+    - line: the distance to its face's plane, and beyond its ends.
     """
     p = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
     if isinstance(nominal, PointNominal | EdgePointNominal):
@@ -190,6 +213,10 @@ def nominal_deviation_mm(nominal: Nominal, points_mm: FloatArray) -> FloatArray:
         return np.asarray(np.abs((p - nominal.point_mm) @ nominal.normal))
     if isinstance(nominal, SphereNominal):
         return np.asarray(np.abs(np.linalg.norm(p - nominal.centre_mm, axis=1) - nominal.diameter_mm / 2))
+    if isinstance(nominal, LineNominal):  # on its face (edge-scan targets lie beside it), within its ends
+        along = (p - nominal.start_mm) @ nominal.direction
+        beyond = np.maximum(0.0, -along) + np.maximum(0.0, along - nominal.length_mm)
+        return np.asarray(np.hypot(np.abs((p - nominal.start_mm) @ nominal.normal), beyond))
     d = p - nominal.axis_point_mm
     axial = d @ nominal.direction
     radial = np.linalg.norm(d - axial[:, None] * nominal.direction, axis=1)
@@ -213,6 +240,8 @@ def transform_nominal(nominal: Nominal, rotation: FloatArray, translation_mm: Fl
     for fl in fields(nominal):
         v = getattr(nominal, fl.name)
         if v is None or fl.name == "internal":
+            continue
+        if fl.name in ANGLE_FIELDS:
             continue
         if fl.name in DIRECTION_FIELDS:
             changes[fl.name] = r @ np.asarray(v, dtype=np.float64)

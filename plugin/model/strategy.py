@@ -27,7 +27,16 @@ Rules (table frame, mm; Δ the feature's maximum incidence):
   ``min_level_span_mm`` between the levels (too deep or narrow for Δ), **the lesser way**:
   its edge circle at an opening or end (an edge scan), which gives position and diameter,
   not the axis direction or the form.
-- cylindrical segment: the same levels inside its arc (a 5 % margin at each end).
+- cylindrical segment (a cylinder nominal with ``arc_deg`` < 360: from ``arc_start`` about
+  its axis, right-handed, over ``arc_deg``): the same levels inside its arc (a 5 % margin
+  at each end).
+- line (an edge or a line on a face, with the ``normal`` of the face it is measured on):
+  ``line_points`` (≥ 2) hits spread along it (10 % to 90 % of its length), an edge scan:
+  targets ``rim_offset_mm`` beside it on the face (either side), the hits on the line;
+  else on the line itself.
+- datum target (kind ``datum_target``): as the standard defines the target (ASME Y14.5,
+  datum targets): a point target its point, a line target a line's hits along it, an area
+  target a plane's well-spread hits inside the area.
 - plane: ``plane_points`` (≥ 3) well-spread, non-collinear hits inside its boundary.
 - sphere: ``sphere_points`` (≥ 5) hits: the pole of a cap and a ring ``sphere_cap_deg``
   from it.
@@ -43,7 +52,7 @@ on the part is taken (:func:`choose`), the lesser way last.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,6 +61,7 @@ from .shapes import (
     CircleNominal,
     CylinderNominal,
     EdgePointNominal,
+    LineNominal,
     Nominal,
     PlaneNominal,
     PointNominal,
@@ -72,8 +82,9 @@ MIN_HITS = {
     "slot": 6,
     "point": 1,
     "edge_point": 1,
+    "line": 2,
 }
-EDGE_SCAN_KINDS = ("hole", "slot")
+EDGE_SCAN_KINDS = ("hole", "slot", "line", "datum_target")
 
 
 @dataclass(frozen=True)
@@ -94,6 +105,7 @@ class DerivationOptions:
     slot_end_points: int = 3
     slot_side_points: int = 2
     max_incidence_deg: float = 45.0
+    line_points: int = 4
 
 
 @dataclass(frozen=True)
@@ -413,13 +425,25 @@ def candidates(nominal: Nominal, o: DerivationOptions, keep: SurfaceFilter | Non
         ]
     if isinstance(nominal, CircleNominal):
         return _circle(nominal, o)
+    if isinstance(nominal, CylinderNominal) and is_segment(nominal):
+        return _segment(nominal, o)
     if isinstance(nominal, CylinderNominal):
         return _bore(nominal, o) if nominal.internal else _pin(nominal, o)
+    if isinstance(nominal, LineNominal):
+        return _line(nominal, o)
     if isinstance(nominal, PlaneNominal):
         return _plane(nominal, o, keep)
     if isinstance(nominal, SlotNominal):
         return _slot(nominal, o)
     return _sphere(nominal, o)
+
+
+def target_candidates(
+    nominal: Nominal, o: DerivationOptions, keep: SurfaceFilter | None = None
+) -> list[Derivation]:
+    """A datum target's hit patterns (kind ``datum_target``): a point target's point, a line
+    target's hits along its line, an area target's hits spread inside the area (its plane)."""
+    return [replace(c, kind="datum_target") for c in candidates(nominal, o, keep)]
 
 
 def choose(nominal: Nominal, o: DerivationOptions, keep: SurfaceFilter | None = None) -> Derivation | None:
@@ -439,8 +463,11 @@ def choose(nominal: Nominal, o: DerivationOptions, keep: SurfaceFilter | None = 
 
 
 def is_edge_scan(kind: str, nominal: Nominal | None) -> bool:
-    """The feature's targets are on the face beside an edge (a hole or a slot's outline)."""
-    return kind in EDGE_SCAN_KINDS and isinstance(nominal, CircleNominal | CylinderNominal | SlotNominal)
+    """The feature's targets are on the face beside an edge (a hole or a slot's outline, a
+    line); the hits are their projections onto it."""
+    if isinstance(nominal, LineNominal):
+        return kind in ("line", "datum_target")
+    return kind in EDGE_SCAN_KINDS[:2] and isinstance(nominal, CircleNominal | CylinderNominal | SlotNominal)
 
 
 def measured_as(kind: str, nominal: Nominal | None) -> str:
@@ -459,6 +486,9 @@ def hits(kind: str, nominal: Nominal | None, points: FloatArray) -> FloatArray:
         return p
     if isinstance(nominal, SlotNominal):
         return _onto_slot(nominal, p)
+    if isinstance(nominal, LineNominal):
+        d = nominal.direction / np.linalg.norm(nominal.direction)
+        return np.asarray(nominal.start_mm + ((p - nominal.start_mm) @ d)[:, None] * d)
     assert isinstance(nominal, CircleNominal | CylinderNominal)
     if isinstance(nominal, CircleNominal):
         c, a = nominal.centre_mm, nominal.axis
@@ -483,29 +513,55 @@ def _onto_slot(nom: SlotNominal, p: FloatArray) -> FloatArray:
     return np.asarray(nom.centre_mm + axial + seg + 0.5 * nom.width_mm * radial / np.maximum(norm, 1e-12))
 
 
-def segment_candidates(
-    nom: CylinderNominal, start: FloatArray, domain_rad: FloatArray, o: DerivationOptions
-) -> list[Derivation]:
-    """A cylindrical segment (QIF Sweep: from ``start`` about the axis over ``domain_rad``):
-    hits inside its arc (a 5 % margin at each end), on two levels along it; a full sweep is
-    a cylinder."""
-    lo, hi = float(domain_rad[0]), float(domain_rad[1])
-    if hi - lo >= 2 * np.pi - 1e-6:
-        return candidates(nom, o)
-    m = 0.05 * (hi - lo)
+def is_segment(nom: CylinderNominal) -> bool:
+    """A cylindrical segment: a cylinder swept over less than a full turn."""
+    return nom.arc_start is not None and nom.arc_deg is not None and nom.arc_deg < 360.0 - 1e-9
+
+
+def arc_angles(nom: CylinderNominal, points: FloatArray) -> FloatArray:
+    """Each point's angle (deg, in [0, 360)) about a segment's axis from its ``arc_start``,
+    right-handed about ``direction``: inside the segment when ≤ ``arc_deg``."""
+    assert nom.arc_start is not None
+    d = nom.direction / np.linalg.norm(nom.direction)
+    u = nom.arc_start - (nom.arc_start @ d) * d
+    u = u / np.linalg.norm(u)
+    v = np.cross(d, u)
+    w = np.asarray(points, dtype=np.float64).reshape(-1, 3) - nom.axis_point_mm
+    return np.asarray(np.degrees(np.arctan2(w @ v, w @ u)) % 360.0)
+
+
+def _segment(nom: CylinderNominal, o: DerivationOptions) -> list[Derivation]:
+    """A cylindrical segment: hits inside its arc (a 5 % margin at each end), on two levels
+    along it (one, named the lesser way, when its length is unknown)."""
+    assert nom.arc_start is not None and nom.arc_deg is not None
+    span = np.radians(nom.arc_deg)
+    m = 0.05 * span
     n = max(o.level_points, -(-MIN_HITS["cylinder"] // max(o.cylinder_levels, 2)))
-    ang = np.linspace(lo + m, hi - m, n)
+    ang = np.linspace(m, span - m, n)
     length = nom.length_mm
     depths = np.linspace(0.25, 0.75, max(o.cylinder_levels, 2)) * length if length > 0 else np.zeros(1)
     pts, nrm = [], []
     for h in depths:
-        p, radial = ring(
-            nom.axis_point_mm + h * nom.direction, nom.direction, nom.diameter_mm / 2, ang, start
-        )
+        p, radial = ring(nom.axis_point_mm + h * nom.direction, nom.direction, nom.diameter_mm / 2, ang,
+                         nom.arc_start)
         pts.append(p)
         nrm.append(-radial if nom.internal else radial)
     lesser = ("circle", "its length is unknown, so one level only") if length <= 0 else ("", "")
     return [Derivation("cylinder", np.concatenate(pts), np.concatenate(nrm), *lesser)]
+
+
+def _line(nom: LineNominal, o: DerivationOptions) -> list[Derivation]:
+    """``line_points`` hits from 10 % to 90 % of the line; the targets ``rim_offset_mm`` beside
+    it on its face (either side: an edge has material on one), then on the line itself."""
+    d = nom.direction / np.linalg.norm(nom.direction)
+    normal = nom.normal - (nom.normal @ d) * d
+    normal = normal / np.linalg.norm(normal)
+    n = max(o.line_points, MIN_HITS["line"])
+    on = nom.start_mm + np.linspace(0.1, 0.9, n)[:, None] * nom.length_mm * d
+    across = np.cross(normal, d)
+    nrm = np.tile(normal, (n, 1))
+    return [Derivation("line", on + s * o.rim_offset_mm * across, nrm) for s in (1.0, -1.0)] + [
+        Derivation("line", on, nrm)]
 
 
 def edge_circle_of(nominal: CylinderNominal, hits_mm: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -530,6 +586,13 @@ def strategy_comments(kind: str, nominal: Nominal | None) -> list[str]:
             f"MEASURED AS ITS {lesser.upper()} (the lesser way: position and diameter at the opening, "
             "no axis direction or form)"
         )
+    if kind == "datum_target":
+        what = {"point": "point", "line": "line", "plane": "area"}.get(getattr(nominal, "shape", ""), "")
+        out.append(f"DATUM TARGET: a {what} target of its datum, measured as ASME Y14.5 defines "
+                   f"a {what} target")
+    if isinstance(nominal, CylinderNominal) and is_segment(nominal):
+        out.append(f"CYLINDRICAL SEGMENT: {nominal.arc_deg:g} deg of arc about its axis from its arc "
+                   "start; every hit lies inside it")
     if kind == "cylinder" and isinstance(nominal, CircleNominal):
         out.append("WALL HITS: the circle is measured on the wall at its edge")
     return out

@@ -39,10 +39,13 @@ from .parts import (
 )
 from .requirements import Characteristic, Datum, DatumReferenceFrame
 from .shapes import (
+    ANGLE_FIELDS,
     DIRECTION_FIELDS,
     NOMINAL_POINT_TOLERANCE_MM,
     SCALAR_FIELDS,
     SIZE_FIELDS,
+    CylinderNominal,
+    LineNominal,
     Nominal,
     nominal_deviation_mm,
 )
@@ -367,8 +370,32 @@ def _validate_spheres_and_meshes(cell: CellLike, seen: dict[str, str]) -> None:
         m.vertices_mm, m.faces = v, fc
 
 
+def _across(nominal: Nominal, name: str, axis: FloatArray, where: str) -> None:
+    """Make the unit vector field ``name`` perpendicular to ``axis`` (it must not lie along it)."""
+    v = np.asarray(getattr(nominal, name), dtype=np.float64)
+    w = v - float(v @ axis) * axis
+    if float(np.linalg.norm(w)) < 0.1:  # within ~6° of the axis
+        raise CellError(f"{name} lies along the axis (it must be across it)", where=where,
+                        hint="give a direction perpendicular to the line or axis")
+    setattr(nominal, name, w / np.linalg.norm(w))
+
+
+def _validate_shape(nominal: Nominal, where: str) -> None:
+    """A line's length and face normal, a segment's arc: what the fields alone do not check."""
+    if isinstance(nominal, LineNominal):
+        if not nominal.length_mm > 0:
+            raise CellError(f"a line's length_mm must be positive, got {nominal.length_mm!r}", where=where)
+        _across(nominal, "normal", nominal.direction, where)
+    if isinstance(nominal, CylinderNominal) and (nominal.arc_start is None) != (nominal.arc_deg is None):
+        raise CellError("a cylindrical segment needs both arc_start and arc_deg", where=where,
+                        hint="give both (a segment) or neither (a full cylinder)")
+    if isinstance(nominal, CylinderNominal) and nominal.arc_start is not None:
+        _across(nominal, "arc_start", nominal.direction, where)
+
+
 def _validate_nominal(nominal: Nominal, cell: CellLike, label: Item | str) -> None:
-    """Finite vectors, unit directions (normalised in place), positive sizes."""
+    """Finite vectors, unit directions (normalised in place), positive sizes, a line's face
+    normal and a segment's arc start across its axis."""
     where = _where(cell, f"{label} nominal")
     for fl in fields(nominal):
         v = getattr(nominal, fl.name)
@@ -381,6 +408,12 @@ def _validate_nominal(nominal: Nominal, cell: CellLike, label: Item | str) -> No
             if poly.ndim != 2 or poly.shape[1] != 3 or len(poly) < 3 or not np.all(np.isfinite(poly)):
                 raise CellError("extent must be a polygon of ≥ 3 finite points (K, 3)", where=where)
             setattr(nominal, fl.name, poly)
+        elif fl.name in ANGLE_FIELDS:
+            x = float(v)
+            if not 0.0 < x <= 360.0:
+                raise CellError(f"{fl.name} must be an arc of more than 0 and at most 360 degrees, got {v!r}",
+                                where=where)
+            setattr(nominal, fl.name, x)
         elif fl.name not in SCALAR_FIELDS:
             setattr(nominal, fl.name, _vec3(v, f"{where} {fl.name}"))
             if not np.all(np.isfinite(getattr(nominal, fl.name))):
@@ -391,6 +424,7 @@ def _validate_nominal(nominal: Nominal, cell: CellLike, label: Item | str) -> No
                 raise CellError(f"{fl.name} must be a {'positive' if fl.name in SIZE_FIELDS else '≥ 0'} "
                                 f"number, got {v!r}", where=where)
             setattr(nominal, fl.name, x)
+    _validate_shape(nominal, where)
 
 
 def _validate_characteristics(cell: CellLike) -> None:

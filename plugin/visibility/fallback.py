@@ -21,7 +21,7 @@ import numpy as np
 
 from ..model.cell import Cell
 from ..model.kinematics import Configurations
-from ..model.strategy import Derivation, DerivationOptions, candidates
+from ..model.strategy import Derivation, DerivationOptions, candidates, target_candidates
 from .engine import Visibility, compute_visibility
 from .onpart import keep_filter, surface_of
 
@@ -35,7 +35,8 @@ def _remaining(cell: Cell, k: int, keep: Any) -> list[Derivation]:
     """The feature's patterns on the part after the one it has, in the strategy's order."""
     f = cell.features[k]
     assert f.nominal is not None
-    cands = candidates(f.nominal, DerivationOptions(max_incidence_deg=float(f.max_incidence_deg)), keep)
+    pick = target_candidates if f.kind == "datum_target" else candidates  # a datum target stays one
+    cands = pick(f.nominal, DerivationOptions(max_incidence_deg=float(f.max_incidence_deg)), keep)
     on = [c for c in cands if keep is None or bool(np.all(keep(c.points, c.normals)))]
     same = [
         i

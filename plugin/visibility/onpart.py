@@ -114,6 +114,39 @@ def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: floa
     return OnPart(ok, dist, angle)
 
 
+def face_normals_near(surface: object | None, point: FloatArray, along: FloatArray | None = None,
+                      within_mm: float = 0.05, distinct_deg: float = 5.0) -> FloatArray:
+    """The outward normals (K, 3) of the faces of ``surface`` (a trimesh or a list of them)
+    that pass within ``within_mm`` of ``point``, distinct by ``distinct_deg``; with ``along``
+    only faces that contain that direction (a line lying on them). Largest face area first,
+    so a line on one face gives that face, an edge its two faces. Empty without a surface."""
+    from trimesh.triangles import closest_point
+
+    p = np.asarray(point, dtype=np.float64).reshape(3)
+    found: list[tuple[float, FloatArray]] = []
+    for mesh in surface if isinstance(surface, list) else [] if surface is None else [surface]:
+        tri = np.asarray(mesh.triangles, dtype=np.float64)  # type: ignore[attr-defined]
+        lo, hi = tri.min(axis=1) - within_mm, tri.max(axis=1) + within_mm
+        idx = np.flatnonzero(np.all((lo <= p) & (p <= hi), axis=1))
+        if not len(idx):
+            continue
+        cp = closest_point(tri[idx], np.repeat(p[None], len(idx), axis=0))
+        idx = idx[np.linalg.norm(cp - p, axis=1) <= within_mm]
+        normals = np.asarray(mesh.face_normals, dtype=np.float64)[idx]  # type: ignore[attr-defined]
+        areas = np.asarray(mesh.area_faces, dtype=np.float64)[idx]  # type: ignore[attr-defined]
+        if along is not None:
+            a = np.asarray(along, dtype=np.float64) / np.linalg.norm(along)
+            flat = np.abs(normals @ a) <= np.sin(np.radians(distinct_deg))
+            normals, areas = normals[flat], areas[flat]
+        found += list(zip(areas.tolist(), normals, strict=True))
+    out: list[FloatArray] = []
+    cos = np.cos(np.radians(distinct_deg))
+    for _, n in sorted(found, key=lambda x: -x[0]):
+        if all(float(n @ m) < cos for m in out):
+            out.append(n)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 3)
+
+
 def keep_filter(
     surface: object | None, tolerance_mm: float = 0.1
 ) -> Callable[[FloatArray, FloatArray], np.ndarray] | None:
