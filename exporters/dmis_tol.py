@@ -138,14 +138,15 @@ def compound_datum(program: Program, datum: Datum) -> CompoundDatum:
         return CompoundDatum(datum.label, datum.features, "",
                              "its targets do not lie in one plane (a datum feature simulator such as a "
                              "V-block touches them), which lrplan does not construct in DMIS")
-    axes = [_axis(f) for f in feats]
-    if any(a is None for a in axes):
+    found = [_axis(f) for f in feats]
+    axes = [a for a in found if a is not None]
+    if len(axes) != len(found):
         return CompoundDatum(datum.label, datum.features, "",
                              "it mixes features of size with other features")
-    p0, d0 = axes[0]  # type: ignore[misc]
+    p0, d0 = axes[0]
     coaxial = all(abs(_parallel(d0, d)) >= cos_tol
                   and float(np.linalg.norm((p - p0) - ((p - p0) @ d0) * d0)) <= COINCIDENT_MM
-                  for p, d in axes)  # type: ignore[misc]
+                  for p, d in axes)
     return CompoundDatum(datum.label, datum.features, "AXIAL" if coaxial else "PATERN")
 
 

@@ -559,7 +559,7 @@ def _shape_nominal(b: _Builder, parent: etree._Element, f: NominalFeature, ids: 
         b.sub(axis, "AxisPoint", _v(nominal.axis_point_mm))
         b.sub(axis, "Direction", _v(_unit(nominal.direction, what)))
         if is_segment(nominal):  # DirBeg at the arc's start, the arc from 0 (degrees, FileUnits)
-            assert nominal.arc_start is not None
+            assert nominal.arc_start is not None and nominal.arc_deg is not None
             sweep = b.sub(el, "Sweep")
             b.sub(sweep, "DirBeg", _v(_unit(nominal.arc_start, what)))
             b.sub(sweep, "DomainAngle", f"0 {fmt(nominal.arc_deg)}")

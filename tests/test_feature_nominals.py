@@ -14,6 +14,7 @@ from lrplan.model.cell import (
     CircleNominal,
     CylinderNominal,
     Feature,
+    LineNominal,
     PlaneNominal,
     SlotNominal,
     SphereNominal,
@@ -33,6 +34,8 @@ NOMINALS = [
     PlaneNominal(np.array([0.0, 0, 3]), Z),
     SlotNominal(np.zeros(3), Z, np.array([1.0, 0, 0]), 8.0, 30.0),
     SphereNominal(np.array([1.0, 2, 3]), 25.4),
+    CylinderNominal(np.array([0.0, 5, 0]), Z, 10.0, 20.0, False, np.array([1.0, 0, 0]), 90.0),  # a fillet
+    LineNominal(np.array([0.0, 0, 3]), np.array([1.0, 0, 0]), 40.0, Z),
 ]
 
 
@@ -54,6 +57,62 @@ def test_transform_moves_positions_turns_directions_scales_sizes() -> None:
     assert isinstance(t, CylinderNominal)
     assert np.allclose(t.axis_point_mm, [0, 25.4, 100]) and np.allclose(t.direction, [0, 1, 0])
     assert t.diameter_mm == 254.0 and t.length_mm == 508.0 and t.internal
+
+
+def test_a_segments_arc_turns_with_a_placement_and_is_never_scaled() -> None:
+    seg = CylinderNominal(np.array([1.0, 0, 0]), Z, 10.0, 20.0, False, np.array([1.0, 0, 0]), 90.0)
+    rot = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    t = transform_nominal(seg, rot, np.array([0.0, 0, 100]), scale=25.4)
+    assert isinstance(t, CylinderNominal) and t.arc_deg == 90.0 and np.allclose(t.arc_start, [0, 1, 0])
+    line = transform_nominal(LineNominal(np.zeros(3), np.array([1.0, 0, 0]), 40.0, Z), rot, np.zeros(3), 2.0)
+    assert isinstance(line, LineNominal) and line.length_mm == 80.0 and np.allclose(line.direction, [0, 1, 0])
+
+
+@pytest.mark.parametrize(("nominal", "message"), [
+    (LineNominal(np.zeros(3), np.array([1.0, 0, 0]), 40.0, np.array([1.0, 0, 0])),
+     "normal lies along the axis"),
+    (LineNominal(np.zeros(3), np.array([1.0, 0, 0]), 0.0, Z), "length_mm must be positive"),
+    (CylinderNominal(np.zeros(3), Z, 10.0, 20.0, True, None, 90.0), "needs both arc_start and arc_deg"),
+    (CylinderNominal(np.zeros(3), Z, 10.0, 20.0, True, np.array([1.0, 0, 0]), 400.0), "at most 360 degrees"),
+    (CylinderNominal(np.zeros(3), Z, 10.0, 20.0, True, Z, 90.0), "arc_start lies along the axis"),
+])
+def test_a_bad_line_or_segment_is_an_error_naming_it(nominal: object, message: str) -> None:
+    cell = simple_cell()
+    cell.features.append(Feature("bad", "line" if isinstance(nominal, LineNominal) else "cylinder",
+                                 np.zeros((1, 3)), Z[None], nominal=nominal))  # type: ignore[arg-type]
+    with pytest.raises(CellError, match=message) as err:
+        validate_cell(cell)
+    assert "bad" in str(err.value)
+
+
+def test_lines_segments_and_datum_targets_survive_yaml_and_usd(tmp_path: Path) -> None:
+    """A cell's line, cylindrical segment and datum target (kind, nominal, arc) come back the
+    same from the YAML writer/reader and the USD writer/reader."""
+    from lrplan.exporters.usdcell import write_cell as write_usd
+    from lrplan.importers import read_cell
+    from lrplan.importers.yaml_cell import write_cell as write_yaml
+    from lrplan.model.nominals import derive
+
+    cell = simple_cell()
+    seg, line = NOMINALS[-2], NOMINALS[-1]
+    corners = np.array([[-2.0, -1, 3], [2, -1, 3], [2, 1, 3], [-2, 1, 3]])
+    area = PlaneNominal(np.array([0.0, 0, 3]), Z, corners)
+    for name, kind, nom in (("fillet", "", seg), ("edge", "", line),
+                            ("datum target A1", "datum_target", area)):
+        d = derive(nom)  # type: ignore[arg-type]
+        cell.features.append(Feature(name, kind or d.kind, d.points, d.normals, nominal=nom, derived=True))
+    cell = validate_cell(cell)
+    for back in (read_cell(write_yaml(cell, tmp_path / "y")),
+                 read_cell(write_usd(cell, tmp_path / "c.usda"))):
+        got = {f.name: f for f in back.features}
+        for f in cell.features[-3:]:
+            g = got[f.name]
+            assert g.kind == f.kind and type(g.nominal) is type(f.nominal) and g.derived
+            for key in ("arc_start", "arc_deg", "start_mm", "direction", "length_mm", "normal", "extent_mm"):
+                a, b = getattr(g.nominal, key, None), getattr(f.nominal, key, None)
+                assert (a is None) == (b is None), key
+                if a is not None:
+                    assert np.allclose(a, b, atol=1e-9), key
 
 
 def test_yaml_nominals_derive_points_and_keep_their_source(tmp_path: Path) -> None:

@@ -377,6 +377,8 @@ def _author_what_it_is(prim: Any, f: NominalFeature, frame: _Frame) -> None:
                 _set(prim, name, T.Bool, bool(value))
             elif how == "length":
                 _set(prim, name, T.Double, frame.length(float(value)))  # type: ignore[arg-type]
+            elif how == "angle":
+                _set(prim, name, T.Double, float(value))  # type: ignore[arg-type]
             elif how == "points":
                 _set(prim, name, T.Point3dArray, Vt.Vec3dArray.FromNumpy(
                     np.ascontiguousarray(frame.points(np.array(value, dtype=np.float64)))))

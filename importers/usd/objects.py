@@ -237,6 +237,12 @@ class Objects:
         if how == "length":
             value = a.number(prim, name, math.nan)
             return None if math.isnan(value) else float(value) * (1.0 if exact else self._scale(prim, lin))
+        if how == "angle":  # degrees: no unit, no scale; a mirroring transform would turn an arc's sense
+            value = a.number(prim, name, math.nan)
+            if not math.isnan(value) and not exact and float(np.linalg.det(lin)) < 0:
+                raise a.fail(prim, name, "a cylindrical segment under a mirroring transform",
+                             hint="place the part with a rotation, not a reflection")
+            return None if math.isnan(value) else float(value)
         shape = (-1, 3) if how == "points" else (3,)
         arr = a.array(prim, name, shape, "point3d[]" if how == "points" else f"a {how} (3 numbers)")
         if arr is None or exact:

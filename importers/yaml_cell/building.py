@@ -137,7 +137,7 @@ def _features_from(doc: _Doc, items: list[Any], scale: float, prefix: Path_,
                                   where=doc.at(*path, "normals"))
         out.append(Feature(name=name, kind=item.get("type", "surface_point"), points_mm=pts,
                            normals=nrm, max_incidence_deg=float(item.get("max_incidence_deg", 45.0)),
-                           nominal=nominal, source=source))
+                           nominal=nominal, source=source, derived=bool(item.get("derived", False))))
         located.features.setdefault(name, []).append(f"{doc.file}:{doc.line(path)}")
     return out
 

@@ -23,6 +23,7 @@ from lrplan.importers.mesh import write_mesh
 from lrplan.model.cell import (
     Cell,
     Feature,
+    nominal_fields,
 )
 from lrplan.model.instrument import (
     Budget,
@@ -71,6 +72,10 @@ def _feature_dict(f: Feature) -> dict[str, Any]:
     else:
         out["points"], out["normals"] = _floats(pts), _floats(nrm)
     out["max_incidence_deg"] = float(f.max_incidence_deg)
+    if f.nominal is not None:  # what it is (mm, table frame), and whether lrplan derived its points
+        out["nominal"] = {k: v for k, v in nominal_fields(f.nominal).items() if v is not None}
+        if f.derived:
+            out["derived"] = True
     return out
 
 

@@ -124,16 +124,17 @@ def face_normals_near(surface: object | None, point: FloatArray, along: FloatArr
 
     p = np.asarray(point, dtype=np.float64).reshape(3)
     found: list[tuple[float, FloatArray]] = []
-    for mesh in surface if isinstance(surface, list) else [] if surface is None else [surface]:
-        tri = np.asarray(mesh.triangles, dtype=np.float64)  # type: ignore[attr-defined]
+    meshes: list[Any] = surface if isinstance(surface, list) else [] if surface is None else [surface]
+    for mesh in meshes:
+        tri = np.asarray(mesh.triangles, dtype=np.float64)
         lo, hi = tri.min(axis=1) - within_mm, tri.max(axis=1) + within_mm
         idx = np.flatnonzero(np.all((lo <= p) & (p <= hi), axis=1))
         if not len(idx):
             continue
         cp = closest_point(tri[idx], np.repeat(p[None], len(idx), axis=0))
         idx = idx[np.linalg.norm(cp - p, axis=1) <= within_mm]
-        normals = np.asarray(mesh.face_normals, dtype=np.float64)[idx]  # type: ignore[attr-defined]
-        areas = np.asarray(mesh.area_faces, dtype=np.float64)[idx]  # type: ignore[attr-defined]
+        normals = np.asarray(mesh.face_normals, dtype=np.float64)[idx]
+        areas = np.asarray(mesh.area_faces, dtype=np.float64)[idx]
         if along is not None:
             a = np.asarray(along, dtype=np.float64) / np.linalg.norm(along)
             flat = np.abs(normals @ a) <= np.sin(np.radians(distinct_deg))
