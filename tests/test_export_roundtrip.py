@@ -27,10 +27,13 @@ NS = {"q": Q}
 CELL = Path(__file__).parent / "data" / "step" / "cell.yaml"
 SUPPORTED = {"PointFeatureNominal": "PointFeatureNominal", "CircleFeatureNominal": "CircleFeatureNominal",
              "CylinderFeatureNominal": "CylinderFeatureNominal",
-             "CylindricalSegmentFeatureNominal": "CylinderFeatureNominal",
+             "CylindricalSegmentFeatureNominal": "CylindricalSegmentFeatureNominal",
+             "LineFeatureNominal": "LineFeatureNominal",
              "PlaneFeatureNominal": "PlaneFeatureNominal", "SphereFeatureNominal": "SphereFeatureNominal",
              "ElongatedCircleFeatureNominal": "ElongatedCircleFeatureNominal",
              "EdgePointFeatureNominal": "EdgePointFeatureNominal"}
+#: read only with the part (a QIF line gives no Normal: the part's face along it is its face)
+WITH_THE_PART = ("LineFeatureNominal",)
 PARTS = ("nist_ctc_01_asme1_ap242", "nist_ctc_05_asme1_ap242", "nist_ftc_06_asme1_ap242")
 
 
@@ -50,7 +53,7 @@ def _location(el: etree._Element) -> np.ndarray:
 
 
 def _check_against_input(source: Path, out: etree._Element, dropped: list[str], offset: np.ndarray,
-                         scale: float = 1.0) -> dict[str, int]:
+                         scale: float = 1.0, skipped: frozenset[str] = frozenset()) -> dict[str, int]:
     """Every supported input feature nominal and every characteristic appears in ``out``
     with its id, type and nominal location (+ the placement ``offset``); the others are
     skipped (features) or named in ``dropped`` (characteristics)."""
@@ -61,6 +64,8 @@ def _check_against_input(source: Path, out: etree._Element, dropped: list[str], 
         tag = _local(nom)
         if tag not in SUPPORTED:
             assert _local(ids[nom.get("id")]) != tag if nom.get("id") in ids else True
+            continue
+        if tag in WITH_THE_PART and nom.get("id") in skipped:  # read without the part: left out, said so
             continue
         el = ids[nom.get("id")]
         assert _local(el) == SUPPORTED[tag]
@@ -104,7 +109,7 @@ def test_ctc01_plan_exports_nominals_and_characteristics(tmp_path: Path, qif_sch
     cell = read_cell(import_step(step, source, CELL, tmp_path / "ctc01 cell.usda", translate_mm=(0, 0, 100)))
     assert len(cell.characteristics) == 11 and len(cell.datums) == 3 and len(cell.datum_frames) == 2
     dropped = read_report(source).dropped
-    assert {f.nominal.shape for f in cell.features if f.nominal} == {"cylinder", "plane"}
+    assert {f.nominal.shape for f in cell.features if f.nominal} == {"cylinder", "plane", "line"}
     program = lrplan.plan(cell, time_limit_s=60)
     assert program.stations_proven and not lrplan.assembly.program.check_program(program)
     lrplan.export(program, tmp_path / "ctc01.qif")
@@ -115,7 +120,7 @@ def test_ctc01_plan_exports_nominals_and_characteristics(tmp_path: Path, qif_sch
     assert qif.check_document(root) == []
     found = _check_against_input(source, root, dropped, np.array([0.0, 0.0, 100.0]))
     # 7 cylinders + 2 planes (+ the 4 faces of two opposite-plane pairs); 11 characteristics
-    assert found == {"features": 9, "characteristics": 11}
+    assert found == {"features": 9 + 2, "characteristics": 11}  # + its 2 lines
     kinds = {_local(el) for el in root.iterfind(".//q:CharacteristicNominals/*", NS)}
     assert kinds == {"DiameterCharacteristicNominal", "FlatnessCharacteristicNominal",
                      "PerpendicularityCharacteristicNominal", "PositionCharacteristicNominal"}
@@ -153,9 +158,11 @@ def test_every_nist_qif_round_trips(tmp_path: Path, part: str, qif_schema: etree
     data = qif.dumps(_without_stations(cell))
     root = etree.fromstring(data)
     assert qif_schema.validate(etree.ElementTree(root)), list(qif_schema.error_log)[:3]
-    found = _check_against_input(source, root, report.dropped, np.zeros(3), report.scale_to_mm)
+    found = _check_against_input(source, root, report.dropped, np.zeros(3), report.scale_to_mm,
+                                 frozenset(report.skipped_ids))
     faces = [f for f in report.features if f.name.endswith((" side 1", " side 2"))]  # opposite planes' faces
-    assert found == {"features": len(report.features) - len(faces),
+    targets = [f for f in report.features if f.kind == "datum_target"]  # DatumTargets, not feature nominals
+    assert found == {"features": len(report.features) - len(faces) - len(targets),
                      "characteristics": len(report.characteristics)}
     # cones, tori and lines are skipped with the warning
     for tag in ("ConeFeatureNominal", "ToroidalSegmentFeatureNominal", "LineFeatureNominal"):

@@ -19,7 +19,8 @@ def test_import_step_writes_a_stage_the_planner_reads(tmp_path: Path) -> None:
     qif = shared_path("data", "cad", "nist_ctc_01_asme1_ap242.qif")
     out = import_step(step, qif, CELL, tmp_path / "ctc01 cell.usda", translate_mm=(0, 0, 100))
     cell = read_cell(out)
-    assert len(cell.spheres) == 6 and len(cell.features) == 9 + 4  # + the faces of 2 opposite-plane pairs
+    # + the faces of 2 opposite-plane pairs, + 2 lines (on the faces the part gives them)
+    assert len(cell.spheres) == 6 and len(cell.features) == 9 + 4 + 2
     assert cell.n_triangles == 11_176 and all(m.rotating for m in cell.meshes)
     lo = np.min([m.vertices_mm.min(axis=0) for m in cell.meshes], axis=0)
     assert np.allclose(lo, [-400, -225, 0], atol=1e-3)  # placed by translate_mm (GLB is float32)

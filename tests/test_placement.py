@@ -85,7 +85,7 @@ def test_import_step_with_the_init_template_says_what_it_keeps(tmp_path: Path,
     assert "the lrplan init template's example part" in " ".join(text.split())
     assert "kept the cell file's mesh(es) fixture" in " ".join(text.split())
     cell = read_cell(out)
-    assert len(cell.features) == 13 and not any(m.name == "part" for m in cell.meshes)
+    assert len(cell.features) == 13 + 2 and not any(m.name == "part" for m in cell.meshes)  # + its 2 lines
     assert cell.left_out  # carried through the stage
 
 
