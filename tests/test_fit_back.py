@@ -115,6 +115,12 @@ def test_segments_lines_and_targets_are_declared_as_what_they_are(outputs: tuple
     assert len(got) == segments
     assert sum(isinstance(f.nominal, LineNominal) and f.kind == "line" for f in cell.features) == lines
     assert sum(f.kind == "datum_target" for f in cell.features) == targets
+    from lrplan.visibility.onpart import probe_points, surface_of
+
+    new = [f for f in cell.features if f in got or f.kind in ("line", "datum_target")]
+    on = probe_points(surface_of(cell.meshes), np.concatenate([f.points_mm for f in new]),
+                      np.concatenate([f.normals for f in new]))
+    assert on.ok.all(), f"{int((~on.ok).sum())} targets of lines, segments or datum targets off the part"
     for fmt in ("qif", "xml", "dmis"):
         kinds = Counter(f.kind for f in declared[fmt])
         measured = {f.name for f in declared[fmt]}

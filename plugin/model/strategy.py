@@ -587,9 +587,9 @@ def strategy_comments(kind: str, nominal: Nominal | None) -> list[str]:
             "no axis direction or form)"
         )
     if kind == "datum_target":
-        what = {"point": "point", "line": "line", "plane": "area"}.get(getattr(nominal, "shape", ""), "")
-        out.append(f"DATUM TARGET: a {what} target of its datum, measured as ASME Y14.5 defines "
-                   f"a {what} target")
+        shape = getattr(nominal, "shape", "")
+        what = {"point": "a point", "line": "a line", "plane": "an area"}.get(shape, "a")
+        out.append(f"DATUM TARGET: {what} target of its datum, measured as ASME Y14.5 defines {what} target")
     if isinstance(nominal, CylinderNominal) and is_segment(nominal):
         out.append(f"CYLINDRICAL SEGMENT: {nominal.arc_deg:g} deg of arc about its axis from its arc "
                    "start; every hit lies inside it")
