@@ -252,6 +252,9 @@ def _feature_statement(label: str, f: NominalFeature, k: int | None) -> str:
                  else 0.0)
         return (f"F({label})=FEAT/CIRCLE,{side},CART,{_nums(g.centre_mm + level * g.axis)},"
                 f"{_nums(_unit(g.axis), 6)},{_num(g.diameter_mm)}")
+    if isinstance(g, CylinderNominal) and measured_as(f.kind, g) == "arc":  # one level: a circle there
+        return (f"F({label})=FEAT/CIRCLE,{side},CART,{_nums(g.axis_point_mm)},{_nums(_unit(g.direction), 6)},"
+                f"{_num(g.diameter_mm)}")
     if isinstance(g, CylinderNominal) and measured_as(f.kind, g) == "edge circle":
         centre, axis = edge_circle_of(g, np.asarray(f.points_mm, dtype=np.float64))
         return (f"F({label})=FEAT/CIRCLE,{side},CART,{_nums(centre)},{_nums(axis, 6)},"
@@ -451,7 +454,8 @@ def _station(emit: _Writer, program: Program, st: Station, theta_from: float, la
         if f.name in lab.feature:
             assert f.nominal is not None
             g = f.nominal.to_nominal()
-            shape = "CIRCLE" if measured_as(f.kind, g) == "edge circle" else DMIS_SHAPE[f.nominal.shape]
+            circle = measured_as(f.kind, g) in ("edge circle", "arc")
+            shape = "CIRCLE" if circle else DMIS_SHAPE[f.nominal.shape]
             _meas(emit, shape, lab.feature[f.name], pts, nrm, _tol_outputs(program, f.name, lab))
             for d in program.datums:
                 if d.features == (f.name,):

@@ -59,7 +59,7 @@ from lrplan.model.cell import (
     SphereNominal,
 )
 from lrplan.model.kinematics import rotation_matrices
-from lrplan.model.strategy import is_edge_scan, is_segment, measured_as
+from lrplan.model.strategy import LESSER, is_edge_scan, is_segment, measured_as
 from lxml import etree
 
 from . import Format, register_format
@@ -525,7 +525,7 @@ def _nominal_attributes(f: NominalFeature, unreached: str | None) -> list[tuple[
     lesser = measured_as(f.kind, nominal)
     if lesser:
         attrs.append(("AttributeStr", "measuredAs",
-                      f"{lesser} (the lesser way: position and diameter at the opening, no axis direction)"))
+                      f"{lesser} (the lesser way: {LESSER[lesser]})"))
     if f.source.file:
         attrs.append(("AttributeStr", "sourceFile", f.source.file))
     if f.source.id:

@@ -98,6 +98,15 @@ def problems(f: Declared) -> list[str]:
             beyond = max(float(-along.min()), float(along.max()) - length, 0.0)
             near("hit beyond its ends by", beyond, POSITION_MM)
             near("spread short of half its length by", max(0.0, 0.5 - float(np.ptp(along)) / length), 0.0)
+        elif f.kind == "arc":  # a cylindrical segment of unknown length on one level: its arc, as a circle
+            fit = fit_circle(f.hits)
+            near("axis °", _angle(fit.direction, n["direction"]), ANGLE_DEG)  # type: ignore[arg-type]
+            radial, along = _off_axis(fit.centre, n["point"], n["direction"])  # type: ignore[arg-type]
+            near("centre across the axis", radial, POSITION_MM)
+            near("centre along the axis", abs(along), POSITION_MM)
+            near("diameter", abs(fit.diameter - float(n["diameter"])), POSITION_MM)  # type: ignore[arg-type]
+            outside = float(np.max(_arc_angles(f.hits, n)) - float(n["arc_deg"]))  # type: ignore[arg-type]
+            near("hit outside the arc by (deg)", max(outside, 0.0), 1e-6)
         elif f.kind in ("circle", "edge circle", "wall circle"):
             fit = fit_circle(f.hits)
             near("axis °", _angle(fit.direction, n["axis"]), ANGLE_DEG)  # type: ignore[arg-type]
@@ -178,7 +187,8 @@ def from_qif(data: bytes) -> list[Declared]:
             lo, hi = (float(x) for x in (nom.findtext(f"{_Q}Sweep/{_Q}DomainAngle") or "").split())
             assert lo == 0.0, "lrplan writes the sweep from its start"
             axis["arc_deg"] = hi
-            out.append(Declared(name, "cylinder segment", axis, hits))
+            arc = (attrs.get("measuredAs") or "").startswith("arc")  # the lesser way: one level
+            out.append(Declared(name, "arc" if arc else "cylinder segment", axis, hits))
         elif tag == "Line":
             out.append(Declared(name, "line", {"start": _v(nom.find(f"{_Q}Location")),
                                                "direction": _v(nom.find(f"{_Q}Direction")),
@@ -306,7 +316,10 @@ def from_xml(data: bytes) -> list[Declared]:
             axis = {"point": g["axisPointTable"], "direction": g["directionTable"], "diameter": g["diameter"]}
             if "arcDeg" in g:
                 axis |= {"arc_start": g["arcStartTable"], "arc_deg": g["arcDeg"]}
-            out.append(Declared(name, "cylinder segment" if "arcDeg" in g else "cylinder", axis, hits))
+            kind = "cylinder segment" if "arcDeg" in g else "cylinder"
+            if kind == "cylinder segment" and float(g.get("length", 0.0)) <= 0:  # type: ignore[arg-type]
+                kind = "arc"  # a segment of unknown length, measured on one level (the lesser way)
+            out.append(Declared(name, kind, axis, hits))
         elif shape == "line":
             out.append(Declared(name, "line", {"start": g["startTable"], "direction": g["directionTable"],
                                                "length": g["length"]}, hits))
@@ -417,6 +430,9 @@ def _dmis_declared(label: str, shape: str, feat: str, v: list[float],
         return Declared(label, "plane", {"point": a(v[:3]), "normal": a(v[3:6])})
     if shape == "CIRCLE":
         return Declared(label, "circle", {"centre": a(v[:3]), "axis": a(v[3:6]), "diameter": v[6]})
+    if shape == "CIRCLE" and arc is not None:  # a segment of unknown length: one level of its arc
+        return Declared(label, "arc", {"point": a(v[:3]), "direction": arc["arc_axis"], "diameter": v[6],
+                                       "arc_start": arc["arc_start"], "arc_deg": arc["arc_deg"]})
     if shape == "CYLNDR" and arc is not None:  # the arc is right-handed about the nominal's own axis
         return Declared(label, "cylinder segment", {"point": a(v[:3]), "direction": arc["arc_axis"],
                                                     "diameter": v[6], "arc_start": arc["arc_start"],

@@ -152,6 +152,8 @@ NOMINALS = {
                                       np.array([1.0, 0.0, 0.0]), 90.0),
     "bore segment": CylinderNominal(np.array([5.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]), 30.0, 8.0, True,
                                     np.array([0.0, 0.0, -1.0]), 141.0),
+    "segment of unknown length": CylinderNominal(np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), 10.0,
+                                                 0.0, False, np.array([1.0, 0.0, 0.0]), 120.0),
     "edge line": LineNominal(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, -1.0]), 31.75,
                              np.array([1.0, 0, 0])),
     "slot": SlotNominal(
@@ -179,9 +181,10 @@ def _declared(name: str, kind: str, nominal: object, pts: np.ndarray) -> Declare
             pts,
         )
     if isinstance(n, CylinderNominal) and n.arc_start is not None:
-        return Declared(name, "cylinder segment", {"point": n.axis_point_mm, "direction": n.direction,
-                                                   "diameter": n.diameter_mm, "arc_start": n.arc_start,
-                                                   "arc_deg": float(n.arc_deg or 0)}, pts)
+        what = "arc" if measured_as(kind, n) == "arc" else "cylinder segment"
+        return Declared(name, what, {"point": n.axis_point_mm, "direction": n.direction,
+                                     "diameter": n.diameter_mm, "arc_start": n.arc_start,
+                                     "arc_deg": float(n.arc_deg or 0)}, pts)
     if isinstance(n, CylinderNominal):
         return Declared(
             name,
@@ -245,6 +248,15 @@ def test_a_hit_outside_a_segments_arc_or_a_lines_ends_fails_the_fit_back() -> No
     assert problems(_declared("l", c.kind, line, h + 2.0 * line.length_mm * line.direction))
     bunched = h[:1].repeat(3, axis=0) + [[0, 0, 0.1], [0, 0, 0], [0, 0, 0.2]]
     assert problems(_declared("l", c.kind, line, bunched))
+
+
+def test_a_segment_of_unknown_length_is_measured_as_its_arc_and_says_so() -> None:
+    from lrplan.model.strategy import strategy_comments
+
+    seg = NOMINALS["segment of unknown length"]
+    c = candidates(seg, DerivationOptions())[0]
+    assert c.measured_as == "arc" and measured_as(c.kind, seg) == "arc"
+    assert any("MEASURED AS ITS ARC" in line for line in strategy_comments(c.kind, seg))
 
 
 def test_a_bore_too_deep_for_delta_is_measured_as_its_edge_circle_and_says_so() -> None:

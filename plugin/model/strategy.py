@@ -83,6 +83,7 @@ MIN_HITS = {
     "point": 1,
     "edge_point": 1,
     "line": 2,
+    "arc": 3,
 }
 EDGE_SCAN_KINDS = ("hole", "slot", "line", "datum_target")
 
@@ -470,11 +471,21 @@ def is_edge_scan(kind: str, nominal: Nominal | None) -> bool:
     return kind in EDGE_SCAN_KINDS[:2] and isinstance(nominal, CircleNominal | CylinderNominal | SlotNominal)
 
 
+#: what each lesser measurement determines (the exports say it beside its name)
+LESSER = {
+    "edge circle": "position and diameter at the opening, no axis direction or form",
+    "arc": "one level of its arc, its length being unknown: position and diameter, no axis direction or form",
+}
+
+
 def measured_as(kind: str, nominal: Nominal | None) -> str:
     """The type the hits determine when it is not the nominal's own ("" when it is): a bore
-    measured by an edge scan of an opening is its "edge circle"."""
+    measured by an edge scan of an opening is its "edge circle"; a cylindrical segment of
+    unknown length, measured on one level, its "arc"."""
     if isinstance(nominal, CylinderNominal) and kind == "hole":
         return "edge circle"
+    if isinstance(nominal, CylinderNominal) and is_segment(nominal) and nominal.length_mm <= 0:
+        return "arc"
     return ""
 
 
@@ -546,7 +557,7 @@ def _segment(nom: CylinderNominal, o: DerivationOptions) -> list[Derivation]:
                          nom.arc_start)
         pts.append(p)
         nrm.append(-radial if nom.internal else radial)
-    lesser = ("circle", "its length is unknown, so one level only") if length <= 0 else ("", "")
+    lesser = ("arc", "its length is unknown, so one level only") if length <= 0 else ("", "")
     return [Derivation("cylinder", np.concatenate(pts), np.concatenate(nrm), *lesser)]
 
 
@@ -582,10 +593,7 @@ def strategy_comments(kind: str, nominal: Nominal | None) -> list[str]:
         )
     lesser = measured_as(kind, nominal)
     if lesser:
-        out.append(
-            f"MEASURED AS ITS {lesser.upper()} (the lesser way: position and diameter at the opening, "
-            "no axis direction or form)"
-        )
+        out.append(f"MEASURED AS ITS {lesser.upper()} (the lesser way: {LESSER[lesser]})")
     if kind == "datum_target":
         shape = getattr(nominal, "shape", "")
         what = {"point": "a point", "line": "a line", "plane": "an area"}.get(shape, "a")
