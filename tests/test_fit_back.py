@@ -250,6 +250,24 @@ def test_a_hit_outside_a_segments_arc_or_a_lines_ends_fails_the_fit_back() -> No
     assert problems(_declared("l", c.kind, line, bunched))
 
 
+def test_a_wide_segment_is_measured_over_windows_a_beam_within_delta_reaches() -> None:
+    """A 141° segment at Δ 45°: windows of ±35° inside its arc, the middle first; each pattern
+    determines the segment and lies inside the arc; a 60° segment is one window, all of it."""
+    from lrplan.model.strategy import segment_windows
+
+    seg = NOMINALS["bore segment"]
+    o = DerivationOptions()
+    wins = segment_windows(np.radians(141.0), o)
+    assert len(wins) >= 3 and all(np.isclose(hi - lo, np.radians(70.0)) for lo, hi in wins)
+    assert abs((wins[0][0] + wins[0][1]) / 2 - np.radians(70.5)) < 1e-9  # the middle first
+    assert min(lo for lo, _ in wins) >= 0.05 * np.radians(141.0) - 1e-12
+    assert max(hi for _, hi in wins) <= 0.95 * np.radians(141.0) + 1e-12
+    for c in candidates(seg, o):
+        assert not problems(_declared("s", c.kind, seg, c.points))
+    whole = [(0.05 * np.radians(60.0), 0.95 * np.radians(60.0))]
+    assert np.allclose(segment_windows(np.radians(60.0), o), whole)
+
+
 def test_a_segment_of_unknown_length_is_measured_as_its_arc_and_says_so() -> None:
     from lrplan.model.strategy import strategy_comments
 

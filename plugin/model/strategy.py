@@ -29,7 +29,9 @@ Rules (table frame, mm; Δ the feature's maximum incidence):
   not the axis direction or the form.
 - cylindrical segment (a cylinder nominal with ``arc_deg`` < 360: from ``arc_start`` about
   its axis, right-handed, over ``arc_deg``): the same levels inside its arc (a 5 % margin
-  at each end).
+  at each end); an arc wider than a beam within Δ reaches (±(Δ − 10°), as on a pin) is
+  measured over a window of that width inside it, the middle one first, then towards
+  either end.
 - line (an edge or a line on a face, with the ``normal`` of the face it is measured on):
   ``line_points`` (≥ 2) hits spread along it (10 % to 90 % of its length), an edge scan:
   targets ``rim_offset_mm`` beside it on the face (either side), the hits on the line;
@@ -541,24 +543,41 @@ def arc_angles(nom: CylinderNominal, points: FloatArray) -> FloatArray:
     return np.asarray(np.degrees(np.arctan2(w @ v, w @ u)) % 360.0)
 
 
+def segment_windows(span_rad: float, o: DerivationOptions) -> list[tuple[float, float]]:
+    """The sub-arcs (from, to; rad from the arc's start) a segment's hits may span: its whole
+    arc less a 5 % margin at each end when a beam within Δ reaches all of it (±(Δ − 10°) about
+    the beam, as on a pin's wall); else windows of that width inside it, the middle one first,
+    then towards either end (every hit still inside the arc)."""
+    m = 0.05 * span_rad
+    usable = span_rad - 2 * m
+    width = 2 * pin_half_arc(o)
+    if usable <= width + 1e-9:
+        return [(m, span_rad - m)]
+    k = int(np.ceil(usable / width)) + 1
+    starts = np.linspace(m, span_rad - m - width, k)
+    order = np.argsort(np.abs(starts - (span_rad - width) / 2), kind="stable")
+    return [(float(starts[i]), float(starts[i] + width)) for i in order]
+
+
 def _segment(nom: CylinderNominal, o: DerivationOptions) -> list[Derivation]:
-    """A cylindrical segment: hits inside its arc (a 5 % margin at each end), on two levels
+    """A cylindrical segment: hits inside its arc (:func:`segment_windows`), on two levels
     along it (one, named the lesser way, when its length is unknown)."""
     assert nom.arc_start is not None and nom.arc_deg is not None
-    span = np.radians(nom.arc_deg)
-    m = 0.05 * span
     n = max(o.level_points, -(-MIN_HITS["cylinder"] // max(o.cylinder_levels, 2)))
-    ang = np.linspace(m, span - m, n)
     length = nom.length_mm
     depths = np.linspace(0.25, 0.75, max(o.cylinder_levels, 2)) * length if length > 0 else np.zeros(1)
-    pts, nrm = [], []
-    for h in depths:
-        p, radial = ring(nom.axis_point_mm + h * nom.direction, nom.direction, nom.diameter_mm / 2, ang,
-                         nom.arc_start)
-        pts.append(p)
-        nrm.append(-radial if nom.internal else radial)
     lesser = ("arc", "its length is unknown, so one level only") if length <= 0 else ("", "")
-    return [Derivation("cylinder", np.concatenate(pts), np.concatenate(nrm), *lesser)]
+    out = []
+    for lo, hi in segment_windows(float(np.radians(nom.arc_deg)), o):
+        ang = np.linspace(lo, hi, n)
+        pts, nrm = [], []
+        for h in depths:
+            p, radial = ring(nom.axis_point_mm + h * nom.direction, nom.direction, nom.diameter_mm / 2, ang,
+                             nom.arc_start)
+            pts.append(p)
+            nrm.append(-radial if nom.internal else radial)
+        out.append(Derivation("cylinder", np.concatenate(pts), np.concatenate(nrm), *lesser))
+    return out
 
 
 def _line(nom: LineNominal, o: DerivationOptions) -> list[Derivation]:
