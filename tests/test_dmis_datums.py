@@ -117,3 +117,30 @@ def test_the_ftc06_outputs_validate_and_carry_lines_segments_and_targets(ftc06: 
     assert [float(w) for w in feat.split(",")[5:8]] == [0.0, 1.0, 0.0]  # facing the targets' normals
     i_const, _ = _statement(parsed, "CONST/PLANE,F(DATUM_J),BF,FA(DATUM_TARGET_J1),FA(DATUM_TARGET_J2)")
     assert parsed.statements[i_const + 1][1] == "DATDEF/FA(DATUM_J),DAT(J)"
+
+
+def test_the_usd_plan_annotates_segments_lines_and_targets(ftc06: tuple, tmp_path: Path) -> None:  # type: ignore[type-arg]
+    """The plan stage's feature prims carry each segment's arc, each line's start and face
+    normal, and the datum targets' kind, as the cell stage does."""
+    import lrplan
+    from pxr import Usd
+
+    _, program, _ = ftc06
+    out = tmp_path / "plan.usda"
+    lrplan.export(program, out)
+    from lrplan.exporters.usd import output_paths
+
+    root = output_paths(out)[1]  # the plan layer over the cell's stage
+    stage = Usd.Stage.Open(str(root if root.exists() else out))
+    arcs, starts, kinds = [], 0, []
+    for prim in stage.Traverse():
+        a = prim.GetAttribute("inspection:nominal:arcDeg")
+        if a and a.HasAuthoredValue():
+            arcs.append(a.Get())
+        s = prim.GetAttribute("inspection:nominal:start")
+        starts += bool(s and s.HasAuthoredValue())
+        k = prim.GetAttribute("inspection:type")
+        if k and k.HasAuthoredValue():
+            kinds.append(k.Get())
+    assert len(arcs) == 18 and all(0 < x < 360 for x in arcs)
+    assert starts == 4 + 4 and kinds.count("datum_target") == 4 and kinds.count("line") == 4
