@@ -64,6 +64,9 @@ def test_every_feature_meets_its_tolerance_budget_or_is_reported_unmeetable(ctc0
     reported = 0
     for fm in measured:
         k = index[fm.feature]
+        if not np.isfinite(expected[k]):  # no tolerance on it (CTC-01's two lines): no budget, NaN
+            assert np.isnan(fm.budget_mm) and k not in over, fm.feature
+            continue
         assert fm.budget_mm == pytest.approx(expected[k])
         if k in over:  # unmeetable: proven by the instrument noise alone, with its best U95
             reported += 1
