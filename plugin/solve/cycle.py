@@ -16,7 +16,7 @@ Lower bound, valid for every minimal program (``cycle_lower_bound_s``):
   min(home, the nearest such position) to max(…) and back; a move takes the longer of
   its axis times. Also ≥ the round trip to the farthest feature's nearest station,
   ≥ an exact tour through one configuration for each of six remote features, and —
-  while the gap is open, on ≤ 2,000 candidates — ≥ the shortest tour that obeys the
+  while the gap is open, on ≤ 20,000 candidates — ≥ the shortest tour that obeys the
   N_s rule through up to 10 tracked features (:mod:`lrplan.solve.chainfloor`).
 
 Upper bound: each candidate set is ordered exactly (Held-Karp, :mod:`lrplan.solve.sequence`),
@@ -49,8 +49,8 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
-from .chainfloor import MAX_SPHERES, chain_floor
 from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
@@ -144,6 +144,38 @@ def price(stations: IntArray, spheres_rows: BoolArray, n_s: int, motion: Motion,
                           hint="please report this with the cell")
     return Priced(st[np.asarray(tour.order, dtype=np.int64)], float(tour.travel_s),
                   float(tour.lower_bound_s), bool(tour.proven), calib, measuring_s)
+
+
+def polish_price(stations: IntArray, spheres_rows: BoolArray, n_s: int, motion: Motion,
+                 measuring_s: float) -> Priced | None:
+    """Stations (original indices) priced as the cycle search prices a candidate set
+    (:func:`_screen`): an exact order up to 12 stations, else a feasible order (the
+    paper's Algorithm 2 rounds) polished by one bounded descent (POLISH_ORDERS_PER_M3 · m³
+    orders). Not proven shortest beyond 12 stations: the search orders its best set
+    fully at the end, so a set it replaces is never ordered twice. None when the set
+    has no order under the N_s rule."""
+    from .feasibility import feasible_order
+    from .sequence import held_karp_states, order_stations, search
+
+    st = np.asarray(stations, dtype=np.int64)
+    sp = np.asarray(spheres_rows, dtype=bool)
+    m = st.size
+    calib = float(sp.sum()) * motion.time_per_sphere_s
+    if held_karp_states(m) <= SCREEN_EXACT_STATES:
+        tour = order_stations(sp, motion.travel(st), n_s, max_states=SCREEN_EXACT_STATES)
+        if tour is None:
+            return None
+        return Priced(st[np.asarray(tour.order, dtype=np.int64)], float(tour.travel_s),
+                      float(tour.lower_bound_s), bool(tour.proven), calib, measuring_s)
+    start = feasible_order(sp, n_s)
+    if start is None:
+        return None
+    found, _ = search(sp[start], motion.travel(st[start]), n_s, max_orders=POLISH_ORDERS_PER_M3 * m ** 3,
+                      start=np.arange(m, dtype=np.int64), kicks=False)
+    if found is None:
+        return None
+    order = np.asarray(start, dtype=np.int64)[found[0]]
+    return Priced(st[order], float(found[1]), 0.0, False, calib, measuring_s)
 
 
 # --------------------------------------------------------------------------- bounds
@@ -732,11 +764,13 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
         state.lower_bound_s = max(state.lower_bound_s, calib_lb + travel_s + measuring_s)
 
     try:
-        if r.z.size <= MAX_CHAIN_NODES and r.sph.shape[1] <= MAX_SPHERES:
+        if r.z.size <= MAX_BLOCK_NODES and r.sph.shape[1] <= MAX_SPHERES:
             state.stats["chain_floor"] = "stopped"       # until it ends by itself
             rows = np.arange(r.z.size, dtype=np.int64)
             upper = state.best.cycle_s - measuring_s - calib_lb   # a travel that proves the best
-            found = chain_floor(r.cov, r.sph_words[:, 0].astype(np.int64), r.dist(rows, rows),
+            # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
+            d = r.dist(rows, rows) if r.z.size <= MAX_CHAIN_NODES else r.dist
+            found = chain_floor(r.cov, r.sph_words[:, 0].astype(np.int64), d,
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
