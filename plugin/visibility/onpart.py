@@ -114,6 +114,40 @@ def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: floa
     return OnPart(ok, dist, angle)
 
 
+def face_normals_near(surface: object | None, point: FloatArray, along: FloatArray | None = None,
+                      within_mm: float = 0.05, distinct_deg: float = 5.0) -> FloatArray:
+    """The outward normals (K, 3) of the faces of ``surface`` (a trimesh or a list of them)
+    that pass within ``within_mm`` of ``point``, distinct by ``distinct_deg``; with ``along``
+    only faces that contain that direction (a line lying on them). Largest face area first,
+    so a line on one face gives that face, an edge its two faces. Empty without a surface."""
+    from trimesh.triangles import closest_point
+
+    p = np.asarray(point, dtype=np.float64).reshape(3)
+    found: list[tuple[float, FloatArray]] = []
+    meshes: list[Any] = surface if isinstance(surface, list) else [] if surface is None else [surface]
+    for mesh in meshes:
+        tri = np.asarray(mesh.triangles, dtype=np.float64)
+        lo, hi = tri.min(axis=1) - within_mm, tri.max(axis=1) + within_mm
+        idx = np.flatnonzero(np.all((lo <= p) & (p <= hi), axis=1))
+        if not len(idx):
+            continue
+        cp = closest_point(tri[idx], np.repeat(p[None], len(idx), axis=0))
+        idx = idx[np.linalg.norm(cp - p, axis=1) <= within_mm]
+        normals = np.asarray(mesh.face_normals, dtype=np.float64)[idx]
+        areas = np.asarray(mesh.area_faces, dtype=np.float64)[idx]
+        if along is not None:
+            a = np.asarray(along, dtype=np.float64) / np.linalg.norm(along)
+            flat = np.abs(normals @ a) <= np.sin(np.radians(distinct_deg))
+            normals, areas = normals[flat], areas[flat]
+        found += list(zip(areas.tolist(), normals, strict=True))
+    out: list[FloatArray] = []
+    cos = np.cos(np.radians(distinct_deg))
+    for _, n in sorted(found, key=lambda x: -x[0]):
+        if all(float(n @ m) < cos for m in out):
+            out.append(n)
+    return np.asarray(out, dtype=np.float64).reshape(-1, 3)
+
+
 def keep_filter(
     surface: object | None, tolerance_mm: float = 0.1
 ) -> Callable[[FloatArray, FloatArray], np.ndarray] | None:
@@ -236,6 +270,12 @@ def leave_out_features(cell: Cell, names: list[str]) -> None:
     cell.characteristics = kept
 
 
+#: a runout is controlled about a datum axis (ASME Y14.5); a runout characteristic whose
+#: source gives no datum reference frame cannot be evaluated, and every output says so by name
+RUNOUTS = ("CircularRunout", "TotalRunout")
+RUNOUT_WITHOUT_DATUM = "RUNOUT_WITHOUT_DATUM"
+
+
 def left_out_stats(cell: Cell, moved: list[str], unreached: set[str] | None = None) -> dict[str, object]:
     """The program statistics that say what the plan does not carry (``left_out``: what, id,
     reason; always present, maybe empty), which characteristics are not evaluable (on the
@@ -245,6 +285,13 @@ def left_out_stats(cell: Cell, moved: list[str], unreached: set[str] | None = No
     out["not_evaluable"] = [{"characteristic": ch.name, "reason": "not evaluable: features "
                              + ", ".join(n for n in ch.features if n in gone) + " unreached"}
                             for ch in cell.characteristics if gone & set(ch.features)]
+    for ch in cell.characteristics:
+        if ch.kind in RUNOUTS and ch.datum_frame is None:
+            log.warning("%s: characteristic %r (%s) has no datum reference frame: %s",
+                        cell.source or cell.name, ch.name, ch.kind, RUNOUT_WITHOUT_DATUM)
+            out["not_evaluable"].append(  # type: ignore[attr-defined]
+                {"characteristic": ch.name, "reason": f"not evaluable: {RUNOUT_WITHOUT_DATUM} (the source "
+                 "gives this runout no datum reference frame; a runout is evaluated about a datum axis)"})
     if cell.qif_sources:
         out["qif_sources"] = [{"file": f, "qpid": q, "id_max": m} for f, q, m in cell.qif_sources]
     if moved:
