@@ -60,6 +60,8 @@ from .uncertainty import (
     _displacement_operator,
     _fit_operator,
     build_chain,
+    chain_inserted,
+    chain_prefix_states,
     linearised,
     monte_carlo,
     registrations,
@@ -399,7 +401,11 @@ class _Problem:
     masks: NDArray[np.uint64] = field(init=False)
     readings: dict[int, tuple[IntArray, FloatArray]] = field(default_factory=dict)
 
+    work: int = 0              # (station, feature) pairs evaluated so far (the repair's effort)
+    work_limit: int = 0
+
     def __post_init__(self) -> None:
+        self.work_limit = WORK_PER_PAIR * int(self.vis.coverage.sum())
         self.masks = pack_rows(self.vis.spheres)  # spheres seen, as bit rows (N_s rule checks)
         self.centres = np.array([s.center_mm for s in self.cell.spheres], dtype=np.float64).reshape(-1, 3)
         self.seen = self.vis.coverage.any(axis=0)
@@ -415,19 +421,30 @@ class _Problem:
             got = self.readings[c] = (js, chain.sphere_cov[0])
         return got
 
-    def registrations(self, orders: IntArray) -> Registrations:
-        """The registration chains of the programs ``orders`` (B, m) (configuration indices), at once."""
-        uniq, inv = np.unique(orders, return_inverse=True)
+    def padded(self, confs: IntArray) -> tuple[IntArray, FloatArray]:
+        """The spheres (..., n) (−1 padding) configurations ``confs`` (...) measure, and their
+        covariances (..., n, 3, 3), n the most spheres any configuration sees."""
+        uniq, inv = np.unique(confs, return_inverse=True)
         got = [self.sphere_readings(int(c)) for c in uniq]
-        n = max([len(js) for js, _ in got], default=0)
+        n = int(self.vis.spheres.sum(axis=1).max(initial=0))
         idx = np.full((len(uniq), n), -1, dtype=np.int64)
         cov = np.zeros((len(uniq), n, 3, 3))
         for u, (js, c) in enumerate(got):
             idx[u, :len(js)], cov[u, :len(js)] = js, c
-        inv = inv.reshape(orders.shape)
+        inv = inv.reshape(np.shape(confs))
+        return idx[inv], cov[inv]
+
+    def registrations(self, orders: IntArray) -> Registrations:
+        """The registration chains of the programs ``orders`` (B, m) (configuration indices), at once."""
         reg = self.cell.registration
-        return registrations(self.centres, idx[inv], cov[inv], reg.strategy,
+        return registrations(self.centres, *self.padded(orders), reg.strategy,
                              reg.calibration_mm(self.cell.sphere_names))
+
+    def prefix_states(self, order: IntArray) -> list[Any]:
+        """The chain's states before each station of ``order`` and after its last."""
+        js, cov = self.padded(np.asarray(order, dtype=np.int64)[None])
+        return chain_prefix_states(self.centres, js, cov, self.cell.registration.calibration_mm(
+            self.cell.sphere_names))
 
     def u95(self, orders: IntArray, allowed: BoolArray, base: FloatArray | None = None,
             first: IntArray | None = None) -> FloatArray:
@@ -446,6 +463,7 @@ class _Problem:
         regs = self.registrations(orders)
         bi, ti = np.nonzero((np.arange(m)[None, :] >= start[:, None]) & ~regs.broken)
         st, f, u = _pair_u95(self.cache, orders[bi, ti], regs.cov6[bi, ti], regs.centroid[bi, ti], allowed)
+        self.work += u.size
         out[bi[st], ti[st], f] = u
         return out
 
@@ -467,69 +485,121 @@ class _Problem:
         return fail.sum(axis=-1), excess
 
 
-#: configurations tried per repair step for the failing features' own best ones (see _candidates)
-FEATURE_CANDIDATES = 24
+#: candidate configurations screened per repair step: each failing feature's best few
+#: (smallest floor among its allowed ones), the tightest features first, up to this many
+SCREEN_CANDIDATES = 64
+#: configurations per failing feature among the screened candidates
+PER_FEATURE = 3
+#: screened insertions evaluated exactly (every station, every feature) per repair step
+EXACT_PER_STEP = 8
+#: the repair's effort over a whole budgeted plan, in (station, feature) pair evaluations
+#: (screening and exact), as a multiple of the covered (configuration, feature) pairs
+WORK_PER_PAIR = 4
 
 
-def _candidates(prob: _Problem, allowed: BoolArray, fail: BoolArray, limit: int = 6) -> IntArray:
-    """Configurations worth inserting: all when few; else each failing feature's own best
-    configuration (smallest best-achievable u95 among its allowed ones; the features
-    closest to their floor first, up to FEATURE_CANDIDATES), the ones best for the failing
-    features together, and the ones seeing the most spheres (registration)."""
-    n = len(prob.conf)
-    if n <= 64:
-        return np.arange(n, dtype=np.int64)
+def _candidates(prob: _Problem, allowed: BoolArray, fail: BoolArray, order: IntArray) -> IntArray:
+    """Configurations (not in ``order``) worth screening for insertion, in a fixed order:
+    each failing feature's PER_FEATURE best ones by floor (the features closest to their
+    floor first), the best for the failing features together, and the ones seeing the most
+    spheres (registration); at most SCREEN_CANDIDATES."""
     low = np.where(allowed[:, fail], prob.lower[:, fail], np.inf)                    # (N, f)
-    own = np.argmin(low, axis=0)
-    best = low[own, np.arange(low.shape[1])]
-    slack = best / np.maximum(prob.budget[fail], 1e-300)        # floor / target: the tight ones first
-    pick = own[np.argsort(slack, kind="stable")][np.isfinite(np.sort(slack, kind="stable"))]
-    _, first = np.unique(pick, return_index=True)
-    per_feature = pick[np.sort(first)][:FEATURE_CANDIDATES]
-    score = low.min(axis=1)
-    by_feature = np.argsort(score, kind="stable")[:limit]
-    by_spheres = np.argsort(-prob.vis.spheres.sum(axis=1), kind="stable")[:limit]
-    return np.unique(np.concatenate([per_feature, by_feature[np.isfinite(score[by_feature])], by_spheres]))
+    low[order] = np.inf
+    k = min(PER_FEATURE, low.shape[0])
+    own = np.argsort(low, axis=0, kind="stable")[:k]                                # (k, f)
+    val = np.take_along_axis(low, own, axis=0)
+    slack = val[0] / np.maximum(prob.budget[fail], 1e-300)     # floor / target: the tight ones first
+    by_tight = np.argsort(slack, kind="stable")
+    pick = own[:, by_tight].T.reshape(-1)[np.isfinite(val[:, by_tight].T.reshape(-1))]
+    score = low.min(axis=1) if low.shape[1] else np.full(low.shape[0], np.inf)
+    by_feature = np.argsort(score, kind="stable")[:PER_FEATURE * 2]
+    spheres = np.where(np.isin(np.arange(len(prob.conf)), order), -1, prob.vis.spheres.sum(axis=1))
+    by_spheres = np.argsort(-spheres, kind="stable")[:PER_FEATURE * 2]
+    every = np.concatenate([pick, by_feature[np.isfinite(score[by_feature])], by_spheres[spheres[by_spheres] > 0]])
+    _, first = np.unique(every, return_index=True)
+    return every[np.sort(first)][:SCREEN_CANDIDATES].astype(np.int64)
 
 
-def _insertions(prob: _Problem, order: IntArray, allowed: BoolArray, fail: BoolArray) -> tuple[
-        IntArray, IntArray]:
-    """Every N_s-feasible program ``order`` with one candidate station inserted (any
-    position), in (candidate, position) order, and the insertion positions."""
-    tried = [c for c in _candidates(prob, allowed, fail) if c not in order]
-    if not tried:
-        return np.zeros((0, len(order) + 1), dtype=np.int64), np.zeros(0, dtype=np.int64)
-    positions = np.arange(len(order) + 1)
-    trials = np.concatenate([np.stack([np.insert(order, p, c) for p in positions]) for c in tried])
-    at = np.tile(positions, len(tried))
-    ok = orders_feasible(trials, prob.masks, prob.cell.n_s)
-    return trials[ok], at[ok]
+def _insertions(prob: _Problem, order: IntArray, cands: IntArray) -> tuple[IntArray, IntArray, IntArray]:
+    """Every N_s-feasible program ``order`` with one of ``cands`` inserted (any position),
+    in (candidate, position) order: the programs (K, m + 1), their candidate and position."""
+    m = len(order)
+    pos = np.arange(m + 1)
+    t = np.arange(m + 1)
+    src = np.where(t[None] < pos[:, None], t[None], t[None] - 1)                      # (m+1, m+1)
+    base = np.concatenate([order, [0]])[np.where(src >= 0, src, m)]
+    trials = np.where(t[None, None] == pos[None, :, None], cands[:, None, None], base[None])
+    trials = trials.reshape(-1, m + 1).astype(np.int64)
+    cand = np.repeat(cands, m + 1)
+    at = np.tile(pos, len(cands))
+    ok = orders_feasible(trials, prob.masks, prob.cell.n_s) if len(trials) else np.zeros(0, dtype=bool)
+    return trials[ok], cand[ok], at[ok]
 
 
-def _repair(prob: _Problem, order: IntArray, allowed: BoolArray,
-            max_insertions: int = 8) -> IntArray:
-    """Greedy insertions (up to ``max_insertions`` = 8 a round, stopping when none helps): add the
-    station (any configuration, at any position that keeps the
-    N_s rule) that most lowers the failing features, then their total excess; repeat.
+def _screen(prob: _Problem, order: IntArray, allowed: BoolArray, best: FloatArray) -> tuple[IntArray, IntArray]:
+    """The EXACT_PER_STEP most promising insertions (programs, insertion positions), ranked
+    by the failing features' count, then total excess, after the insertion: each candidate
+    at its best position after the first, and the best few as a new first station. ``chain``: the
+    inserted station's registration on the state its prefix leaves
+    (:func:`~.uncertainty.chain_inserted`; the stations after it kept as they are), one
+    batch for every (candidate, position); ``nominal`` / ``network``: the registration does
+    not depend on the order, so one position per candidate (the last feasible) and the
+    whole program's registration, on the failing features only."""
+    fail = prob.failing(best)
+    cands = _candidates(prob, allowed, fail, order)
+    trials, cand, at = _insertions(prob, order, cands)
+    if len(trials) == 0:
+        return trials, at
+    only = allowed & fail[None]
+    if prob.cell.registration.strategy == "chain":
+        states = prob.prefix_states(order)
+        js, cov = prob.padded(cand)
+        cov6, cen, broken = chain_inserted(prob.centres, states, at, js, cov)
+        ok = np.flatnonzero(~broken)
+        st, f, u = _pair_u95(prob.cache, cand[ok], cov6[ok], cen[ok], only)
+        prob.work += u.size
+        got = np.full((len(trials), only.shape[1]), np.inf)
+        got[ok[st], f] = u
+        new = np.minimum(best[None], got)
+    else:
+        last = np.flatnonzero(np.r_[cand[1:] != cand[:-1], True])
+        trials, at, cand = trials[last], at[last], cand[last]
+        new = prob.u95(trials, only).min(axis=1, initial=np.inf)
+        new = np.where(fail[None], new, best[None])
+    counts, excess = prob.score(new)
+    rank = np.lexsort((np.arange(len(trials)), excess, counts))
+    # a new first station re-roots the chain (every later one changes): screened apart, fewer kept
+    head = rank[at[rank] == 0][:EXACT_PER_STEP // 4]
+    rest = rank[at[rank] > 0]
+    _, first = np.unique(cand[rest], return_index=True)
+    rank = np.concatenate([rest[np.sort(first)][:EXACT_PER_STEP - len(head)], head])
+    return trials[rank], at[rank]
 
-    All insertions of a step are evaluated at once (:meth:`_Problem.u95`, batched over the
-    programs, the shared prefix of each copied); ties go to the first in (candidate,
-    position) order."""
+
+def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions: int = 8) -> IntArray:
+    """Greedy insertions (up to ``max_insertions`` = 8 a round, stopping when none helps or
+    the plan's work limit is spent): add the station (any configuration, at any position
+    that keeps the N_s rule) that most lowers the failing features, then their total excess.
+
+    Each step screens the insertions cheaply (:func:`_screen`), then evaluates the best
+    EXACT_PER_STEP exactly on every station and feature (:meth:`_Problem.u95`, the shared
+    prefix copied); ties go to the first in screening order. Deterministic: no clock."""
     u95 = prob.evaluate(order, allowed)[2]
     best = u95.min(axis=0, initial=np.inf)
     for _ in range(max_insertions):
         count, excess = prob.score(best)
-        if count == 0:
+        if count == 0 or prob.work >= prob.work_limit:
             break
-        trials, at = _insertions(prob, order, allowed, prob.failing(best))
+        trials, at = _screen(prob, order, allowed, best)
         if len(trials) == 0:
             break
         rows = prob.u95(trials, allowed, base=u95, first=at)
         counts, excesses = prob.score(rows.min(axis=1, initial=np.inf))
+        log.debug("repair step: %d failing (excess %.4f mm); best exact insertion %d", count, excess,
+                  int(counts.min()))
         better = np.flatnonzero((counts < count) | ((counts == count) & (excesses < excess)))
         if better.size == 0:
             break
-        pick = better[np.lexsort((excesses[better], counts[better]))[0]]
+        pick = better[np.lexsort((better, excesses[better], counts[better]))[0]]
         order, u95 = trials[pick], rows[pick]
         best = u95.min(axis=0, initial=np.inf)
     return order

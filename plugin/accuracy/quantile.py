@@ -16,8 +16,8 @@
 
 Speed: the figure depends on Σ only through √λ_max and the two ratios λ₂/λ_max, λ₃/λ_max,
 so a table of r95/√λ_max over the ratios (65 × 65, computed once per process on first use,
-bilinear interpolation, relative error < 2·10⁻⁵) serves the planner's millions of
-candidate pairs (``exact=False``); ``exact=True`` (what programs report) polishes the
+bilinear interpolation, relative error < 2·10⁻⁵; eigenvalues in closed form) serves the
+planner's millions of candidate pairs (``exact=False``); ``exact=True`` (what programs report) polishes the
 tabulated value by two Newton steps of the quadrature, to ~1e-9 (the quadrature's own
 error, 16 × 16 nodes: < 1e-7 relative even for ratios of 10⁻⁶).
 """
@@ -101,9 +101,28 @@ def _table() -> FloatArray:
     return out
 
 
-def _ratios(cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+def eigvalsh3(a: FloatArray) -> FloatArray:
+    """Eigenvalues, ascending (..., 3), of symmetric 3 × 3 matrices (..., 3, 3) in closed form
+    (the trigonometric solution of the characteristic cubic, O. K. Smith, CACM 4(4), 1961):
+    elementwise numpy, about 2.5× faster than LAPACK's per-matrix calls; absolute error
+    ~1e-13 of the largest eigenvalue."""
+    a11, a22, a33 = a[..., 0, 0], a[..., 1, 1], a[..., 2, 2]
+    a12, a13, a23 = a[..., 0, 1], a[..., 0, 2], a[..., 1, 2]
+    q = (a11 + a22 + a33) / 3.0
+    b11, b22, b33 = a11 - q, a22 - q, a33 - q
+    p = np.sqrt((b11 * b11 + b22 * b22 + b33 * b33 + 2.0 * (a12 * a12 + a13 * a13 + a23 * a23)) / 6.0)
+    det = b11 * (b22 * b33 - a23 * a23) - a12 * (a12 * b33 - a23 * a13) + a13 * (a12 * a23 - b22 * a13)
+    ps = np.where(p > 0, p, 1.0)
+    phi = np.arccos(np.clip(det / (2.0 * ps**3), -1.0, 1.0)) / 3.0
+    top = q + 2.0 * p * np.cos(phi)
+    low = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    out: FloatArray = np.stack([low, 3.0 * q - top - low, top], axis=-1)
+    return out
+
+
+def _ratios(cov: FloatArray, closed_form: bool = False) -> tuple[FloatArray, FloatArray]:
     """√λ_max (...) and the eigenvalue ratios (..., 2) of covariances (..., 3, 3)."""
-    lam = np.maximum(np.linalg.eigvalsh(cov), 0.0)
+    lam = np.maximum(eigvalsh3(cov) if closed_form else np.linalg.eigvalsh(cov), 0.0)
     top = lam[..., 2]
     safe = np.where(top > 0, top, 1.0)
     return np.sqrt(top), np.stack([lam[..., 1] / safe, lam[..., 0] / safe], axis=-1)
@@ -127,7 +146,7 @@ def radius95(cov: FloatArray, exact: bool = True) -> FloatArray:
     c = np.asarray(cov, dtype=np.float64)
     finite: NDArray[np.bool_] = np.asarray(np.isfinite(c).all(axis=(-1, -2)))
     c = np.where(finite[..., None, None], c, 0.0)
-    root, ab = _ratios(c)
+    root, ab = _ratios(c, closed_form=not exact)
     factor = _interpolate(ab)
     if exact and factor.size:
         flat = ab.reshape(-1, 2)

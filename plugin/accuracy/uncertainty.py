@@ -287,9 +287,10 @@ def _reading_cov(gy: FloatArray, cov: FloatArray) -> FloatArray:
     return out
 
 
-def _station(st: _State, centres: FloatArray, t: int, jt: IntArray, ok: NDArray[np.bool_],
+def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, ok: NDArray[np.bool_],
              cov: FloatArray) -> tuple[Any, ...]:
-    """One station of B chains: its fit and transform covariance, then the state update.
+    """One station of B chains (at position ``t``, per chain or for all): its fit and
+    transform covariance, then the state update.
 
     Every quantity is linear in (the station's readings y, the state X): the transform
     ξ = [ω; τ] = Gʸ y + Gˣ X, each sphere's new estimate y_q − [r_q]×ω + τ = Eʸ y + Eˣ X;
@@ -299,7 +300,7 @@ def _station(st: _State, centres: FloatArray, t: int, jt: IntArray, ok: NDArray[
     n_s = len(centres)
     rows, eye = np.arange(b_n)[:, None], np.eye(3)
     has_ref = ok & st.known[rows, jt]                 # fitted to its best estimate (t > 0)
-    reg = ok if t == 0 else has_ref
+    reg = np.where((np.broadcast_to(np.asarray(t), (b_n,)) == 0)[:, None], ok, has_ref)
     sw = np.where(has_ref, st.sum_w[rows, jt], 1.0)
     p_jj = st.p[rows, jt, :, jt]                                              # (B, n, 3, 3)
     ref_var = np.where(has_ref, np.einsum("bqii->bq", p_jj) / (3 * sw**2), 0.0)
@@ -404,6 +405,38 @@ def _registrations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArra
 
     return Registrations(stacked(0, (6, 6)), stacked(1, (3,)), stacked(2, ()), stacked(3, ()).astype(bool),
                          stacked(4, (n,)).astype(bool), stacked(5, (n,)), stacked(6, (n,)))
+
+
+def chain_prefix_states(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray,
+                        calibration_mm: FloatArray | None = None) -> list[_State]:
+    """The chain's sphere-estimate state before each of its stations and after the last
+    (m + 1 states) for one program (``spheres`` (1, m, n), ``sphere_cov`` (1, m, n, 3, 3)):
+    what a station inserted at position p is registered on."""
+    _, m, _ = spheres.shape
+    valid = spheres >= 0
+    js = np.where(valid, spheres, 0)
+    cov = np.where(valid[..., None, None], sphere_cov, 0.0)
+    st = _initial_state(1, len(centres), calibration_mm)
+    out = [_State(st.p.copy(), st.sum_w.copy(), st.known.copy(), st.bad.copy())]
+    for t in range(m):
+        _station(st, centres, t, js[:, t], valid[:, t], cov[:, t])
+        out.append(_State(st.p.copy(), st.sum_w.copy(), st.known.copy(), st.bad.copy()))
+    return out
+
+
+def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, spheres: IntArray,
+                   sphere_cov: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """The registration (cov6 (B, 6, 6), centroid (B, 3), broken (B,)) of B stations, each
+    inserted at position ``at[b]`` of the program whose :func:`chain_prefix_states` are
+    ``states``, measuring ``spheres`` (B, n) (−1 padding) with covariances (B, n, 3, 3). The
+    stations after it are not recomputed (screening; the exact figure is :func:`registrations`)."""
+    pick = [states[int(a)] for a in at]
+    st = _State(np.concatenate([x.p for x in pick]), np.concatenate([x.sum_w for x in pick]),
+                np.concatenate([x.known for x in pick]), np.concatenate([x.bad for x in pick]))
+    valid = spheres >= 0
+    cov6, c, _cond, broken, *_ = _station(st, centres, np.asarray(at), np.where(valid, spheres, 0), valid,
+                                          np.where(valid[..., None, None], sphere_cov, 0.0))
+    return cov6, c, broken
 
 
 def _registrations_other(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray, strategy: str,
