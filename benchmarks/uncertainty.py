@@ -5,7 +5,7 @@ Plans the industrial example (``python examples/make_example_cell.py --size indu
 two uncertainty paths over its program and compares them:
 
     python benchmarks/uncertainty.py [--json] [--quick] [--runs 3] [--samples 2000] [--cell cell.yaml]
-    python benchmarks/uncertainty.py --budget 0.03 [--json] [--runs 1]
+    python benchmarks/uncertainty.py --budget 0.03 [--strategy network] [--json] [--runs 3]
     python benchmarks/uncertainty.py --strategies [--stations 25] [--table u95.csv] [--json]
     python benchmarks/uncertainty.py --per-scan [--cell cell.yaml] [--json]
 
@@ -23,7 +23,8 @@ random on a 20° cap, fitted scan by scan) against the linearised models of the 
 
 ``--budget MM``: instead, plan the cell with the global budget ``max_uncertainty_mm = MM``
 (``lrplan.accuracy.budget.plan_with_budget``: solve, repair, verify) and report its median wall
-and CPU time, its ratio to the baseline kernel, the stations found, the relaxation's
+and CPU time beside the unbudgeted plan's (same cell, same run; ``budgeted_to_unbudgeted_cpu_ratio``,
+target ≤ 2), its ratio to the baseline kernel, the stations found, the relaxation's
 bound, the rounds, the number of candidate programs evaluated (linearised) and the features
 over budget.
 
@@ -42,6 +43,7 @@ Target: Monte Carlo within 2 s for ≥ 1,000 samples.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import subprocess
@@ -218,9 +220,15 @@ def measure_per_scan(cell_path: Path, samples: int) -> dict[str, Any]:
     return out
 
 
-def measure_budget(cell_path: Path, runs: int, budget_mm: float) -> dict[str, Any]:
-    """The budgeted plan of the cell (global budget ``budget_mm``): time and outcome."""
+def measure_budget(cell_path: Path, runs: int, budget_mm: float, strategy: str | None = None) -> dict[str, Any]:
+    """The budgeted plan of the cell (global budget ``budget_mm``; registration ``strategy``
+    instead of the cell's, spheres as the cell declares them): time and outcome."""
     from lrplan.accuracy import budget as budget_module
+    def load() -> Any:
+        cell = lrplan.load(cell_path)
+        if strategy:
+            cell.registration = dataclasses.replace(cell.registration, strategy=strategy)
+        return cell
 
     base = baseline_s(runs)
     calls = {"n": 0}
@@ -230,9 +238,11 @@ def measure_budget(cell_path: Path, runs: int, budget_mm: float) -> dict[str, An
         calls["n"] += len(orders)
         return u95(self, orders, *a, **k)
 
+    # the unbudgeted plan (same cell, same options, with its accuracy) timed in the same run
+    free_wall, free_cpu, _ = _median_s(lambda: run(load(), time_limit_s=120.0), runs)
     budget_module._Problem.u95 = counted  # type: ignore[method-assign]
     try:
-        wall, cpu, planned = _median_s(lambda: run(lrplan.load(cell_path), max_uncertainty_mm=budget_mm,
+        wall, cpu, planned = _median_s(lambda: run(load(), max_uncertainty_mm=budget_mm,
                                                    time_limit_s=120.0), runs)
     finally:
         budget_module._Problem.u95 = u95  # type: ignore[method-assign]
@@ -257,6 +267,8 @@ def measure_budget(cell_path: Path, runs: int, budget_mm: float) -> dict[str, An
             np.where(np.isfinite(b.best_achievable_mm), b.best_achievable_mm, np.nan))), 6),
         "over_budget_reasons": reasons,
         "budgeted_plan_s": round(wall, 3), "budgeted_plan_cpu_s": round(cpu, 3),
+        "unbudgeted_plan_s": round(free_wall, 3), "unbudgeted_plan_cpu_s": round(free_cpu, 3),
+        "budgeted_to_unbudgeted_cpu_ratio": round(cpu / max(free_cpu, 1e-9), 2),
         "baseline_sort_2e22_s": round(base, 4), "budgeted_plan_ratio_to_baseline": round(wall / base, 2),
         "stations": planned.program.n_stations, "relaxation_bound": b.relaxation_bound,
         "budget_proven": b.proven, "rounds": b.rounds, "programs_evaluated": calls["n"] // max(runs, 1),
@@ -273,6 +285,8 @@ def main() -> None:
     ap.add_argument("--cell", type=Path, help="a cell file (default: the industrial example)")
     ap.add_argument("--quick", action="store_true", help="the medium example, one run")
     ap.add_argument("--budget", type=float, metavar="MM", help="time the plan with this u95 budget (mm)")
+    ap.add_argument("--strategy", choices=("chain", "nominal", "network"),
+                    help="with --budget: plan with this registration strategy instead of the cell's")
     ap.add_argument("--strategies", action="store_true",
                     help="u95 per feature for chain, nominal and network, linearised and Monte Carlo")
     ap.add_argument("--stations", type=int,
@@ -295,7 +309,7 @@ def main() -> None:
         elif args.per_scan:
             out = measure_per_scan(cell_path, args.samples)
         elif args.budget is not None:
-            out = measure_budget(cell_path, args.runs, args.budget)
+            out = measure_budget(cell_path, args.runs, args.budget, args.strategy)
         else:
             out = measure(cell_path, args.runs, args.samples)
     if args.json:

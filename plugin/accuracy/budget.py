@@ -19,6 +19,13 @@ Design (what is proven and what is not):
    This step is a heuristic: the same configuration might be registered better in another
    program, so the count found after an iteration is an upper bound; the lower bound stays
    the relaxation's, and the count is reported proven only when it reaches that bound.
+   At most ``max_rounds`` rounds; planning stops after a round that does not improve the
+   best program so far (fewer features over budget, then fewer stations).
+4. **Repair.** Each round's program is repaired by greedy insertions (:func:`_repair`):
+   the insertions are screened cheaply (:func:`_screen`), the best EXACT_PER_STEP
+   evaluated exactly. The repair's effort over the whole plan is bounded in counted work:
+   WORK_PER_PAIR × (covered configuration–feature pairs) (station, feature) evaluations
+   (grows with the instance; no clock), after which the best program found is kept.
 
 Features no configuration can measure within budget (by the relaxation) are measured
 anyway, best effort, and reported with their best achievable U95 (the instrument-only
@@ -42,8 +49,8 @@ from ..model.cell import Cell, feature_points
 from ..model.instrument import (
     Instrument,
     Registration,
+    beam_frames,
     lateral_sigmas_mm,
-    point_covariances_mm2,
     range_sigma_mm,
     sphere_covariances_mm2,
 )
@@ -83,31 +90,43 @@ Solver = Callable[[BoolArray], Solution]
 
 def _rotate(rot: FloatArray, v: FloatArray) -> FloatArray:
     """rot @ v row by row, (n, 3, 3) and (n, 3)."""
-    out: FloatArray = (rot * v[:, None, :]).sum(axis=2)
+    out: FloatArray = np.einsum("nij,nj->ni", rot, v)
     return out
 
 
 def _pair_point_covariances(cell: Cell, inst: Instrument, conf: Configurations, conf_of: IntArray,
                             rows: IntArray) -> FloatArray:
-    """Noise covariance (mm², cell frame) of point ``rows`` measured from configurations ``conf_of``."""
+    """Noise covariance (mm², table frame) of point ``rows`` measured from configurations
+    ``conf_of``: the beam's range, azimuth and elevation directions (found in the cell frame,
+    where the sensor's axes are) rotated into the table frame, where the covariance is formed."""
     pts, nrm, _, _ = feature_points(cell)
     tt = cell.turntable
-    thetas, which = np.unique(conf.theta_deg[conf_of], return_inverse=True)
-    rot = rotation_matrices(thetas, tt.axis_direction)[which.reshape(-1)]
-    x = tt.axis_point_mm + _rotate(rot, pts[rows] - tt.axis_point_mm)
-    n_cell = _rotate(rot, nrm[rows])
-    d = x - beam_sources(cell, conf.z_mm[conf_of])
+    used, which = np.unique(conf_of, return_inverse=True)
+    which = which.reshape(-1)
+    rot = rotation_matrices(conf.theta_deg[used], tt.axis_direction)[which]
+    d = pts[rows] - _sources_in_table(cell, conf, used)[which]
     rng = np.linalg.norm(d, axis=1)
-    cos_inc = np.clip(-np.einsum("ij,ij->i", n_cell, d) / np.maximum(rng, 1e-300), -1.0, 1.0)
-    return point_covariances_mm2(inst, d, rng, np.degrees(np.arccos(np.abs(cos_inc))), cell.sensor.frame)
+    cos_inc = np.clip(-np.einsum("ij,ij->i", nrm[rows], d) / np.maximum(rng, 1e-300), -1.0, 1.0)
+    _, e_az, e_el, cos_el = beam_frames(_rotate(rot, d), cell.sensor.frame)
+    rt = np.swapaxes(rot, 1, 2)
+    sr = range_sigma_mm(inst, rng, np.degrees(np.arccos(np.abs(cos_inc))))
+    s_az, s_el = lateral_sigmas_mm(inst, rng, cos_el)
+    u = d / np.maximum(rng, 1e-300)[:, None]
+    e_az, e_el = _rotate(rt, e_az), _rotate(rt, e_el)
+    out: FloatArray = ((sr**2)[:, None, None] * u[:, :, None] * u[:, None, :]
+                       + (s_az**2)[:, None, None] * e_az[:, :, None] * e_az[:, None, :]
+                       + (s_el**2)[:, None, None] * e_el[:, :, None] * e_el[:, None, :])
+    return out
 
 
-def _sources_in_table(cell: Cell, conf: Configurations) -> FloatArray:
-    """Beam source of every configuration in the table frame (N, 3)."""
+def _sources_in_table(cell: Cell, conf: Configurations, which: IntArray | None = None) -> FloatArray:
+    """Beam source of every configuration (or of configurations ``which``) in the table frame (n, 3)."""
     tt = cell.turntable
-    rot = rotation_matrices(conf.theta_deg, tt.axis_direction)
-    rel = beam_sources(cell, conf.z_mm) - tt.axis_point_mm
-    out: FloatArray = tt.axis_point_mm + (np.swapaxes(rot, 1, 2) * rel[:, None, :]).sum(axis=2)
+    idx = np.arange(len(conf)) if which is None else np.asarray(which)
+    thetas, inv = np.unique(conf.theta_deg[idx], return_inverse=True)
+    rot = rotation_matrices(thetas, tt.axis_direction)[inv.reshape(-1)]
+    rel = beam_sources(cell, conf.z_mm[idx]) - tt.axis_point_mm
+    out: FloatArray = tt.axis_point_mm + np.einsum("nji,nj->ni", rot, rel)
     return out
 
 
@@ -230,9 +249,7 @@ def floor_u95(cell: Cell, inst: Instrument, conf: Configurations, coverage: Bool
     out = np.full(coverage.shape, np.inf, dtype=np.float64)
     for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
         cov = _pair_point_covariances(cell, inst, conf, pc[pair], rows)
-        rot = rotation_matrices(conf.theta_deg[pc], cell.turntable.axis_direction)
         noise = np.add.reduceat(cov, first, axis=0) / (pn.astype(np.float64) ** 2)[:, None, None]
-        noise = np.swapaxes(rot, 1, 2) @ noise @ rot
         a = _displacement_operator(mean[pf], reg_c[pc])
         total = noise + a @ np.where(np.isfinite(reg_cov[pc]), reg_cov[pc], 0.0) @ np.swapaxes(a, 1, 2)
         val = radius95(total, exact=False) * (1.0 - TABLE_SLACK)
@@ -322,8 +339,6 @@ class _NoiseCache:
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         rows = starts[pair] + (np.arange(pair.size) - first[pair])
         cov = _pair_point_covariances(self.cell, self.inst, self.conf, np.full(pair.size, c), rows)
-        rot = rotation_matrices(self.conf.theta_deg[[c]], self.cell.turntable.axis_direction)[0]
-        cov = rot.T @ cov @ rot  # into the table frame, where the registration term lives
         sq = (counts.astype(np.float64) ** 2)[:, None, None]
         out: FloatArray = np.add.reduceat(cov, first, axis=0) / sq
         return out
@@ -434,10 +449,11 @@ class _Problem:
         inv = inv.reshape(np.shape(confs))
         return idx[inv], cov[inv]
 
-    def registrations(self, orders: IntArray) -> Registrations:
-        """The registration chains of the programs ``orders`` (B, m) (configuration indices), at once."""
+    def registrations(self, orders: IntArray, strategy: str | None = None) -> Registrations:
+        """The registrations of the programs ``orders`` (B, m) (configuration indices), at once
+        (the cell's strategy, or ``strategy``)."""
         reg = self.cell.registration
-        return registrations(self.centres, *self.padded(orders), reg.strategy,
+        return registrations(self.centres, *self.padded(orders), strategy or reg.strategy,
                              reg.calibration_mm(self.cell.sphere_names))
 
     def prefix_states(self, order: IntArray) -> list[Any]:
@@ -447,7 +463,7 @@ class _Problem:
             self.cell.sphere_names))
 
     def u95(self, orders: IntArray, allowed: BoolArray, base: FloatArray | None = None,
-            first: IntArray | None = None) -> FloatArray:
+            first: IntArray | None = None, strategy: str | None = None) -> FloatArray:
         """(B, m, F) linearised U95 (mm) of each feature if measured at station t of program b
         (instrument noise there + that station's registration); +inf where not allowed or the
         registration is ill-conditioned. Rows t < ``first[b]`` are a prefix shared with the
@@ -460,7 +476,7 @@ class _Problem:
             prefix = np.arange(m)[None, :] < start[:, None]
             bp, tp = np.nonzero(prefix)
             out[bp, tp] = base[tp]
-        regs = self.registrations(orders)
+        regs = self.registrations(orders, strategy)
         bi, ti = np.nonzero((np.arange(m)[None, :] >= start[:, None]) & ~regs.broken)
         st, f, u = _pair_u95(self.cache, orders[bi, ti], regs.cov6[bi, ti], regs.centroid[bi, ti], allowed)
         self.work += u.size
@@ -644,9 +660,10 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
             fail = (mc > budget) & ~prob.exempt & prob.seen
         log.info("budget round %d: %d stations, %d features over budget", rounds, len(order), int(fail.sum()))
         key = (int(fail.sum()), len(order))
-        if best_run is None or key < best_run[0]:
+        improved = best_run is None or key < best_run[0]
+        if improved:
             best_run = (key, sol, order, fs, fail, assessed)
-        if not fail.any():
+        if not fail.any() or not improved:  # met, or this round's re-solve did not help: stop
             break
         # drop the pairs that failed in this chain (heuristic step, module docstring), re-solve
         before = int(allowed.sum())
@@ -662,13 +679,44 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
         assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
-    res = _result(prob, sol, order, fs, fail, over, best_achievable, rounds, bound, proven, assessed)
+    notes = _not_met_notes(prob, order, allowed, fail | (prob.exempt & ~impossible))
+    res = _result(prob, sol, order, fs, fail, over, best_achievable, rounds, bound, proven, assessed, notes)
     res.budget_mm = budget
     res.target_mm = target
     res.stats["budget_margin"] = m
     res.stats["budget_bounds"] = "u95_mm (the 95 % radius of each feature's 3-D position error)"
     res.stats["registration_strategy"] = cell.registration.strategy
     return res
+
+
+def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: BoolArray) -> dict[int, str]:
+    """Per feature achievable by its floor but not met: what it gets under the declared
+    strategy (``chain``: also its best figure with one of its configurations as the first
+    station, the only one registered on its own readings alone) and which other strategy
+    meets it in this same program (``network``; ``nominal`` when every sphere is calibrated)."""
+    ks = np.flatnonzero(unmet)
+    if ks.size == 0:
+        return {}
+    only = allowed & unmet[None]
+    order = np.asarray(order, dtype=np.int64)
+    lines: dict[int, list[str]] = {int(k): [] for k in ks}
+    if prob.cell.registration.strategy == "chain":
+        confs = np.flatnonzero(only.any(axis=1))
+        first = prob.u95(confs[:, None], only)[:, 0].min(axis=0, initial=np.inf)
+        for k in ks:
+            if np.isfinite(first[k]):
+                where = "within" if first[k] <= prob.budget[k] else "over"
+                lines[int(k)].append(f"under chain its best u95 as the first station is {first[k]:.4f} mm, "
+                                     f"{where} the target; later stations carry the earlier ones' errors")
+    cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
+    others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
+              and (s != "nominal" or bool(np.isfinite(cal).all()))]
+    for strategy in others:
+        got = prob.u95(order[None], only, strategy=strategy)[0].min(axis=0, initial=np.inf)
+        for k in ks:
+            if got[k] <= prob.budget[k]:
+                lines[int(k)].append(f"{strategy} registration meets it in this program (u95 {got[k]:.4f} mm)")
+    return {k: "; " + "; ".join(v) for k, v in lines.items() if v}
 
 
 def _impossible_reason(best: float, budget: float, margin: float) -> str:
@@ -683,11 +731,11 @@ def _impossible_reason(best: float, budget: float, margin: float) -> str:
 
 def _result(prob: _Problem, sol: Solution, order: IntArray, fs: IntArray, fail: BoolArray,
             over: dict[int, str], best_achievable: FloatArray, rounds: int, bound: int, proven: bool,
-            assessed: tuple[Accuracy, Accuracy]) -> BudgetResult:
+            assessed: tuple[Accuracy, Accuracy], notes: dict[int, str]) -> BudgetResult:
     """The chosen program as a Solution, its assessment (linearised, Monte Carlo) and the proof status."""
     vis = prob.vis
     for k in np.flatnonzero(fail | (prob.exempt & ~np.isin(np.arange(len(fail)), list(over)))):
-        over.setdefault(int(k), "not met in the programs tried (not proven impossible)")
+        over.setdefault(int(k), "not met in the programs tried (not proven impossible)" + notes.get(int(k), ""))
     lin, mc = assessed
     cov_assign = np.zeros_like(vis.coverage)
     meas = np.flatnonzero(fs >= 0)
