@@ -220,7 +220,8 @@ def measure_per_scan(cell_path: Path, samples: int) -> dict[str, Any]:
     return out
 
 
-def measure_budget(cell_path: Path, runs: int, budget_mm: float, strategy: str | None = None) -> dict[str, Any]:
+def measure_budget(cell_path: Path, runs: int, budget_mm: float,
+                   strategy: str | None = None) -> dict[str, Any]:
     """The budgeted plan of the cell (global budget ``budget_mm``; registration ``strategy``
     instead of the cell's, spheres as the cell declares them): time and outcome."""
     from lrplan.accuracy import budget as budget_module

@@ -77,11 +77,17 @@ def test_every_feature_meets_its_tolerance_budget_or_is_reported_unmeetable(ctc0
             assert mc.feature_u95_mm[k] <= expected[k], fm.feature
             assert fm.u95_mm <= expected[k], fm.feature
     assert np.allclose(mc.feature_u95_mm, result.monte_carlo.feature_u95_mm)  # the planner's own check
+    # the station count: proven where it reaches the relaxation's bound (a set cover over the
+    # pairs within budget, with the N_s rule), else that bound and the gap are reported
+    assert program.n_stations >= result.relaxation_bound
+    assert program.station_lower_bound == result.relaxation_bound
+    closes = program.n_stations == result.relaxation_bound
+    assert result.proven == closes and program.stations_proven == closes
+    assert (program.status == "optimal") == closes or program.status == "time_limit"
+    if not closes:  # the gap is reported: the program's bound, not proven, not called optimal
+        assert program.status != "optimal" and program.station_lower_bound < program.n_stations
     if ratio is None:
-        # every feature met; the station count is the relaxation's bound where it is proven
-        # (the budgeted count is not always proven: then the bound and the gap are reported)
-        assert reported == 0 and program.n_stations >= result.relaxation_bound
-        assert not result.proven or program.n_stations == result.relaxation_bound
+        assert reported == 0  # every feature met
     else:
         assert 0 < reported < len(measured)
     report = {e["feature"]: e for e in result.report(cell.feature_names)["over_budget"]}

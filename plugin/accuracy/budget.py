@@ -20,7 +20,10 @@ Design (what is proven and what is not):
    program, so the count found after an iteration is an upper bound; the lower bound stays
    the relaxation's, and the count is reported proven only when it reaches that bound.
    At most ``max_rounds`` rounds; planning stops after a round that does not improve the
-   best program so far (fewer features over budget, then fewer stations).
+   best program so far (fewer features over budget, then fewer stations), or when every
+   feature is met with the bound's count. A round that meets every feature only with
+   stations the repair inserted drops the pairs that failed in the solver's own program and
+   re-solves, looking for a program of fewer stations (one that reaches the bound is proven).
 4. **Repair.** Each round's program is repaired by greedy insertions (:func:`_repair`):
    the insertions are screened cheaply (:func:`_screen`), the best EXACT_PER_STEP
    evaluated exactly. The repair's effort over the whole plan is bounded in counted work:
@@ -233,28 +236,82 @@ def registration_floor(cell: Cell, inst: Instrument, conf: Configurations, seen:
     return out, c
 
 
+def first_station_registration(cell: Cell, inst: Instrument, conf: Configurations, seen: BoolArray,
+                               registration: Registration, rows: NDArray[np.bool_] | None = None
+                               ) -> tuple[FloatArray, FloatArray]:
+    """Per configuration (or only where ``rows``; +inf elsewhere) the ``chain`` registration
+    (6 × 6 transform covariance about the point (N, 3)) of a first station there: fitted on
+    its own readings (and the calibrated spheres), so the same in every program (+inf where
+    ill-conditioned)."""
+    n_c = len(seen)
+    if rows is not None:
+        cov6, c = np.full((n_c, 6, 6), np.inf), np.zeros((n_c, 3))
+        if rows.any():
+            sub = np.flatnonzero(rows)
+            cov6[sub], c[sub] = first_station_registration(
+                cell, inst, Configurations(conf.z_mm[sub], conf.theta_deg[sub], len(sub), 1), seen[sub],
+                registration)
+        return cov6, c
+    centres = np.array([s.center_mm for s in cell.spheres], dtype=np.float64).reshape(-1, 3)
+    cov = configuration_sphere_covariances(cell, inst, conf, seen)           # (N, S, 3, 3)
+    n = int(seen.sum(axis=1).max(initial=0))
+    order = np.argsort(~seen, axis=1, kind="stable")[:, :n]                   # the seen spheres first
+    valid = np.take_along_axis(seen, order, axis=1)
+    idx = np.where(valid, order, -1)
+    cv = np.take_along_axis(cov, order[..., None, None], axis=1)
+    reg = registrations(centres, idx[:, None], cv[:, None], "chain", registration.calibration_mm(
+        cell.sphere_names))
+    out = reg.cov6[:, 0].copy()
+    out[reg.broken[:, 0]] = np.inf
+    return out, reg.centroid[:, 0]
+
+
+def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
+                  regs: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
+    """(N, F) per registration ``(cov6 (N, 6, 6), centroid (N, 3))`` the u95 (tabulated radius)
+    of each covered feature measured from each configuration: the exact instrument noise of
+    its points there (table frame) plus A·cov6·Aᵀ; +inf where not covered or the registration
+    is. The noise is computed once for all. Vectorised over the pairs, in chunks."""
+    pts, nrm, owner, _ = feature_points(cell)
+    n_f = coverage.shape[1]
+    counts = np.bincount(owner, minlength=n_f)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    mean = np.add.reduceat(pts, starts, axis=0) / counts[:, None] if len(pts) else np.zeros((0, 3))
+    outs = [np.full(coverage.shape, np.inf, dtype=np.float64) for _ in regs]
+    for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
+        cov = _pair_point_covariances(cell, inst, conf, pc[pair], rows)
+        noise = np.add.reduceat(cov, first, axis=0) / (pn.astype(np.float64) ** 2)[:, None, None]
+        for out, (reg_cov, reg_c) in zip(outs, regs, strict=True):
+            a = _displacement_operator(mean[pf], reg_c[pc])
+            fin = np.asarray(np.isfinite(reg_cov[pc]).all(axis=(1, 2)), dtype=bool)
+            reg_term: FloatArray = a @ np.where(fin[:, None, None], reg_cov[pc], 0.0) @ np.swapaxes(a, 1, 2)
+            total = noise + reg_term
+            out[pc, pf] = np.where(fin, radius95(total, exact=False), np.inf)
+    return outs
+
+
 def floor_u95(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray, seen: BoolArray,
               registration: Registration) -> FloatArray:
     """(N, F) the best u95 (95 % radius, mm) each covered feature can have when measured from
     each configuration, on the best registration (:func:`registration_floor`): the exact
     instrument noise of its points there (table frame) plus A·Cov ξ_min·Aᵀ; +inf where not
     covered. A lower bound on the figure in any program (exact for ``nominal``); lowered by
-    TABLE_SLACK for the tabulated radius. Vectorised over the pairs, in chunks."""
-    pts, nrm, owner, _ = feature_points(cell)
-    n_f = coverage.shape[1]
-    counts = np.bincount(owner, minlength=n_f)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    mean = np.add.reduceat(pts, starts, axis=0) / counts[:, None] if len(pts) else np.zeros((0, 3))
-    reg_cov, reg_c = registration_floor(cell, inst, conf, seen, registration)
-    out = np.full(coverage.shape, np.inf, dtype=np.float64)
-    for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
-        cov = _pair_point_covariances(cell, inst, conf, pc[pair], rows)
-        noise = np.add.reduceat(cov, first, axis=0) / (pn.astype(np.float64) ** 2)[:, None, None]
-        a = _displacement_operator(mean[pf], reg_c[pc])
-        total = noise + a @ np.where(np.isfinite(reg_cov[pc]), reg_cov[pc], 0.0) @ np.swapaxes(a, 1, 2)
-        val = radius95(total, exact=False) * (1.0 - TABLE_SLACK)
-        out[pc, pf] = np.where(np.isfinite(reg_cov[pc]).all(axis=(1, 2)), val, np.inf)
-    return out
+    TABLE_SLACK for the tabulated radius."""
+    return floor_and_first_u95(cell, inst, conf, coverage, seen, registration)[0]
+
+
+def floor_and_first_u95(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
+                        seen: BoolArray, registration: Registration) -> tuple[FloatArray, FloatArray | None]:
+    """:func:`floor_u95` and, for ``chain``, the (N, F) u95 of each covered feature measured by
+    a first station at each configuration (:func:`first_station_registration`): a figure some
+    program reaches (the witness that the feature can meet a budget under ``chain``), not a
+    bound; None for the other strategies."""
+    regs = [registration_floor(cell, inst, conf, seen, registration)]
+    if registration.strategy == "chain":
+        regs.append(first_station_registration(cell, inst, conf, seen, registration))
+    outs = _pair_figures(cell, inst, conf, coverage, regs)
+    outs[0] *= 1.0 - TABLE_SLACK
+    return outs[0], (outs[1] if len(outs) > 1 else None)
 
 
 def tolerance_spans_mm(cell: Cell) -> list[float | None]:
@@ -530,7 +587,8 @@ def _candidates(prob: _Problem, allowed: BoolArray, fail: BoolArray, order: IntA
     by_feature = np.argsort(score, kind="stable")[:PER_FEATURE * 2]
     spheres = np.where(np.isin(np.arange(len(prob.conf)), order), -1, prob.vis.spheres.sum(axis=1))
     by_spheres = np.argsort(-spheres, kind="stable")[:PER_FEATURE * 2]
-    every = np.concatenate([pick, by_feature[np.isfinite(score[by_feature])], by_spheres[spheres[by_spheres] > 0]])
+    every = np.concatenate([pick, by_feature[np.isfinite(score[by_feature])],
+                            by_spheres[spheres[by_spheres] > 0]])
     _, first = np.unique(every, return_index=True)
     return every[np.sort(first)][:SCREEN_CANDIDATES].astype(np.int64)
 
@@ -551,7 +609,8 @@ def _insertions(prob: _Problem, order: IntArray, cands: IntArray) -> tuple[IntAr
     return trials[ok], cand[ok], at[ok]
 
 
-def _screen(prob: _Problem, order: IntArray, allowed: BoolArray, best: FloatArray) -> tuple[IntArray, IntArray]:
+def _screen(prob: _Problem, order: IntArray, allowed: BoolArray,
+            best: FloatArray) -> tuple[IntArray, IntArray]:
     """The EXACT_PER_STEP most promising insertions (programs, insertion positions), ranked
     by the failing features' count, then total excess, after the insertion: each candidate
     at its best position after the first, and the best few as a new first station. ``chain``: the
@@ -640,9 +699,11 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     seen = vis.coverage.any(axis=0)
     impossible = seen & (best_achievable > target)
     allowed = vis.coverage & ((lower <= target[None]) | impossible[None])
-    prob = _Problem(cell, inst, conf, vis, target, lower, impossible, _NoiseCache(cell, inst, conf))
+    prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(), _NoiseCache(cell, inst, conf))
     over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m)
                             for k in np.flatnonzero(impossible)}
+    unshown, unshown_why = _chain_witness(prob, allowed, impossible)
+    prob.exempt |= unshown  # not held to the target: no program is known to meet it (listed if over)
     bound, proven, rounds = 0, False, 0
     best_run: tuple[tuple[int, int], Solution, IntArray, IntArray, BoolArray, Any] | None = None
     while rounds < max_rounds:
@@ -663,8 +724,13 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         improved = best_run is None or key < best_run[0]
         if improved:
             best_run = (key, sol, order, fs, fail, assessed)
-        if not fail.any() or not improved:  # met, or this round's re-solve did not help: stop
+        if not improved or (not fail.any() and len(order) <= bound):  # no better, or proven: stop
             break
+        if not fail.any():  # met with stations inserted: drop what failed before the repair, re-solve
+            order = np.asarray(sol.stations, dtype=np.int64)
+            u95 = prob.evaluate(order, allowed)[2]
+            if not prob.failing(u95.min(axis=0, initial=np.inf)).any():
+                break  # the solver's own program met it (its count is the solver's best)
         # drop the pairs that failed in this chain (heuristic step, module docstring), re-solve
         before = int(allowed.sum())
         for t, c in enumerate(order):
@@ -679,7 +745,12 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
         assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
-    notes = _not_met_notes(prob, order, allowed, fail | (prob.exempt & ~impossible))
+    met = (np.where(fs >= 0, assessed[0].feature_u95_mm, np.inf) <= target) & \
+        (np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget)
+    # held to the target, or exempted by a round (its pairs all dropped), and over in the program kept
+    fail = prob.seen & ~met & ~impossible & ~unshown
+    notes = _not_met_notes(prob, order, allowed, fail)
+    over.update({int(k): unshown_why[int(k)] for k in np.flatnonzero(unshown & ~met)})
     res = _result(prob, sol, order, fs, fail, over, best_achievable, rounds, bound, proven, assessed, notes)
     res.budget_mm = budget
     res.target_mm = target
@@ -687,6 +758,43 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     res.stats["budget_bounds"] = "u95_mm (the 95 % radius of each feature's 3-D position error)"
     res.stats["registration_strategy"] = cell.registration.strategy
     return res
+
+
+def _chain_witness(prob: _Problem, allowed: BoolArray,
+                   impossible: BoolArray) -> tuple[BoolArray, dict[int, str]]:
+    """``chain``: the features whose floor is within the target but whose u95 as measured by
+    a first station (:func:`first_station_registration`, the same in every program) is over
+    it at every configuration: no program is known to meet them under chain (a later
+    station's own readings are weighted as at the first, and it inherits the earlier
+    stations' errors). With, per feature, why, naming the ``network`` figure of one station
+    at its best configuration when that meets the target. Other strategies: none."""
+    n_f = len(prob.budget)
+    if prob.cell.registration.strategy != "chain":
+        return np.zeros(n_f, dtype=bool), {}
+    inst, conf, vis, cell = prob.inst, prob.conf, prob.vis, prob.cell
+    pairs = allowed & ~impossible[None] & (prob.lower <= prob.budget[None])
+    first = _pair_figures(cell, inst, conf, pairs, [first_station_registration(
+        cell, inst, conf, vis.spheres, cell.registration, np.asarray(pairs.any(axis=1), dtype=bool))])[0]
+    first_best = first.min(axis=0, initial=np.inf)
+    unshown = prob.seen & ~impossible & (first_best > prob.budget)
+    ks = np.flatnonzero(unshown)
+    if ks.size == 0:
+        return unshown, {}
+    at = np.argmin(np.where(pairs[:, ks], prob.lower[:, ks], np.inf), axis=0)
+    only = np.zeros_like(pairs)
+    only[at, ks] = True
+    net = prob.u95(at[:, None], only, strategy="network")[:, 0, ks] if ks.size else np.zeros((0, 0))
+    why: dict[int, str] = {}
+    for j, k in enumerate(ks):
+        text = (f"under chain no program is known to meet it: its u95 measured by a first station "
+                f"(registered on its own readings alone) is {first_best[k]:.4f} mm at best, over the "
+                f"target {prob.budget[k]:.4f} mm; its floor on the best registration is "
+                f"{prob.lower[at[j], k]:.4f} mm")
+        if net[j, j] <= prob.budget[k]:
+            text += (f"; network registration meets it (u95 {net[j, j]:.4f} mm with one station at its "
+                     f"best configuration)")
+        why[int(k)] = text
+    return unshown, why
 
 
 def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: BoolArray) -> dict[int, str]:
@@ -715,7 +823,8 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
         got = prob.u95(order[None], only, strategy=strategy)[0].min(axis=0, initial=np.inf)
         for k in ks:
             if got[k] <= prob.budget[k]:
-                lines[int(k)].append(f"{strategy} registration meets it in this program (u95 {got[k]:.4f} mm)")
+                lines[int(k)].append(f"{strategy} registration meets it in this program "
+                                     f"(u95 {got[k]:.4f} mm)")
     return {k: "; " + "; ".join(v) for k, v in lines.items() if v}
 
 
@@ -734,9 +843,10 @@ def _result(prob: _Problem, sol: Solution, order: IntArray, fs: IntArray, fail: 
             assessed: tuple[Accuracy, Accuracy], notes: dict[int, str]) -> BudgetResult:
     """The chosen program as a Solution, its assessment (linearised, Monte Carlo) and the proof status."""
     vis = prob.vis
-    for k in np.flatnonzero(fail | (prob.exempt & ~np.isin(np.arange(len(fail)), list(over)))):
-        over.setdefault(int(k), "not met in the programs tried (not proven impossible)" + notes.get(int(k), ""))
     lin, mc = assessed
+    for k in np.flatnonzero(fail):
+        over.setdefault(int(k), "not met in the programs tried (not proven impossible)"
+                        + notes.get(int(k), ""))
     cov_assign = np.zeros_like(vis.coverage)
     meas = np.flatnonzero(fs >= 0)
     cov_assign[order[fs[meas]], meas] = True
