@@ -264,6 +264,9 @@ def measure_budget(cell_path: Path, runs: int, budget_mm: float,
         "features_achievable_met": int((possible & (lin <= b.target_mm)
                                         & (b.monte_carlo.feature_u95_mm <= b.budget_mm)).sum()),
         "features_not_achievable": int((~possible & np.isfinite(b.best_achievable_mm)).sum()),
+        # chain: achievable by the floor, but over the target even as the first station everywhere
+        "features_without_chain_witness": b.stats.get("budget_features_without_chain_witness", 0),
+        "features_listed": len(b.over_budget),
         "best_achievable_u95_mm_median": round(float(np.nanmedian(
             np.where(np.isfinite(b.best_achievable_mm), b.best_achievable_mm, np.nan))), 6),
         "over_budget_reasons": reasons,
@@ -272,6 +275,7 @@ def measure_budget(cell_path: Path, runs: int, budget_mm: float,
         "budgeted_to_unbudgeted_cpu_ratio": round(cpu / max(free_cpu, 1e-9), 2),
         "baseline_sort_2e22_s": round(base, 4), "budgeted_plan_ratio_to_baseline": round(wall / base, 2),
         "stations": planned.program.n_stations, "relaxation_bound": b.relaxation_bound,
+        "station_gap": planned.program.n_stations - b.relaxation_bound,
         "budget_proven": b.proven, "rounds": b.rounds, "programs_evaluated": calls["n"] // max(runs, 1),
         "features_over_budget": len(b.over_budget),
         "station_configurations": [int(c) for c in b.solution.stations],

@@ -702,7 +702,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(), _NoiseCache(cell, inst, conf))
     over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m)
                             for k in np.flatnonzero(impossible)}
-    unshown, unshown_why = _chain_witness(prob, allowed, impossible)
+    unshown, unshown_why, first_best = _chain_witness(prob, allowed, impossible)
     prob.exempt |= unshown  # not held to the target: no program is known to meet it (listed if over)
     bound, proven, rounds = 0, False, 0
     best_run: tuple[tuple[int, int], Solution, IntArray, IntArray, BoolArray, Any] | None = None
@@ -749,7 +749,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         (np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget)
     # held to the target, or exempted by a round (its pairs all dropped), and over in the program kept
     fail = prob.seen & ~met & ~impossible & ~unshown
-    notes = _not_met_notes(prob, order, allowed, fail)
+    notes = _not_met_notes(prob, order, allowed, fail, first_best)
     over.update({int(k): unshown_why[int(k)] for k in np.flatnonzero(unshown & ~met)})
     res = _result(prob, sol, order, fs, fail, over, best_achievable, rounds, bound, proven, assessed, notes)
     res.budget_mm = budget
@@ -757,20 +757,24 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     res.stats["budget_margin"] = m
     res.stats["budget_bounds"] = "u95_mm (the 95 % radius of each feature's 3-D position error)"
     res.stats["registration_strategy"] = cell.registration.strategy
+    res.stats["budget_features_achievable"] = int((seen & ~impossible).sum())
+    if cell.registration.strategy == "chain":  # achievable by the floor, no chain program known to meet
+        res.stats["budget_features_without_chain_witness"] = int(unshown.sum())
     return res
 
 
 def _chain_witness(prob: _Problem, allowed: BoolArray,
-                   impossible: BoolArray) -> tuple[BoolArray, dict[int, str]]:
+                   impossible: BoolArray) -> tuple[BoolArray, dict[int, str], FloatArray | None]:
     """``chain``: the features whose floor is within the target but whose u95 as measured by
     a first station (:func:`first_station_registration`, the same in every program) is over
     it at every configuration: no program is known to meet them under chain (a later
     station's own readings are weighted as at the first, and it inherits the earlier
     stations' errors). With, per feature, why, naming the ``network`` figure of one station
-    at its best configuration when that meets the target. Other strategies: none."""
+    at its best configuration when that meets the target; and every feature's best
+    first-station u95 (+inf where none within its floor's pairs). Other strategies: none."""
     n_f = len(prob.budget)
     if prob.cell.registration.strategy != "chain":
-        return np.zeros(n_f, dtype=bool), {}
+        return np.zeros(n_f, dtype=bool), {}, None
     inst, conf, vis, cell = prob.inst, prob.conf, prob.vis, prob.cell
     pairs = allowed & ~impossible[None] & (prob.lower <= prob.budget[None])
     first = _pair_figures(cell, inst, conf, pairs, [first_station_registration(
@@ -779,7 +783,7 @@ def _chain_witness(prob: _Problem, allowed: BoolArray,
     unshown = prob.seen & ~impossible & (first_best > prob.budget)
     ks = np.flatnonzero(unshown)
     if ks.size == 0:
-        return unshown, {}
+        return unshown, {}, first_best
     at = np.argmin(np.where(pairs[:, ks], prob.lower[:, ks], np.inf), axis=0)
     only = np.zeros_like(pairs)
     only[at, ks] = True
@@ -794,13 +798,14 @@ def _chain_witness(prob: _Problem, allowed: BoolArray,
             text += (f"; network registration meets it (u95 {net[j, j]:.4f} mm with one station at its "
                      f"best configuration)")
         why[int(k)] = text
-    return unshown, why
+    return unshown, why, first_best
 
 
-def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: BoolArray) -> dict[int, str]:
+def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: BoolArray,
+                   first_best: FloatArray | None) -> dict[int, str]:
     """Per feature achievable by its floor but not met: what it gets under the declared
-    strategy (``chain``: also its best figure with one of its configurations as the first
-    station, the only one registered on its own readings alone) and which other strategy
+    strategy (``chain``: also ``first_best``, its best figure measured by a first station,
+    the only one registered on its own readings alone) and which other strategy
     meets it in this same program (``network``; ``nominal`` when every sphere is calibrated)."""
     ks = np.flatnonzero(unmet)
     if ks.size == 0:
@@ -808,9 +813,8 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
     only = allowed & unmet[None]
     order = np.asarray(order, dtype=np.int64)
     lines: dict[int, list[str]] = {int(k): [] for k in ks}
-    if prob.cell.registration.strategy == "chain":
-        confs = np.flatnonzero(only.any(axis=1))
-        first = prob.u95(confs[:, None], only)[:, 0].min(axis=0, initial=np.inf)
+    if first_best is not None:
+        first = first_best
         for k in ks:
             if np.isfinite(first[k]):
                 where = "within" if first[k] <= prob.budget[k] else "over"
