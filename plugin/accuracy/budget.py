@@ -297,21 +297,10 @@ def floor_u95(cell: Cell, inst: Instrument, conf: Configurations, coverage: Bool
     instrument noise of its points there (table frame) plus A·Cov ξ_min·Aᵀ; +inf where not
     covered. A lower bound on the figure in any program (exact for ``nominal``); lowered by
     TABLE_SLACK for the tabulated radius."""
-    return floor_and_first_u95(cell, inst, conf, coverage, seen, registration)[0]
-
-
-def floor_and_first_u95(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
-                        seen: BoolArray, registration: Registration) -> tuple[FloatArray, FloatArray | None]:
-    """:func:`floor_u95` and, for ``chain``, the (N, F) u95 of each covered feature measured by
-    a first station at each configuration (:func:`first_station_registration`): a figure some
-    program reaches (the witness that the feature can meet a budget under ``chain``), not a
-    bound; None for the other strategies."""
-    regs = [registration_floor(cell, inst, conf, seen, registration)]
-    if registration.strategy == "chain":
-        regs.append(first_station_registration(cell, inst, conf, seen, registration))
-    outs = _pair_figures(cell, inst, conf, coverage, regs)
-    outs[0] *= 1.0 - TABLE_SLACK
-    return outs[0], (outs[1] if len(outs) > 1 else None)
+    reg = registration_floor(cell, inst, conf, seen, registration)
+    out = _pair_figures(cell, inst, conf, coverage, [reg])[0]
+    out *= 1.0 - TABLE_SLACK
+    return out
 
 
 def tolerance_spans_mm(cell: Cell) -> list[float | None]:
@@ -650,20 +639,49 @@ def _screen(prob: _Problem, order: IntArray, allowed: BoolArray,
     return trials[rank], at[rank]
 
 
+def _moves(prob: _Problem, order: IntArray) -> tuple[IntArray, IntArray]:
+    """``chain``: every N_s-feasible program ``order`` with one station moved to the front or
+    second (the stations registered best: the first on its own readings, the second on the
+    first's residuals), and the first position that changes."""
+    m = len(order)
+    if m < 2 or prob.cell.registration.strategy != "chain":
+        return np.zeros((0, m), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    out, at = [], []
+    for p in (0, 1):
+        for j in range(p + 1, m):
+            rest = np.delete(order, j)
+            out.append(np.insert(rest, p, order[j]))
+            at.append(p)
+    trials, first = np.array(out, dtype=np.int64), np.array(at, dtype=np.int64)
+    ok = orders_feasible(trials, prob.masks, prob.cell.n_s)
+    return trials[ok], first[ok]
+
+
 def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions: int = 8) -> IntArray:
-    """Greedy insertions (up to ``max_insertions`` = 8 a round, stopping when none helps or
+    """Greedy insertions (up to ``max_insertions`` = 8 steps a round, stopping when none helps or
     the plan's work limit is spent): add the station (any configuration, at any position
     that keeps the N_s rule) that most lowers the failing features, then their total excess.
+    Under ``chain``, before each insertion, a station moved to the front or second
+    (:func:`_moves`) is kept instead when it alone lowers them (a step too).
 
     Each step screens the insertions cheaply (:func:`_screen`), then evaluates the best
     EXACT_PER_STEP exactly on every station and feature (:meth:`_Problem.u95`, the shared
     prefix copied); ties go to the first in screening order. Deterministic: no clock."""
     u95 = prob.evaluate(order, allowed)[2]
     best = u95.min(axis=0, initial=np.inf)
-    for _ in range(max_insertions):
+    for _ in range(max_insertions):  # steps: insertions, and the chain's moves between them
         count, excess = prob.score(best)
         if count == 0 or prob.work >= prob.work_limit:
             break
+        moved, moved_at = _moves(prob, order)  # chain: re-rooted, no station added
+        if len(moved):
+            rows_m = prob.u95(moved, allowed, base=u95, first=moved_at)
+            counts_m, excess_m = prob.score(rows_m.min(axis=1, initial=np.inf))
+            j = int(np.lexsort((np.arange(len(moved)), excess_m, counts_m))[0])
+            if (counts_m[j], excess_m[j]) < (count, excess):
+                order, u95 = moved[j], rows_m[j]
+                best = u95.min(axis=0, initial=np.inf)
+                continue
         trials, at = _screen(prob, order, allowed, best)
         if len(trials) == 0:
             break
