@@ -149,3 +149,31 @@ def test_a_feature_over_budget_by_monte_carlo_only_does_not_repeat_the_round(sma
     assert list(res.over_budget) == [k] and res.over_budget[k].startswith("not met")
     others = [j for j in range(len(lin)) if j != k]
     assert np.all(res.monte_carlo.feature_u95_mm[others] <= budget[others])
+
+
+def test_the_screened_insertion_is_the_inserted_stations_exact_registration(small: tuple) -> None:
+    """The repair's screening registers an inserted station on the state its prefix leaves
+    (one batch for every candidate and position): exactly what the whole program gives that
+    station (the stations after it are what screening leaves out)."""
+    from lrplan.accuracy.budget import _insertions
+    from lrplan.accuracy.uncertainty import chain_inserted
+
+    cell, conf, vis = small
+    inst = Instrument()
+    n_f = len(cell.features)
+    prob = _Problem(cell, inst, conf, vis, np.full(n_f, 1.0), np.zeros((len(conf), n_f)),
+                    np.zeros(n_f, dtype=bool), _NoiseCache(cell, inst, conf))
+    order = _programs(vis, cell.n_s, 2)[0]
+    cands = np.array([c for c in range(len(conf)) if c not in order], dtype=np.int64)
+    trials, cand, at = _insertions(prob, order, cands)
+    assert len(trials) >= 6 and set(at.tolist()) == {0, 1, 2}
+    assert all(trials[b, at[b]] == cand[b] and list(np.delete(trials[b], at[b])) == list(order)
+               for b in range(len(trials)))
+    js, cov = prob.padded(cand)
+    cov6, centroid, broken = chain_inserted(prob.centres, prob.prefix_states(order), at, js, cov)
+    full = prob.registrations(trials)
+    rows = np.arange(len(trials))
+    assert np.array_equal(broken, full.broken[rows, at])
+    ok = ~broken
+    assert np.allclose(cov6[ok], full.cov6[rows, at][ok], rtol=1e-10, atol=0)
+    assert np.allclose(centroid, full.centroid[rows, at], rtol=1e-12)
