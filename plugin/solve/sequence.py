@@ -88,11 +88,15 @@ def orders_feasible(orders: IntArray, masks: MaskArray, n_s: int) -> BoolArray:
 
 def tour_costs(orders: IntArray, travel: FloatArray) -> FloatArray:
     """Travel (s) home → orders[c] → home for each row (C, m) of station positions."""
-    nodes = np.asarray(orders, dtype=np.int64) + 1
-    c = orders.shape[0]
-    home = np.zeros((c, 1), dtype=np.int64)
-    path = np.concatenate([home, nodes, home], axis=1)
-    return travel[path[:, :-1], path[:, 1:]].sum(axis=1)
+    o = np.asarray(orders, dtype=np.int64)
+    d = np.asarray(travel, dtype=np.float64)
+    if o.shape[1] == 0:
+        return np.full(o.shape[0], d[0, 0])
+    n1 = d.shape[0]
+    flat = d.reshape(-1)        # flat indices: no (C, m + 2) path array (the local search's hot spot)
+    inner = o[:, :-1] * n1 + o[:, 1:] + (n1 + 1)
+    return np.asarray(flat[o[:, 0] + 1] + flat.take(inner).sum(axis=1) + flat[(o[:, -1] + 1) * n1],
+                      dtype=np.float64)
 
 
 # --------------------------------------------------------------------------- Held-Karp
@@ -186,13 +190,22 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
 # --------------------------------------------------------------------------- bounds
 
 def assignment_bound(travel: FloatArray) -> float:
-    """Assignment-problem lower bound (s) on any home-to-home tour through all nodes."""
-    from scipy.optimize import linear_sum_assignment
+    """Assignment-problem lower bound (s) on any home-to-home tour through all nodes.
+
+    No node is assigned to itself (the diagonal is no edge). scipy's sparse matching, not
+    ``scipy.optimize`` (whose import alone takes ~0.65 s more in a fresh process; csgraph
+    is loaded for the 1-tree bound anyway). Sparse entries must be non-zero, so every edge
+    is shifted by one constant (each assignment has n edges: same argmin).
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
     d = np.array(travel, dtype=np.float64)
-    big = 1.0 + 2.0 * float(np.abs(d).sum())
-    np.fill_diagonal(d, big)
-    r, c = linear_sum_assignment(d)
+    if d.shape[0] < 2:
+        return 0.0
+    w = d + (1.0 - float(d.min()))
+    np.fill_diagonal(w, 0.0)                     # dropped by csr_matrix: no self-assignment
+    r, c = min_weight_full_bipartite_matching(csr_matrix(w))
     return float(d[r, c].sum())
 
 
