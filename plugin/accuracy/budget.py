@@ -662,7 +662,7 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
     the plan's work limit is spent): add the station (any configuration, at any position
     that keeps the N_s rule) that most lowers the failing features, then their total excess.
     Under ``chain``, before each insertion, a station moved to the front or second
-    (:func:`_moves`) is kept instead when it alone lowers them (a step too).
+    (:func:`_moves`) is kept instead when it alone leaves fewer failing (a step too).
 
     Each step screens the insertions cheaply (:func:`_screen`), then evaluates the best
     EXACT_PER_STEP exactly on every station and feature (:meth:`_Problem.u95`, the shared
@@ -678,7 +678,7 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
             rows_m = prob.u95(moved, allowed, base=u95, first=moved_at)
             counts_m, excess_m = prob.score(rows_m.min(axis=1, initial=np.inf))
             j = int(np.lexsort((np.arange(len(moved)), excess_m, counts_m))[0])
-            if (counts_m[j], excess_m[j]) < (count, excess):
+            if counts_m[j] < count:  # fewer failing (excess alone would spend the steps)
                 order, u95 = moved[j], rows_m[j]
                 best = u95.min(axis=0, initial=np.inf)
                 continue
@@ -737,8 +737,12 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
             assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
             mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)
             fail = (mc > budget) & ~prob.exempt & prob.seen
-        log.info("budget round %d: %d stations, %d features over budget", rounds, len(order), int(fail.sum()))
-        key = (int(fail.sum()), len(order))
+        # the round's score counts every feature held to its target, exempted by a round or not
+        held = prob.seen & ~impossible & ~unshown
+        over_now = held & ((best > target) | (fail if assessed is not None else False))
+        log.info("budget round %d: %d stations, %d features over budget", rounds, len(order),
+                 int(over_now.sum()))
+        key = (int(over_now.sum()), len(order))
         improved = best_run is None or key < best_run[0]
         if improved:
             best_run = (key, sol, order, fs, fail, assessed)
@@ -764,7 +768,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     if assessed is None:  # not verified in its round (it failed the linearised check)
         assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
     met = (np.where(fs >= 0, assessed[0].feature_u95_mm, np.inf) <= target) & \
-        (np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget)
+        ((np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget) | (not verify_monte_carlo))
     # held to the target, or exempted by a round (its pairs all dropped), and over in the program kept
     fail = prob.seen & ~met & ~impossible & ~unshown
     notes = _not_met_notes(prob, order, allowed, fail, first_best)
