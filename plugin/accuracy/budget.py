@@ -2,13 +2,15 @@
 
 Design (what is proven and what is not):
 
-1. **Relaxation.** A feature measured from configuration i has at least the instrument's
-   own noise there: its position covariance is the points' noise plus a positive
-   semi-definite registration term, so its U95 (2·√λ_max) is at least the U95 of the
-   noise alone, :func:`instrument_u95`. Pairs (i, k) whose instrument-only U95 exceeds
-   k's budget can never meet it, whatever the program: dropping them from the coverage
-   matrix loses no budget-feasible program. The solver's minimum on that matrix is a
-   proven lower bound on the budgeted minimum.
+1. **Relaxation.** A feature measured from configuration i has at least its floor there
+   (:func:`floor_u95`: the instrument noise plus the station's own sphere readings, fully
+   weighted, as the only registration error — a lower bound in every program, for every
+   strategy). Pairs (i, k) whose floor exceeds k's target can never meet it: dropping them
+   from the coverage matrix loses no budget-feasible program, so the solver's minimum on
+   that matrix (a set cover with the N_s rule) is a proven lower bound on the budgeted
+   minimum. Under ``chain`` the floor is not always reached; the first station's figure
+   (:func:`first_station_registration`) is the witness that a feature can meet its target
+   (:func:`_chain_witness`).
 2. **Verification.** The program found is assessed (linearised chain, then Monte Carlo):
    each feature is assigned to the chosen station that gives it the smallest U95. If
    every feature meets its budget (both paths), the program is budget-feasible; when the
@@ -31,8 +33,8 @@ Design (what is proven and what is not):
    (grows with the instance; no clock), after which the best program found is kept.
 
 Features no configuration can measure within budget (by the relaxation) are measured
-anyway, best effort, and reported with their best achievable U95 (the instrument-only
-lower bound over all configurations) and the U95 they get in the program. Features whose
+anyway, best effort, and reported with their best achievable u95 (the floor's minimum over
+all configurations) and the u95 they get in the program. Features whose
 pairs are all dropped by iterations are reported the same way, as "not met in the
 programs tried" (not proven impossible).
 """
