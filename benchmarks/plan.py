@@ -17,7 +17,8 @@ per cell: ``solve_s`` ≤ visibility + 1 s (up to 1,000 configurations), total �
 visibility (10,000 or more), cycle gap ≤ 2 %. Also
 reported: the program (stations, cycle time, its bound and gap, what is proven) and a
 fixed numpy kernel (``baseline_sort_s``) measuring the machine in the same run, and
-``cli_wall_s``: the same plan as the command an engineer types, in a fresh process.
+``cli_wall_s``: the same plan as the command an engineer types, in a fresh process
+(``cli_cpu_s`` its CPU time beside the in-process ``cpu_total_s``).
 
     python benchmarks/plan.py [--json] [--runs 3] [--cells industrial demo one_feature]
                               [--family] [--fine] [--no-cli]
@@ -112,7 +113,8 @@ def bench_cell(name: str, folder: Path, runs: int, cli: bool = True) -> dict[str
     results = [plan_once(path, out) for _ in range(runs)]
     times = {k: statistics.median(r[k] for r in results) for k in results[0] if k != "program"}
     if cli:
-        times["cli_wall_s"] = statistics.median(cli_once(path, out) for _ in range(runs))
+        walls, cpus = zip(*(cli_once(path, out) for _ in range(runs)), strict=True)
+        times["cli_wall_s"], times["cli_cpu_s"] = statistics.median(walls), statistics.median(cpus)
     programs = [r["program"] for r in results]
     same = all(p == programs[0] for p in programs)
     n = programs[0]["configurations"]
@@ -127,17 +129,22 @@ def bench_cell(name: str, folder: Path, runs: int, cli: bool = True) -> dict[str
             "program": programs[0], "same_program_every_run": same, "targets": targets}
 
 
-def cli_once(path: Path, out: Path) -> float:
-    """Wall time (s) of the command itself, ``lrplan plan CELL -o program.lrp.xml -o
-    program.json``, in a fresh process: Python's start, the imports and the scene build
-    (nothing cached) come on top of the in-process phases."""
-    cmd = [sys.executable, "-m", "lrplan.app.cli", "plan", str(path),
-           "-o", str(out / "cli.lrp.xml"), "-o", str(out / "cli.json")]
-    t0 = time.perf_counter()
+def cli_once(path: Path, out: Path) -> tuple[float, float]:
+    """Wall and CPU time (s, every thread) of the command itself, ``lrplan plan CELL -o
+    program.lrp.xml -o program.json``, in a fresh process: Python's start, the imports and
+    the scene build (nothing cached) come on top of the in-process phases. On a loaded
+    machine compare ``cli_cpu_s`` with ``cpu_total_s``: a fresh process's one-thread
+    start waits longer for a core than the in-process phases, which cast rays on two."""
+    script = Path(sys.executable).parent / "lrplan"  # the console script, as typed
+    command = [str(script)] if script.is_file() else [sys.executable, "-m", "lrplan.app.cli"]
+    cmd = [*command, "plan", str(path), "-o", str(out / "cli.lrp.xml"), "-o", str(out / "cli.json")]
+    t0, before = time.perf_counter(), resource.getrusage(resource.RUSAGE_CHILDREN)
     done = subprocess.run(cmd, capture_output=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode not in (0, 2):           # 2: a partial program, written all the same
         raise SystemExit(f"lrplan plan {path}: exit {done.returncode}\n{done.stderr.decode()}")
-    return time.perf_counter() - t0
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return time.perf_counter() - t0, cpu
 
 
 TARGETS = {"cycle_gap_le_2pct": "cycle gap ≤ 2 %",
