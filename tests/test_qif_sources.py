@@ -103,3 +103,26 @@ def test_dmis_carries_every_tolerance_datum_and_actual(ctc05: tuple) -> None:  #
     for ch in bare:
         assert any("RUNOUT_WITHOUT_DATUM" in x["reason"] for x in stats["not_evaluable"]
                    if x["characteristic"] == ch.name), ch.name
+
+
+def test_plan_prints_what_it_cannot_evaluate(ctc05: tuple, tmp_path: Path,  # type: ignore[type-arg]
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """`lrplan plan` says how many characteristics the program cannot evaluate, each by name
+    (CTC-05's three runouts have no datum frame in the source)."""
+    import json
+
+    from lrplan.app.cli import main
+    from lrplan.exporters.usdcell import write_cell
+
+    cell, _ = ctc05
+    stage = write_cell(cell, tmp_path / "ctc05.usda")
+    from lrplan.app.console import EXIT_PARTIAL
+
+    # exit 2: a partial program (some of CTC-05's features are unreached on this fixture)
+    assert main(["plan", str(stage), "-o", str(tmp_path / "out.json"), "--time-limit", "30"]) == EXIT_PARTIAL
+    out = " ".join(capsys.readouterr().out.split())
+    stats = {k: json.loads(v) for k, v in lrplan.plan(cell, time_limit_s=30).stats}
+    n = len(stats["not_evaluable"])
+    assert n >= 3 and f"{n} characteristics the program cannot evaluate" in out
+    for x in stats["not_evaluable"]:
+        assert f"{x['characteristic']}: not evaluable" in out

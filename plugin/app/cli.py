@@ -17,7 +17,7 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -267,8 +267,9 @@ def _report(planned: Any, written: Sequence[str], args: argparse.Namespace, note
     elif not args.quiet:
         _print_table(planned.program, planned.timings, cycle)
         stats = {k: json.loads(v) for k, v in planned.program.stats}
-        if stats.get("left_out") or stats.get("moved_onto_part"):
-            _print_left_out(_console(), stats.get("left_out") or [], stats.get("moved_onto_part") or [])
+        if stats.get("left_out") or stats.get("moved_onto_part") or stats.get("not_evaluable"):
+            _print_left_out(_console(), stats.get("left_out") or [], stats.get("moved_onto_part") or [],
+                            stats.get("not_evaluable") or [])
         _print_written(written, args.command == "plan" and not interrupted, summary["run"])
     return code
 
@@ -351,8 +352,9 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def _print_left_out(con: Any, left_out: list[tuple[str, str, str]] | list[dict[str, str]],
-                    moved: list[str]) -> None:
-    """What the plan does not carry (each with its reason) and the derived points moved onto the part."""
+                    moved: list[str], not_evaluable: Sequence[Mapping[str, str]] = ()) -> None:
+    """What the plan does not carry (each with its reason), the characteristics the program
+    cannot evaluate, and the derived points moved onto the part."""
     for note in moved:
         con.print(f"[yellow]{note}[/yellow]")
     if left_out:
@@ -361,6 +363,11 @@ def _print_left_out(con: Any, left_out: list[tuple[str, str, str]] | list[dict[s
         for item in left_out:
             w, i, r = (item["what"], item["id"], item["reason"]) if isinstance(item, dict) else item
             con.print(f"  {w} {i}: {r}")
+    if not_evaluable:
+        con.print(f"[yellow]{_plural(len(not_evaluable), 'characteristic')} the program cannot evaluate "
+                  "(listed in every output):[/yellow]")
+        for ne in not_evaluable:
+            con.print(f"  {ne['characteristic']}: {ne['reason']}")
 
 
 def cmd_import_step(args: argparse.Namespace) -> int:
