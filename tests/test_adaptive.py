@@ -21,6 +21,12 @@ from lrplan.visibility.engine import ANGLE, HEAD_LIMIT, RANGE, compute_visibilit
 from lrplan.visibility.windows import feature_windows, window_thetas
 
 
+def frozen() -> float:
+    """A clock that never moves: the time limit never passes, so what a test asserts
+    (statuses, proofs, counts) cannot depend on the machine's speed or load."""
+    return 0.0
+
+
 def _point(angle_deg: float, height: float, delta: float, name: str, radius: float = 250.0) -> Feature:
     a = np.radians(angle_deg)
     return Feature(name, "surface_point", np.array([[radius * np.cos(a), radius * np.sin(a), height]]),
@@ -53,9 +59,9 @@ def _inside_ranges(cell: Cell, conf: Configurations) -> bool:
 
 def test_narrow_window_found_by_adaptive_not_by_the_coarse_grid() -> None:
     cell = narrow_cell()
-    coarse = run(cell, time_limit_s=20)
+    coarse = run(cell, time_limit_s=20, clock=frozen)
     assert coarse.program.n_stations == 2 and not coarse.program.partial
-    adaptive = run(cell, time_limit_s=20, adaptive=True)
+    adaptive = run(cell, time_limit_s=20, adaptive=True, clock=frozen)
     p = adaptive.program
     assert p.n_stations == 1 and not p.partial and p.stations_proven
     assert p.stations[0].off_grid
@@ -112,17 +118,8 @@ def test_windows_agree_with_the_exact_tests() -> None:
 
 @pytest.mark.parametrize("continuous", [False, True])
 def test_refinement_stays_inside_the_ranges(continuous: bool) -> None:
-    """Features seen only at the ends of the axes, so stencils reach past them (and a pair
-    whose windows meet off the coarse grid, so the count starts above the lattice bound)."""
-    cell = simple_cell(features=[_point(178.0, 480.0, 30.0, "E0"), _point(-178.0, 20.0, 30.0, "E1"),
-                                 _point(110.0, 300.0, 15.0, "N0"), _point(130.0, 300.0, 15.0, "N1")],
-                       spheres=_spheres((0.0, 90.0, 180.0, 270.0)),
-                       sampling=Sampling(z_step_mm=200.0, theta_step_deg=40.0))
-    cell.turntable.continuous = continuous
-    if not continuous:
-        cell.turntable.theta_min_deg, cell.turntable.theta_max_deg = -150.0, 170.0
-    validate_cell(cell)
-    res = refine(cell, grid(cell), options=AdaptiveOptions(patience=2), time_limit_s=20)
+    cell = _ends_cell(continuous)
+    res = refine(cell, grid(cell), options=AdaptiveOptions(patience=2), clock=frozen)
     assert len(res.configurations) > len(grid(cell))
     assert _inside_ranges(cell, res.configurations)
     off = res.configurations.subset(np.flatnonzero(~res.coarse))
@@ -137,6 +134,77 @@ def test_refinement_stays_inside_the_ranges(continuous: bool) -> None:
     assert (z > tr.z_max_mm).any()
     zc, tc = in_ranges(cell, z, t)
     assert _inside_ranges(cell, Configurations(zc, tc, 0, 0))
+
+
+def _ends_cell(continuous: bool = True) -> Cell:
+    """Features seen only at the ends of the axes, so stencils reach past them (and a pair
+    whose windows meet off the coarse grid, so the count starts above the lattice bound)."""
+    cell = simple_cell(features=[_point(178.0, 480.0, 30.0, "E0"), _point(-178.0, 20.0, 30.0, "E1"),
+                                 _point(110.0, 300.0, 15.0, "N0"), _point(130.0, 300.0, 15.0, "N1")],
+                       spheres=_spheres((0.0, 90.0, 180.0, 270.0)),
+                       sampling=Sampling(z_step_mm=200.0, theta_step_deg=40.0))
+    cell.turntable.continuous = continuous
+    if not continuous:
+        cell.turntable.theta_min_deg, cell.turntable.theta_max_deg = -150.0, 170.0
+    return validate_cell(cell)
+
+
+def test_rounds_are_counted_not_timed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two runs, and a run on a machine 1,000 × slower (every clock refine and its solves
+    read runs 1,000 × fast), give the same configurations, rounds and stop; each round's
+    re-solve gets all that is left of the user's limit, never a share of it."""
+    import time
+
+    import lrplan.sampling.adaptive as adaptive
+
+    cell = _ends_cell()
+    opt = AdaptiveOptions(patience=2)
+    a, b = (refine(cell, grid(cell), options=opt, time_limit_s=1e7) for _ in range(2))
+    real = time.perf_counter
+    t0 = real()
+
+    def slow() -> float:
+        return t0 + 1000.0 * (real() - t0)
+
+    given: list[float] = []
+    solve = adaptive.solve
+
+    def recording(*args: object, **kwargs: float) -> object:
+        given.append(kwargs["time_limit_s"])
+        return solve(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(time, "perf_counter", slow)
+    c = refine(cell, grid(cell), options=opt, time_limit_s=1e7, clock=slow)
+    monkeypatch.undo()
+    monkeypatch.setattr(adaptive, "solve", recording)
+    refine(cell, grid(cell), options=opt, time_limit_s=100.0, clock=frozen)
+    assert len(a.rounds) > 2 and a.stop_reason
+    for other in (b, c):
+        assert np.array_equal(other.configurations.z_mm, a.configurations.z_mm)
+        assert np.array_equal(other.configurations.theta_deg, a.configurations.theta_deg)
+        assert np.array_equal(other.origin, a.origin)
+        assert other.stop_reason == a.stop_reason
+        assert other.stats() == a.stats()
+    assert len(given) == len([r for r in a.rounds if r.round == 0 or r.new_combinations]) and \
+        set(given) == {100.0}
+
+
+def test_the_rounds_stop_when_their_configuration_budget_is_spent() -> None:
+    """A budget below what the rounds would cast: they add exactly that many, the last round
+    taking its candidates in the generators' order, and say why they stopped."""
+    cell = _ends_cell()
+    n = len(grid(cell))
+    opt = AdaptiveOptions(patience=5, configurations_per_coarse=1.0, min_configurations=n // 2)
+    assert opt.configuration_budget(n) == n
+    free = refine(cell, grid(cell), options=AdaptiveOptions(patience=5), clock=frozen)
+    assert len(free.configurations) > 2 * n  # without the budget the rounds cast more
+    res = refine(cell, grid(cell), options=opt, clock=frozen)
+    assert len(res.configurations) == 2 * n and res.stats()["adaptive_configuration_budget"] == n
+    assert res.stop_reason.startswith(f"configuration budget spent ({n} configurations")
+    last = res.origin[res.rounds[-2].configurations:]
+    assert len(last) and np.all(np.diff(last.astype(int)) <= 0)  # certificate, boundary, window, stencil
+    # the same candidates as without the budget, up to it
+    assert np.array_equal(res.configurations.z_mm, free.configurations.z_mm[:2 * n])
 
 
 @settings(max_examples=40, deadline=None)
@@ -165,8 +233,8 @@ def test_adaptive_never_worse_than_its_coarse_grid(angles: list[float], heights:
     feats = [_point(a, heights[i], deltas[i], f"F{i}") for i, a in enumerate(angles)]
     cell = validate_cell(simple_cell(features=feats, spheres=_spheres((0.0, 90.0, 180.0, 270.0)),
                                      sampling=Sampling(z_step_mm=steps[0], theta_step_deg=steps[1])))
-    coarse = run(cell, time_limit_s=10).program
-    adaptive = run(cell, time_limit_s=10, adaptive=True)
+    coarse = run(cell, time_limit_s=10, clock=frozen).program
+    adaptive = run(cell, time_limit_s=10, adaptive=True, clock=frozen)
     p = adaptive.program
     missed_coarse = {u.name for u in coarse.unreached if u.what == "feature"}
     missed = {u.name for u in p.unreached if u.what == "feature"}
@@ -216,7 +284,7 @@ def test_cell_file_declares_adaptive_sampling_and_plan_marks_off_grid_stations(t
 def test_off_grid_flag_survives_xml_and_json(tmp_path: Path) -> None:
     from lrplan import exporters
 
-    program = run(narrow_cell(), time_limit_s=20, adaptive=True).program
+    program = run(narrow_cell(), time_limit_s=20, adaptive=True, clock=frozen).program
     assert any(s.off_grid for s in program.stations)
     exporters.write(program, tmp_path / "p.lrp.xml")
     back = exporters.read(tmp_path / "p.lrp.xml")

@@ -31,7 +31,7 @@ from lrplan.visibility.windows import (
     overlap_graph,
     window_thetas,
 )
-from test_adaptive import _point, _spheres, narrow_cell
+from test_adaptive import _point, _spheres, frozen, narrow_cell
 
 
 def _columns(lat: Lattice, theta_deg: np.ndarray) -> np.ndarray:
@@ -61,7 +61,7 @@ def four_sides_cell() -> Cell:
 
 def test_the_rounds_stop_at_once_when_the_count_meets_the_lattice_bound(tmp_path: Path) -> None:
     cell = four_sides_cell()
-    res = refine(cell, grid(cell), time_limit_s=20)
+    res = refine(cell, grid(cell), clock=frozen)
     assert len(res.rounds) == 1 and len(res.configurations) == len(grid(cell))  # no round was run
     assert res.stop_reason == ("proven minimal over the finest lattice (1 mm × 0.5°): 4 features with "
                                "pairwise-disjoint visibility windows")
@@ -89,12 +89,12 @@ def test_narrow_window_cell_bound_and_gap() -> None:
     """The coarse grid's 2 stations against a lattice bound of 1 (the two windows meet):
     reported with the gap, not proven; adaptive's 1 station is proven minimal."""
     cell = narrow_cell()
-    coarse = refine(cell, grid(cell), options=AdaptiveOptions(max_rounds=0), time_limit_s=20)
+    coarse = refine(cell, grid(cell), options=AdaptiveOptions(max_rounds=0), clock=frozen)
     stats = coarse.stats()
     assert coarse.rounds[-1].stations == 2
     assert (stats["adaptive_lattice_lower_bound"], stats["adaptive_lattice_gap"]) == (1, 1)
     assert stats["adaptive_proven_over_lattice"] is False
-    planned = run(cell, time_limit_s=20, adaptive=True)
+    planned = run(cell, time_limit_s=20, adaptive=True, clock=frozen)
     assert planned.program.n_stations == 1
     assert planned.solution.stats["adaptive_proven_over_lattice"] is True
 
@@ -111,7 +111,7 @@ def test_bound_never_exceeds_the_optimum_of_a_fine_grid(angles: list[float], hei
     feats = [_point(a, heights[i], deltas[i], f"F{i}") for i, a in enumerate(angles)]
     cell = validate_cell(simple_cell(features=feats, spheres=_spheres((0.0, 90.0, 180.0, 270.0)),
                                      sampling=Sampling(z_step_mm=20.0, theta_step_deg=2.0)))
-    planned = run(cell, time_limit_s=20)
+    planned = run(cell, time_limit_s=20, clock=frozen)
     _, lat = finest_lattice(cell, 1.0, 0.5)
     unreached = np.array(sorted(planned.solution.unreachable), dtype=np.int64)
     bound = lat.bound(unreached)
@@ -174,7 +174,7 @@ def test_bound_on_a_generated_cell_with_holes_and_occlusion() -> None:
     from example_cells import generate_cell
 
     cell = generate_cell(seed=0, size="small")
-    planned = run(cell, time_limit_s=60, z_step_mm=10.0, theta_step_deg=5.0)
+    planned = run(cell, time_limit_s=60, z_step_mm=10.0, theta_step_deg=5.0, clock=frozen)
     _, lat = finest_lattice(cell, 1.0, 0.5)
     bound = lat.bound(np.array(sorted(planned.solution.unreachable), dtype=np.int64))
     _check_certificate(lat, planned.visibility, bound.witnesses)
@@ -216,10 +216,10 @@ def channels_cell() -> Cell:
 def test_exact_certificate_proves_what_the_windows_cannot() -> None:
     cell = channels_cell()
     coarse = AdaptiveOptions(finest_z_mm=2.0, finest_theta_deg=1.0)
-    plain = refine(cell, grid(cell), options=coarse, time_limit_s=20)
+    plain = refine(cell, grid(cell), options=coarse, clock=frozen)
     assert plain.rounds[-1].stations == 2 and plain.stats()["adaptive_lattice_lower_bound"] == 1
     assert "not proven minimal" in plain.stop_reason
-    proved = refine(cell, grid(cell), options=dataclasses.replace(coarse, certify=True), time_limit_s=20)
+    proved = refine(cell, grid(cell), options=dataclasses.replace(coarse, certify=True), clock=frozen)
     assert len(proved.rounds) == 1  # stopped at once, after the coarse solve
     assert proved.stop_reason.startswith("proven minimal over the finest lattice (2 mm × 1°): 2 features")
     stats = proved.stats()

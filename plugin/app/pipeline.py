@@ -304,8 +304,10 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
     progress = _guarded(o["progress"], token)
     if token is not None:
         token.check("planning")
+    # what the time limit is read from; a cancelled token stops the solve as its time limit would
+    clock = o["clock"] if token is None else token.clock(o["clock"])
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
+    t0, t0_limit = time.perf_counter(), clock()
     conf = grid(cell, n_z=o["n_z"], n_theta=o["n_theta"], z_step_mm=o["z_step_mm"],
                 theta_step_deg=o["theta_step_deg"])
     log.info("sampled %d configurations (%d z × %d θ)", len(conf), conf.n_z, conf.n_theta)
@@ -320,7 +322,7 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
         engine = VisibilityEngine(cell, o["engine"])  # its scenes serve every round and the recheck
         sampled = refine(cell, conf, options=AdaptiveOptions.of(cell.sampling, o["certify_lattice"]),
                          method=o["method"], time_limit_s=o["time_limit_s"], engine=engine,
-                         progress=(lambda r, n: progress("adaptive", r, n)) if progress else None)
+                         progress=(lambda r, n: progress("adaptive", r, n)) if progress else None, clock=clock)
         conf, vis = sampled.configurations, sampled.visibility
     else:
         vis = _visibility_reaching(cell, conf, o["engine"], vis_progress, moved)
@@ -334,11 +336,9 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
             progress("solve", done, total)
 
     # adaptive rounds count against the time limit too
-    left = o["time_limit_s"] - (time.perf_counter() - t0) if sampled is not None else o["time_limit_s"]
+    left = o["time_limit_s"] - (clock() - t0_limit) if sampled is not None else o["time_limit_s"]
     # no floor: a limit already spent stops the solve after its first (greedy) program,
     # reported as time_limit, rather than solving past the user's limit
-    # a cancelled token stops the solve as its time limit would
-    clock = o["clock"] if token is None else token.clock(o["clock"])
     kwargs: dict[str, Any] = {"time_limit_s": max(0.0, left), "progress": solve_progress, "clock": clock}
     if o["method"]:
         kwargs["method"] = o["method"]

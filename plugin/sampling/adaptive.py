@@ -44,7 +44,13 @@ Rounds stop when
 * ``patience`` rounds in a row lowered neither the unreached features nor the station
   count, with the count equal to the set-cover lower bound of the enlarged set. This one
   is a heuristic over the lattice: the lattice bound and the gap to it are reported
-  (``adaptive_lattice_lower_bound``, ``adaptive_proven_over_lattice``).
+  (``adaptive_lattice_lower_bound``, ``adaptive_proven_over_lattice``), or
+* the counted work is done: ``max_rounds`` rounds, or the configuration budget (16 × the
+  coarse grid's configurations, at least 2,048, over all rounds).
+
+No clock sizes a round: each re-solve runs to its own end (its effort is counted), and the
+user's time limit is only the outer stop (checked between rounds; the re-solves get what
+is left of it), so the same inputs give the same configurations on any machine.
 
 A round none of whose new configurations is *maximal* (each one's (features, spheres)
 pair is contained in an existing configuration's) provably leaves the optimum unchanged
@@ -69,7 +75,7 @@ from ..arrays import BoolArray, FloatArray, IntArray
 from ..model.cell import Cell, Sampling
 from ..model.kinematics import Configurations, motion_of
 from ..solve.feasibility import reachable_configurations
-from ..solve.flow import Solution, solve
+from ..solve.flow import TIME_LIMIT, Solution, solve
 from ..solve.reduce import dominated_rows
 from ..visibility.engine import Visibility, VisibilityEngine
 from ..visibility.windows import WindowRuns, group_hull_runs, window_candidates
@@ -109,6 +115,11 @@ class AdaptiveOptions:
     the exact lattice bound (:func:`lrplan.sampling.lattice.certify`; costs the exact visibility of
     the lattice configurations where the witnesses' windows meet — about 1.2 million on
     the industrial example), at most ``certify_attempts`` times.
+
+    The rounds' work is counted, never timed: at most ``max_rounds`` rounds, and at most
+    :meth:`configuration_budget` new configurations over all of them (a round that would
+    pass it takes its candidates in the generators' order — certificate, sphere boundary,
+    window, stencil — up to the budget, and is the last).
     """
 
     finest_z_mm: float = 1.0
@@ -121,6 +132,14 @@ class AdaptiveOptions:
     maximal_depth: int = 4
     certify: bool = False
     certify_attempts: int = 3
+    configurations_per_coarse: float = 16.0
+    min_configurations: int = 2048
+
+    def configuration_budget(self, coarse: int) -> int:
+        """The configurations the rounds may add over the ``coarse`` grid's: that many
+        times ``configurations_per_coarse`` (a quarter of its step on both axes), at least
+        ``min_configurations``."""
+        return max(int(self.min_configurations), int(np.ceil(self.configurations_per_coarse * coarse)))
 
     @classmethod
     def of(cls, sampling: Sampling, certify: bool = False) -> AdaptiveOptions:
@@ -165,6 +184,7 @@ class AdaptiveResult:
     stop_reason: str = ""
     certified: LatticeBound | None = None  # the exact bound, when certify proved one
     certify_tries: int = 0  # exact certificates tried (each casts lattice configurations)
+    configuration_budget: int = 0  # the configurations the rounds could add (AdaptiveOptions)
 
     def stats(self, final: Solution | None = None) -> dict[str, object]:
         """Typed stats; the lattice bound against ``final`` (the plan's solution on this set;
@@ -187,6 +207,7 @@ class AdaptiveResult:
                 "adaptive_lattice_unreachable": len(bound.unseen),
                 "adaptive_lattice_exact_configurations": bound.cast,
                 "adaptive_lattice_certify_tries": self.certify_tries,
+                "adaptive_configuration_budget": self.configuration_budget,
                 # per round, labelled (no timings: outputs are deterministic)
                 "adaptive_history": [{"round": r.round, "configurations": r.configurations,
                                       "stations": r.stations, "unreached": r.unreached,
@@ -475,15 +496,16 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
     return z[new], t[new], sz[new], st[new], origin[new]
 
 
-def _count_solve(s: _Samples, method: str | None, time_limit_s: float) -> Solution:
+def _count_solve(s: _Samples, method: str | None, limit: _Limit) -> Solution:
     """The fewest stations on the current set (no cycle-time search: that is done once).
 
     Only the maximal configurations are given to the solver: a dominated one can be
     replaced by one that dominates it in any program, so the optimum is the same.
-    Returns the solution in the indices of all configurations.
+    Returns the solution in the indices of all configurations. The solve runs to its own
+    end (its effort is counted); only the user's time limit, what is left of it, stops it.
     """
     keep = np.flatnonzero(s.maximal)
-    kwargs: dict[str, Any] = {"time_limit_s": time_limit_s}
+    kwargs: dict[str, Any] = {"time_limit_s": limit.left(), "clock": limit.clock}
     if method:
         kwargs["method"] = method
     conf = s.vis.configurations.subset(keep)
@@ -492,6 +514,21 @@ def _count_solve(s: _Samples, method: str | None, time_limit_s: float) -> Soluti
                 quick_cycle=True, **kwargs)
     sol.stations = keep[sol.stations]
     return sol
+
+
+@dataclass
+class _Limit:
+    """The user's time limit over the rounds (an outer safety stop, read from ``clock``:
+    no round is sized by it)."""
+
+    clock: Callable[[], float]
+    end: float
+
+    def left(self) -> float:
+        return max(0.0, self.end - self.clock())
+
+    def passed(self, sol: Solution) -> bool:
+        return sol.status == TIME_LIMIT or self.left() <= 0.0
 
 
 def coarse_spacing(cell: Cell, conf: Configurations) -> tuple[float, float]:
@@ -509,17 +546,19 @@ Progress = Callable[[int, int], None]
 
 def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | None = None,
            method: str | None = None, time_limit_s: float = 300.0, engine: str | VisibilityEngine = "auto",
-           progress: Progress | None = None) -> AdaptiveResult:
+           progress: Progress | None = None, clock: Callable[[], float] = time.perf_counter) -> AdaptiveResult:
     """Adaptive sampling from the ``coarse`` grid (see the module docstring).
 
     Returns the configuration set with its exact visibility; the caller solves it (with the
-    cycle-time search) as it would a uniform grid. ``time_limit_s`` bounds the rounds'
-    re-solves (each gets a quarter of what is left). ``progress(round, max_rounds)``.
-    ``engine``: a ray engine's name, or a :class:`VisibilityEngine` of ``cell`` (every round
-    casts with its scenes).
+    cycle-time search) as it would a uniform grid. The rounds' work is counted
+    (:class:`AdaptiveOptions`: rounds, configurations), so the same inputs give the same
+    set on any machine; ``time_limit_s`` (read from ``clock``) is only the user's outer
+    stop, checked between rounds and passed to each re-solve as what is left of it.
+    ``progress(round, max_rounds)``. ``engine``: a ray engine's name, or a
+    :class:`VisibilityEngine` of ``cell`` (every round casts with its scenes).
     """
     opt = options or AdaptiveOptions()
-    t_end = time.perf_counter() + float(time_limit_s)
+    limit = _Limit(clock, clock() + float(time_limit_s))
     t0 = time.perf_counter()
     eng = VisibilityEngine.of(cell, engine)
     vis = eng.compute(coarse)
@@ -529,25 +568,31 @@ def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | Non
     s = _Samples(cell, vis, np.full(n, hz), np.full(n, ht), np.full(n, COARSE, dtype=np.uint8),
                  np.zeros(n, dtype=bool), runs, lattice, (hz, ht), np.zeros(f, dtype=np.int64))
     s.maximal = ~dominated_rows(s.rows(vis))
-    sol = _count_solve(s, method, max(1.0, 0.25 * (t_end - time.perf_counter())))
+    sol = _count_solve(s, method, limit)
     bounds = _Prover(lattice, opt, eng.engine)
     rounds = [_round_stats(0, {ORIGINS[COARSE]: n}, len(s.origin), sol, bounds, int(s.maximal.sum()), t0)]
     best = (len(sol.unreachable), sol.n_stations)
+    budget = opt.configuration_budget(n)
     stale, reason = 0, f"{opt.max_rounds} rounds"
     for r in range(1, opt.max_rounds + 1):
         proof = bounds.proof(s, sol)
         if proof is not None:
             reason = lattice.proven_reason(proof)
             break
+        if limit.passed(sol):
+            reason = "time limit (the rounds stopped; the configurations so far are planned)"
+            break
         t_round = time.perf_counter()
         z, t, sz, st, origin = _propose(s, sol.stations, opt, bounds.take_found())
         if len(z) == 0:
             reason = "finest resolution reached: nothing left to refine or search"
             break
+        left = budget - (len(s.origin) - n)
+        z, t, sz, st, origin = z[:left], t[:left], sz[:left], st[:left], origin[:left]
         fresh = s.add(eng.compute(Configurations(z, t, 0, 0)), sz, st, origin)
         added = {ORIGINS[k]: int((origin == k).sum()) for k in ORIGINS if k != COARSE}
         if fresh:  # else the optimum is provably unchanged: no re-solve
-            sol = _count_solve(s, method, max(1.0, 0.25 * (t_end - time.perf_counter())))
+            sol = _count_solve(s, method, limit)
         score = (len(sol.unreachable), sol.n_stations)
         stale = 0 if score < best else stale + 1
         best = min(best, score)
@@ -563,14 +608,15 @@ def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | Non
         if stale >= opt.patience and sol.n_stations == sol.station_lower_bound:
             reason = _stale_reason(rounds[-stale:], lattice)
             break
-        if time.perf_counter() >= t_end:
-            reason = "time limit"
+        if len(s.origin) - n >= budget:
+            reason = (f"configuration budget spent ({budget} configurations beyond the coarse grid's {n}: "
+                      f"{opt.configurations_per_coarse:g} × it, at least {opt.min_configurations})")
             break
     else:
         proof = bounds.proof(s, sol)
         reason = reason if proof is None else lattice.proven_reason(proof)
     return AdaptiveResult(s.vis.configurations, s.vis, s.origin == COARSE, s.origin, lattice, rounds, reason,
-                          bounds.certified, bounds.attempts)
+                          bounds.certified, bounds.attempts, budget)
 
 
 def _unreached(sol: Solution) -> IntArray:
