@@ -200,3 +200,36 @@ def test_dilated_triangles_into_a_buffer() -> None:
         np.testing.assert_array_equal(into, plain)
         assert len(plain) <= len(f) - 2  # degenerate triangles dropped
         assert np.all(buf[9 * len(plain):] == -7.0)  # nothing written past the triangles
+
+
+@pytest.mark.skipif(not embree_available(), reason="embreex is not installed")
+@pytest.mark.parametrize("zero_copy", [True, False])
+def test_casters_of_several_poses_are_the_separate_casters(monkeypatch: pytest.MonkeyPatch,
+                                                           zero_copy: bool) -> None:
+    """One mesh in several poses (a static scene per θ): dilated in one pass on one shared
+    device, each pose's caster holds the very triangles and gives the very answers of a
+    caster built alone (degenerate faces dropped per pose)."""
+    import lrplan.visibility.raycast
+
+    if not zero_copy:
+        monkeypatch.setattr(lrplan.visibility.raycast, "_embree_c", lambda: None)
+    rng = np.random.default_rng(5)
+    f = np.concatenate([rng.integers(0, 30, (40, 3)), [[3, 3, 4]]])
+    poses = rng.uniform(-200, 200, (6, 30, 3))
+    poses[2, 7] = poses[2, 8]  # a face degenerate in one pose only
+    f = np.concatenate([f, [[7, 8, 9]]])
+    centre = np.array([10.0, -5.0, 3.0])
+    together = EmbreeCaster.poses(poses, f, edge_margin_mm=0.01, centre=centre)
+    rays = rays_to(rng.uniform(-600, 600, (4000, 3)), rng.uniform(-200, 200, (4000, 3)),
+                   rng.uniform(-100, 100, 4000))
+    counts = []
+    for k, caster in enumerate(together):
+        alone = EmbreeCaster(poses[k], f, edge_margin_mm=0.01, centre=centre)
+        n = alone.n_triangles
+        counts.append(n)
+        assert caster.n_triangles == n and caster.zero_copy == zero_copy
+        np.testing.assert_array_equal(caster._mesh_data[0][:9 * n], alone._mesh_data[0][:9 * n])
+        a, b = caster.occluded(*rays), alone.occluded(*rays)
+        assert 0.05 < a.mean() < 0.95
+        np.testing.assert_array_equal(a, b)
+    assert counts[2] < counts[0] == counts[1]  # the pose with more degenerate faces

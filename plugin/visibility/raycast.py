@@ -126,12 +126,20 @@ def dilated_triangles(vertices: FloatArray, faces: NDArray[np.int64], margin_mm:
     at 20 margins, so slivers get a smaller edge margin (they cannot be dilated fully
     without growing far beyond themselves). Computed in ``dtype`` (float32 for Embree).
     ``out``: a flat buffer of at least 9·F values of ``dtype`` to write the result into
-    (the returned array is then a view of it).
+    (the returned array is then a view of it). Each triangle is computed on its own
+    (element-wise), so a triangle's result does not depend on the others given with it.
     """
+    return dilated_soup(vertices, faces, margin_mm, dtype, out)[0]
+
+
+def dilated_soup(vertices: FloatArray, faces: NDArray[np.int64], margin_mm: float,
+                 dtype: type[np.floating[Any]] = np.float64,
+                 out: NDArray[Any] | None = None) -> tuple[NDArray[Any], NDArray[np.bool_]]:
+    """:func:`dilated_triangles` and which faces it kept ((F,) bool: not degenerate)."""
     vt = np.ascontiguousarray(np.asarray(vertices, dtype=dtype).reshape(-1, 3).T)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(f) == 0:
-        return np.zeros((0, 3, 3), dtype=dtype)
+        return np.zeros((0, 3, 3), dtype=dtype), np.zeros(0, dtype=bool)
     # One pass per coordinate and corner over contiguous 1-D arrays (the (F,3,3) layout
     # with einsum was ~5× slower at 700k triangles).
     fc = [np.ascontiguousarray(f[:, k]) for k in range(3)]
@@ -146,7 +154,7 @@ def dilated_triangles(vertices: FloatArray, faces: NDArray[np.int64], margin_mm:
     del nx, ny, nz
     longest2 = np.maximum(_sq3(ab), _sq3(ac))
     np.maximum(longest2, _sq3([c[j] - b[j] for j in range(3)]), out=longest2)
-    keep = area2 > 1e-12 * np.maximum(1.0, longest2)
+    keep = np.asarray(area2 > 1e-12 * np.maximum(1.0, longest2))
     if not keep.all():
         corner = [[x[keep] for x in row] for row in corner]
         area2, longest2 = area2[keep], longest2[keep]
@@ -156,7 +164,7 @@ def dilated_triangles(vertices: FloatArray, faces: NDArray[np.int64], margin_mm:
         for k in range(3):
             for j in range(3):
                 res[:, k, j] = corner[k][j]
-        return res
+        return res, keep
     third = dtype(1.0 / 3.0)
     g = [(corner[0][j] + corner[1][j] + corner[2][j]) * third for j in range(3)]
     rel = [[corner[k][j] - g[j] for j in range(3)] for k in range(3)]
@@ -172,7 +180,7 @@ def dilated_triangles(vertices: FloatArray, faces: NDArray[np.int64], margin_mm:
             x *= grow
             x += g[j]
             res[:, k, j] = x
-    return res
+    return res, keep
 
 
 def _sq3(x: list[NDArray[Any]]) -> NDArray[Any]:
@@ -308,51 +316,86 @@ class EmbreeCaster:
     def __init__(self, vertices: FloatArray, faces: NDArray[np.int64], *,
                  edge_margin_mm: float | None = None, threads: int | None = None,
                  centre: FloatArray | None = None) -> None:
-        from embreex import rtcore, rtcore_scene
-        from embreex.mesh_construction import TriangleMesh
-
         t0 = time.perf_counter()
         v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         margin = default_edge_margin_mm(v) if edge_margin_mm is None else float(edge_margin_mm)
-        self.centre = scene_centre(v) if centre is None else np.asarray(centre, dtype=np.float64)
-        self.edge_margin_mm = margin
-        self.threads = threads or worker_threads()
-        self._device = rtcore.EmbreeDevice()
-        self._scene = rtcore_scene.EmbreeScene(self._device, robust=True)
-        self._pool: ThreadPoolExecutor | None = None
-        lib = _embree_c()
-        handles = lib.handles(self._scene, self._device) if lib is not None else None
-        # Vertex buffer padded by one float: Embree reads vertices with 16-byte loads.
+        centre = scene_centre(v) if centre is None else np.asarray(centre, dtype=np.float64)
         if margin > 0:  # a triangle soup (dilated triangles share no vertices)
             n_max = len(np.asarray(faces).reshape(-1, 3))
             buf = np.zeros(9 * n_max + 4, np.float32)
-            tri = dilated_triangles(v - self.centre, faces, margin, np.float32, out=buf)
-            self.n_triangles = int(len(tri))
-            n_vertices = 3 * self.n_triangles
-            idx32 = np.arange(n_vertices, dtype=np.uint32).reshape(-1, 3)
+            n_tri = len(dilated_triangles(v - centre, faces, margin, np.float32, out=buf))
+            n_vertices, idx32 = 3 * n_tri, np.arange(3 * n_tri, dtype=np.uint32).reshape(-1, 3)
         else:  # shared vertices: a third of the vertices
             buf = np.zeros(3 * len(v) + 4, np.float32)
-            buf[:3 * len(v)] = (v - self.centre).reshape(-1)
-            tri = buf[:3 * len(v)].reshape(-1, 3)
+            buf[:3 * len(v)] = (v - centre).reshape(-1)
             n_vertices = len(v)
             idx32 = np.ascontiguousarray(_proper_faces(v, faces), dtype=np.uint32)
-            self.n_triangles = int(len(idx32))
+        self._commit(buf, n_vertices, idx32, margin, centre, threads, None)
+        self.build_seconds = time.perf_counter() - t0
+
+    @classmethod
+    def poses(cls, vertices: FloatArray, faces: NDArray[np.int64], *, edge_margin_mm: float,
+              centre: FloatArray) -> list[EmbreeCaster]:
+        """Casters of one mesh in K poses (``vertices`` (K, V, 3), mm; ``edge_margin_mm`` > 0):
+        the very scenes of K ``EmbreeCaster(vertices[k], faces, ...)`` (the dilation is per
+        triangle), dilated in one numpy pass and built on one shared Embree device, so a
+        small mesh costs a fraction of K separate builds (the static scene per θ)."""
+        from embreex import rtcore
+
+        t0 = time.perf_counter()
+        v = np.asarray(vertices, dtype=np.float64)
+        n_poses, n_v = v.shape[:2]
+        f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        centre = np.asarray(centre, dtype=np.float64)
+        every = (f[None, :, :] + n_v * np.arange(n_poses)[:, None, None]).reshape(-1, 3)
+        tri, keep = dilated_soup((v - centre).reshape(-1, 3), every, float(edge_margin_mm), np.float32)
+        ends = np.concatenate([[0], np.cumsum(keep.reshape(n_poses, len(f)).sum(axis=1))])
+        device = rtcore.EmbreeDevice()
+        out = []
+        for a, b in zip(ends[:-1], ends[1:], strict=True):  # one scene per pose
+            buf = np.zeros(9 * int(b - a) + 4, np.float32)
+            buf[:9 * int(b - a)] = tri[a:b].reshape(-1)
+            caster = cls.__new__(cls)
+            caster._commit(buf, 3 * int(b - a), np.arange(3 * int(b - a), dtype=np.uint32).reshape(-1, 3),
+                           float(edge_margin_mm), centre, None, device)
+            out.append(caster)
+        for caster in out:
+            caster.build_seconds = (time.perf_counter() - t0) / max(1, n_poses)
+        return out
+
+    def _commit(self, buf: NDArray[np.float32], n_vertices: int, idx32: NDArray[np.uint32], margin: float,
+                centre: FloatArray, threads: int | None, device: Any) -> None:
+        """Build the scene of the float32 vertex buffer (centred frame; a triangle soup when
+        ``margin`` > 0, else shared vertices indexed by ``idx32``) on ``device`` (a new one
+        if None)."""
+        from embreex import rtcore, rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        self.centre, self.edge_margin_mm = centre, margin
+        self.threads = threads or worker_threads()
+        self._device = rtcore.EmbreeDevice() if device is None else device
+        self._scene = rtcore_scene.EmbreeScene(self._device, robust=True)
+        self._pool: ThreadPoolExecutor | None = None
+        self.n_triangles = int(len(idx32))
+        lib = _embree_c()
+        handles = lib.handles(self._scene, self._device) if lib is not None else None
         self.zero_copy = handles is not None
         # Kept alive with the scene: Embree reads these buffers at every query.
         self._mesh_data: tuple[NDArray[Any], ...] = (buf, idx32)
-        if self.n_triangles:
-            if handles is not None:
-                lib.build(handles[0], handles[1], buf, n_vertices, idx32, self.BUILD_QUALITY)  # type: ignore[union-attr]
-                self._scene.is_committed = 1
-            else:
-                if margin > 0:
-                    TriangleMesh(self._scene, np.ascontiguousarray(tri))
-                else:
-                    TriangleMesh(self._scene, np.ascontiguousarray(tri), idx32.astype(np.int32))
-                # Commit now (Embree builds its BVH on the first query), in the building thread.
-                self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
-                                dists=np.ones(1, np.float32), query="OCCLUDED")
-        self.build_seconds = time.perf_counter() - t0
+        if not self.n_triangles:
+            return
+        if handles is not None:
+            lib.build(handles[0], handles[1], buf, n_vertices, idx32, self.BUILD_QUALITY)  # type: ignore[union-attr]
+            self._scene.is_committed = 1
+            return
+        if margin > 0:
+            TriangleMesh(self._scene, np.ascontiguousarray(buf[:3 * n_vertices].reshape(-1, 3, 3)))
+        else:
+            TriangleMesh(self._scene, np.ascontiguousarray(buf[:3 * n_vertices].reshape(-1, 3)),
+                         idx32.astype(np.int32))
+        # Commit now (Embree builds its BVH on the first query), in the building thread.
+        self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
+                        dists=np.ones(1, np.float32), query="OCCLUDED")
 
     def _run(self, o: NDArray[np.float32], d: NDArray[np.float32], t: NDArray[np.float32]) -> BoolArray:
         res = self._scene.run(o, d, dists=t, query="OCCLUDED")
