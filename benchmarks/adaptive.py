@@ -10,7 +10,7 @@ bay, door surround; 500 features, 14–18 stations) beside them.
 
     python benchmarks/adaptive.py [--json] [--runs 3] [--quick] [--max-configurations N]
                                   [--cells NAME …] [--grids 60x15 10x5 10x2 2x1] [--jsonl FILE]
-                                  [--certify] [--family]
+                                  [--certify] [--family] [--no-scattered] [--scattered-only]
 
 Each adaptive row also gives the lower bound on the station count over the whole finest
 lattice (``adaptive_lattice_lower_bound``, ``adaptive_lattice_gap``,
@@ -24,6 +24,13 @@ uniform grid reaches, in at most 2 × the time of the uniform 10 mm × 5° plan 
 in the same run (the baseline). Times are medians of ``--runs`` runs, as CPU time of the
 process (all threads: ``time.process_time``), because the 2-core machine is shared and
 wall times mostly measure the other work; wall times are reported beside them.
+
+``visibility_scattered`` (per cell; ``--no-scattered`` leaves it out, ``--scattered-only``
+gives only it): the visibility CPU per configuration of every call adaptive sampling makes
+(its coarse grid and each round's scattered configurations, on one engine as the plan
+does), against one call on the uniform 10 mm × 5° grid, each on a fresh engine,
+alternating, median of max(3, ``--runs``) runs; ``one_call_ratio``: the adaptive set cast
+again in one call. Target: ``ratio`` ≤ 2.
 
 A uniform grid with more than ``--max-configurations`` configurations (the 2 mm × 1° grid:
 540,000 on the 3 m track) is not planned end to end here (it can be: ``benchmarks/plan.py
@@ -51,6 +58,7 @@ from lrplan.app.pipeline import Planned, run
 from lrplan.model.cell import Cell
 from lrplan.model.kinematics import Configurations, grid, motion_of
 from lrplan.solve.flow import solve
+from lrplan.sampling.adaptive import refine
 from lrplan.solve.reduce import dominated_rows
 from lrplan.visibility.engine import VisibilityEngine
 
@@ -98,6 +106,52 @@ def streamed_count(cell: Cell, z_step_mm: float, theta_step_deg: float) -> tuple
            "maximal_configurations": len(keep_z), "streamed": True, "off_grid_stations": 0,
            "wall_s": round(time.perf_counter() - t0, 3)}
     return out, time.process_time() - c0
+
+
+class _CountedEngine(VisibilityEngine):
+    """A visibility engine that adds up the CPU time (all threads) and configurations of
+    its calls."""
+
+    def __init__(self, cell: Cell) -> None:
+        super().__init__(cell)
+        self.cpu_s, self.configurations = 0.0, 0
+
+    def compute(self, conf: Configurations, **kwargs: Any) -> Any:
+        c0 = time.process_time()
+        out = super().compute(conf, **kwargs)
+        self.cpu_s += time.process_time() - c0
+        self.configurations += len(conf)
+        return out
+
+
+def scattered_visibility(cell: Cell, runs: int) -> dict[str, Any]:
+    """Visibility CPU per configuration: every call adaptive sampling makes (its coarse grid
+    and each round's scattered configurations, one engine for all, as the plan does)
+    against one call on the uniform 10 mm × 5° grid, and the adaptive set cast again in one
+    call; each on a fresh engine, alternating, median of ``runs`` (µs)."""
+    uniform = grid(cell, z_step_mm=10.0, theta_step_deg=5.0)
+    coarse = grid(cell, z_step_mm=COARSE[0], theta_step_deg=COARSE[1])
+    per: dict[str, list[float]] = {"uniform": [], "adaptive": [], "one_call": []}
+    n_ada = 0
+    for _ in range(runs):
+        eng = _CountedEngine(cell)
+        eng.compute(uniform)
+        per["uniform"].append(1e6 * eng.cpu_s / eng.configurations)
+        eng = _CountedEngine(cell)
+        res = refine(cell, coarse, engine=eng, time_limit_s=TIME_LIMIT_S)
+        per["adaptive"].append(1e6 * eng.cpu_s / eng.configurations)
+        n_ada = eng.configurations
+        eng = _CountedEngine(cell)
+        eng.compute(res.configurations)
+        per["one_call"].append(1e6 * eng.cpu_s / eng.configurations)
+    med = {k: statistics.median(v) for k, v in per.items()}
+    return {"uniform_10x5_us_per_configuration": round(med["uniform"], 1),
+            "adaptive_us_per_configuration": round(med["adaptive"], 1),
+            "adaptive_one_call_us_per_configuration": round(med["one_call"], 1),
+            "ratio": round(med["adaptive"] / med["uniform"], 3),
+            "one_call_ratio": round(med["one_call"] / med["uniform"], 3),
+            "uniform_configurations": len(uniform), "adaptive_configurations": n_ada, "runs": runs,
+            "meets_target": med["adaptive"] <= 2.0 * med["uniform"]}
 
 
 def cells(quick: bool, family: bool = False) -> list[tuple[str, Callable[[], Cell]]]:
@@ -154,7 +208,11 @@ def _timed(cell: Cell, runs: int, **options: Any) -> tuple[dict[str, Any], float
 
 
 def bench_cell(label: str, cell: Cell, runs: int, max_conf: int, grids: list[str],
-               certify: bool = False) -> dict[str, Any]:
+               certify: bool = False, scattered: bool = True) -> dict[str, Any]:
+    vis = scattered_visibility(cell, max(3, runs)) if scattered else None
+    if vis is not None:
+        logging.info("%s visibility: %.1f µs/configuration scattered, %.1f µs uniform 10x5 (%.2f ×)", label,
+                     vis["adaptive_us_per_configuration"], vis["uniform_10x5_us_per_configuration"], vis["ratio"])
     uniform: dict[str, Any] = {}
     for name, dz, dt in (g for g in GRIDS if g[0] in grids):
         n = len(grid(cell, z_step_mm=dz, theta_step_deg=dt))
@@ -182,10 +240,7 @@ def bench_cell(label: str, cell: Cell, runs: int, max_conf: int, grids: list[str
         "time_ratio_vs_10x5": round(ratio, 3), "wall_ratio_vs_10x5": round(ada["wall_s"] / base["wall_s"], 3),
         "adaptive_cpu_s": round(sec, 3), "adaptive_wall_s": ada["wall_s"],
         "adaptive_configurations": ada["configurations"],
-        # wall time of visibility per configuration, scattered (adaptive) over the 10 × 5 grid
-        "visibility_per_configuration_vs_10x5": round(
-            (ada["visibility_s"] / max(1, ada["configurations"]))
-            / (base["visibility_s"] / max(1, base["configurations"])), 3),
+        "visibility_scattered": vis,
         "adaptive_off_grid_stations": ada["off_grid_stations"], "adaptive_rounds": ada["rounds"],
         "adaptive_stop": ada["stop"], "adaptive_proven": ada["proven"],
         **{f"adaptive_{k}": ada[k] for k in LATTICE_KEYS},
@@ -215,6 +270,10 @@ def main() -> None:
     ap.add_argument("--certify", action="store_true",
                     help="adaptive with the exact lattice certificate (lrplan.sampling.lattice.certify): "
                          "a proof, not a speed figure — the time target is for the plain adaptive plan")
+    ap.add_argument("--no-scattered", action="store_true",
+                    help="leave out the scattered-visibility figure (visibility_scattered)")
+    ap.add_argument("--scattered-only", action="store_true",
+                    help="only the scattered-visibility figure, no plans")
     args = ap.parse_args()
     grids = sorted(set(args.grids) | {"10x5"}, key=[g[0] for g in GRIDS].index)
     logging.basicConfig(level=logging.INFO, format="%(message)s")  # stderr: progress, also with --json
@@ -226,16 +285,27 @@ def main() -> None:
         if args.cells and label not in args.cells:
             continue
         cell = build()
-        rows.append(bench_cell(label, cell, runs, args.max_configurations, grids, args.certify))
+        if args.scattered_only:
+            rows.append({"cell": label, "visibility_scattered": scattered_visibility(cell, max(3, args.runs))})
+            logging.info("%s: %s", label, rows[-1]["visibility_scattered"])
+            continue
+        rows.append(bench_cell(label, cell, runs, args.max_configurations, grids, args.certify,
+                               not args.no_scattered))
         if args.jsonl:
             with open(args.jsonl, "a", encoding="utf-8") as out:
                 out.write(json.dumps(rows[-1]) + "\n")
+    ratios = [r["visibility_scattered"]["ratio"] for r in rows if r.get("visibility_scattered")]
+    if args.scattered_only:
+        print(json.dumps({"cells": rows, "max_scattered_visibility_ratio": max(ratios, default=None)}))
+        return
     summary = {
         "cells": len(rows), "runs": runs, "coarse_grid": "60x15", "certify": args.certify,
         "meets_target": sum(r["meets_target"] for r in rows),
         "beats_every_uniform": [r["cell"] for r in rows if r["beats_every_uniform"]],
         "max_time_ratio_vs_10x5": max(r["time_ratio_vs_10x5"] for r in rows),
         "proven_over_lattice": [r["cell"] for r in rows if r["adaptive_proven_over_lattice"]],
+        # visibility CPU per configuration, adaptive's calls over the uniform 10 × 5 grid's
+        "max_scattered_visibility_ratio": max(ratios, default=None),
     }
     if args.json:
         print(json.dumps({"cells": rows, "summary": summary}))

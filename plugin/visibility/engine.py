@@ -37,6 +37,7 @@ works, grid or not: each row depends only on its own (z, θ), so a subset of row
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import logging
 import threading
@@ -63,6 +64,7 @@ from ..model.cell import (
 from ..model.kinematics import Configurations, beam_sources, cell_to_table, rotation_matrices
 from .raycast import (
     Caster,
+    EmbreeCaster,
     default_edge_margin_mm,
     make_caster,
     resolve_engine,
@@ -311,10 +313,13 @@ def _triangle_boxes(v: FloatArray, f: IntArray, max_single: int, block: int
 
 
 class _StaticPerTheta:
-    """A small static scene rotated into the table frame of each θ (built on first use).
+    """A small static scene rotated into the table frame of each θ (built on first use, and
+    kept for the engine's later calls).
 
     Its rays are then the very arrays cast into the rotating scene (same frame and centre),
-    so no cell-frame copies of the rays are needed.
+    so no cell-frame copies of the rays are needed. The scenes of all θ a batch needs are
+    built at once (:meth:`prepare`: one rotation and dilation pass, one Embree device), so
+    scattered configurations — hundreds of θ with a few z each — do not pay a build per θ.
     """
 
     MAX_TRIANGLES = 20_000  # beyond this, one cell-frame scene is cheaper than a scene per θ
@@ -325,11 +330,24 @@ class _StaticPerTheta:
         self.centre, self.margin_mm = centre, margin_mm
         self._casters: dict[float, Caster] = {}
 
+    def prepare(self, thetas: FloatArray) -> None:
+        """Build the scenes of the θ (degrees) not built yet, together."""
+        new = [float(t) for t in np.unique(thetas) if float(t) not in self._casters]
+        if not new:
+            return
+        nv = len(self.vertices)
+        v_table = cell_to_table(np.tile(self.vertices, (len(new), 1)), np.repeat(new, nv),
+                                self.table).reshape(len(new), nv, 3)
+        if self.engine == "embree" and self.margin_mm > 0:
+            casters: list[Caster] = list(EmbreeCaster.poses(v_table, self.faces, edge_margin_mm=self.margin_mm,
+                                                            centre=self.centre))
+        else:
+            casters = [make_caster(v, self.faces, self.engine, centre=self.centre, edge_margin_mm=self.margin_mm)
+                       for v in v_table]
+        self._casters.update(zip(new, casters, strict=True))
+
     def caster(self, theta: float) -> Caster:
-        if theta not in self._casters:
-            v_table = cell_to_table(self.vertices, np.full(len(self.vertices), theta), self.table)
-            self._casters[theta] = make_caster(v_table, self.faces, self.engine, centre=self.centre,
-                                               edge_margin_mm=self.margin_mm)
+        self.prepare(np.array([theta]))
         return self._casters[theta]
 
 
@@ -366,6 +384,11 @@ class Targets:
     @property
     def n_points(self) -> int:
         return len(self.pts)
+
+    @functools.cached_property
+    def pts_rel_t(self) -> FloatArray:
+        """The points about the table's centre, by coordinate (3, P)."""
+        return np.ascontiguousarray((self.pts - self.centre).T)
 
     @property
     def n_feat(self) -> int:
@@ -452,7 +475,7 @@ class _Rows:
 class _Line:
     """Per row (one point at one θ, float64), that θ's source line λ_t(z) = e + z·w in the
     table frame: d = p − λ_t = q − z·w, r² = (z − b)² + perp2, n·(λ − p) = z·c − dn; head
-    components of d are qh − z·wh."""
+    components of d are qh − z·wh, ``wh`` per group (G, 3): rows g·P … g·P + P − 1 share it."""
 
     q: FloatArray
     b: FloatArray
@@ -473,23 +496,29 @@ class _Line:
         dn = np.einsum("gpj,gpj->gp", np.broadcast_to(t.nrm, q3.shape), q3)
         perp2 = np.maximum(np.einsum("gpj,gpj->gp", q3, q3) - b * b, 0.0)
         qh = np.matmul(q3, head.transpose(0, 2, 1))
-        wh = np.repeat(np.matmul(head, w[:, :, None])[..., 0], p, axis=0)
+        wh = np.matmul(head, w[:, :, None])[..., 0]
         return cls(q3.reshape(-1, 3), b.reshape(-1), c.reshape(-1), dn.reshape(-1), perp2.reshape(-1),
                    qh.reshape(-1, 3), wh)
 
+    def grouped(self, x: FloatArray) -> FloatArray:
+        """A per-row array as (G, P): group by point."""
+        return x.reshape(len(self.wh), -1)
 
-def _whole_rows(t: Targets, rs: _Rows, ln: _Line, zl: FloatArray, zh: FloatArray
+
+def _whole_rows(t: Targets, rs: _Rows, ln: _Line, z_lo: FloatArray, z_hi: FloatArray
                 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """(features decided for all z in [zl, zh] at once, rows safe from range/head failures);
-    zl, zh per row.
+    """(features decided for all z in [z_lo, z_hi] at once, rows safe from range/head
+    failures); z_lo, z_hi per group (G,), the tests on (G, P) (each row its group's range).
 
     A feature is decided when a point faces away over the whole z-range (n·(λ − p) is
     linear in z) and all its points meet range and head limits everywhere (ANGLE, NaN).
     """
     se = t.sensor
-    away = np.maximum(zl * ln.c - ln.dn, zh * ln.c - ln.dn) < -1e-6
-    r2_min = (np.clip(ln.b, zl, zh) - ln.b) ** 2 + ln.perp2
-    r2_max = np.maximum((zl - ln.b) ** 2, (zh - ln.b) ** 2) + ln.perp2
+    zl, zh = z_lo[:, None], z_hi[:, None]
+    b, c, dn, perp2 = (ln.grouped(x) for x in (ln.b, ln.c, ln.dn, ln.perp2))
+    away = (np.maximum(zl * c - dn, zh * c - dn) < -1e-6).reshape(-1)
+    r2_min = (np.clip(b, zl, zh) - b) ** 2 + perp2
+    r2_max = np.maximum((zl - b) ** 2, (zh - b) ** 2) + perp2
     slack = 1e-5  # relative, ≫ float32 rounding of the per-pair tests
     safe = ((r2_min >= (se.range_min_mm * (1 + slack)) ** 2)
             & (r2_max <= (se.range_max_mm * (1 - slack)) ** 2))
@@ -497,12 +526,14 @@ def _whole_rows(t: Targets, rs: _Rows, ln: _Line, zl: FloatArray, zh: FloatArray
         safe[:] = False
     elif t.limit_el:
         r_lo, r_hi = np.sqrt(r2_min), np.sqrt(r2_max)
-        dz_lo = np.minimum(ln.qh[:, 2] - zl * ln.wh[:, 2], ln.qh[:, 2] - zh * ln.wh[:, 2])
-        dz_hi = np.maximum(ln.qh[:, 2] - zl * ln.wh[:, 2], ln.qh[:, 2] - zh * ln.wh[:, 2])
+        qz, wz = ln.grouped(ln.qh[:, 2]), ln.wh[:, 2:3]
+        dz_lo = np.minimum(qz - zl * wz, qz - zh * wz)
+        dz_hi = np.maximum(qz - zl * wz, qz - zh * wz)
         s_lo, s_hi = float(t.sin_el[0]), float(t.sin_el[1])
         pad = slack * r_hi
         safe &= dz_hi <= np.minimum(r_lo * s_hi, r_hi * s_hi) - pad
         safe &= dz_lo >= np.maximum(r_lo * s_lo, r_hi * s_lo) + pad
+    safe = safe.reshape(-1)
     if rs.single_point:
         return away & safe, safe
     return np.logical_or.reduceat(away, rs.starts) & np.logical_and.reduceat(safe, rs.starts), safe
@@ -544,10 +575,10 @@ def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray
     if t.limit_el or t.limit_az:
         pu = rows[unsafe]
         zu = z_rows[unsafe] if len(z_rows) > 1 else z_rows
-        qh, wh = ln.qh, ln.wh
-        dz = qh[pu, 2].astype(F32)[:, None] - zu * wh[pu, 2].astype(F32)[:, None]
-        dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[pu, 0].astype(F32)[:, None],
-                qh[pu, 1].astype(F32)[:, None] - zu * wh[pu, 1].astype(F32)[:, None]) if t.limit_az else None)
+        qh, wh = ln.qh, np.take(ln.wh, pu // t.n_points, axis=0)
+        dz = qh[pu, 2].astype(F32)[:, None] - zu * wh[:, 2].astype(F32)[:, None]
+        dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[:, 0].astype(F32)[:, None],
+                qh[pu, 1].astype(F32)[:, None] - zu * wh[:, 1].astype(F32)[:, None]) if t.limit_az else None)
         ok_head = t.head_ok(dz, ru, dxy)
         if ok_head is not None:
             rh = np.where(ok_head | (rh != 255), rh, np.uint8(HEAD_LIMIT))
@@ -577,7 +608,7 @@ def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, z_lo: FloatArray
     ln = _Line.of(t, e, w, head)
     n_g, n_z = z.shape
     n_rows, n_feat = n_g * t.n_points, n_g * t.n_feat
-    skip_f, safe = _whole_rows(t, rs, ln, np.repeat(z_lo, t.n_points), np.repeat(z_hi, t.n_points))
+    skip_f, safe = _whole_rows(t, rs, ln, z_lo, z_hi)
     comp = np.flatnonzero(~skip_f)
     fstat = np.full((n_feat, n_z), ANGLE, dtype=np.uint8)
     finc = np.full((n_feat, n_z), np.nan, dtype=np.float32)
@@ -709,8 +740,9 @@ def feature_rays_vs_spheres(t: Targets, rays: Rays, rot_centre: FloatArray, e: F
     to_lo, to_hi = z_lo[g][:, None] * wl - q, z_hi[g][:, None] * wl - q
     lo = pts + np.minimum(np.minimum(to_lo, to_hi), 0.0)
     hi = pts + np.maximum(np.maximum(to_lo, to_hi), 0.0)
-    for s in range(len(t.sph_r)):
-        near[:, s] &= np.all((t.sph_c[s] >= lo - reach[s]) & (t.sph_c[s] <= hi + reach[s]), axis=1)
+    for k in range(3):  # (rows, S) per coordinate: no reduction over a short axis
+        c_k = t.sph_c[None, :, k]
+        near &= (c_k >= lo[:, k:k + 1] - reach[None, :]) & (c_k <= hi[:, k:k + 1] + reach[None, :])
     centres = t.sph_c - rot_centre
     near_any = near.any(axis=1)
     if not near_any.any():
@@ -965,14 +997,17 @@ class _RayBatches:
         """The static scene's casts of the rays it may block (``blocked`` filled in)."""
         sc = self.scenes
         with_static = [(b, a) for b, a in zip(batches, starts, strict=True) if b["static"] is not None]
-        if sc.sta_theta is not None:  # small static scene, in the table frame of each θ
-            for b, a in with_static:
-                st: _StaticRays = b["static"]
-                assert st.theta is not None
-                for theta in np.unique(st.theta[st.mask]):
-                    sel = np.flatnonzero(st.mask & (st.theta == theta))
-                    blocked[a + sel] = self._cast(sc.sta_theta.caster(float(theta)), "static", b["o"][sel],
-                                                  b["d"][sel], b["len"][sel])
+        if sc.sta_theta is not None and with_static:  # small static scene, in the table frame of each θ
+            index = np.concatenate([a + np.flatnonzero(b["static"].mask) for b, a in with_static])
+            theta = np.concatenate([b["static"].theta[b["static"].mask] for b, _ in with_static])
+            sc.sta_theta.prepare(theta)
+            cat = {k: np.concatenate([b[k][b["static"].mask] for b, _ in with_static]) for k in ("o", "d", "len")}
+            order = np.argsort(theta, kind="stable")  # the rays of each θ together: one cast per θ
+            values, starts = np.unique(theta[order], return_index=True)
+            for value, lo, hi in zip(values, starts, np.append(starts[1:], len(order)), strict=True):
+                sel = order[lo:hi]
+                blocked[index[sel]] = self._cast(sc.sta_theta.caster(float(value)), "static", cat["o"][sel],
+                                                 cat["d"][sel], cat["len"][sel])
         elif sc.sta is not None and with_static:  # static scene in the cell frame
             index = np.concatenate([a + np.flatnonzero(b["static"].mask) for b, a in with_static])
             statics: list[_StaticRays] = [b["static"] for b, _ in with_static]
@@ -1216,10 +1251,12 @@ class _VisibilityRun:
         rays = feature_rays(t, g.lam_t.reshape(-1, 3), rot_centre, tests.ray_z, tests.ray_point)
         group = rays.conf // g.idx.shape[1]
         rays.blocked = feature_rays_vs_spheres(t, rays, rot_centre, g.e, g.w, g.z_lo, g.z_hi, group)
-        # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it.
-        tgt_c = t.centre + np.matmul(t.pts - t.centre, g.rot.transpose(0, 2, 1))  # (G, P, 3)
+        # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it;
+        # the targets by coordinate (G, 3, P), so their box reduces along contiguous rows.
+        tgt_c = np.matmul(g.rot, t.pts_rel_t)
         slack = t.opt.robust_radius_mm if t.opt.robust else 0.0
-        static = self._static(g, tgt_c.min(axis=1) - slack, tgt_c.max(axis=1) + slack, rays, group)
+        static = self._static(g, t.centre + tgt_c.min(axis=2) - slack, t.centre + tgt_c.max(axis=2) + slack,
+                              rays, group)
         rays.target = np.take(t.owner, rays.target)  # the batches want feature indices
         batches.queue(np.take(g.idx.reshape(-1), rays.conf), rays, 0, static)
 
