@@ -726,23 +726,33 @@ def feature_rays_vs_spheres(t: Targets, rays: Rays, rot_centre: FloatArray, e: F
     live = np.flatnonzero(row_of)
     row_of[live] = np.arange(len(live))
     g, p = live // t.n_points, live % t.n_points
-    pts, wl = t.pts[p], w[g]
-    q = pts - e[g]
+    pts, wl = np.take(t.pts, p, axis=0), np.take(w, g, axis=0)
+    q = pts - np.take(e, g, axis=0)
     # All beams to point k at one θ lie in the plane through p_k containing the source
     # line (direction w); a sphere farther than R from that plane cannot block them.
-    plane = np.cross(q, wl)
+    plane = np.empty_like(q)  # q × w, as np.cross computes it
+    for k in range(3):
+        a, b = (k + 1) % 3, (k + 2) % 3
+        plane[:, k] = q[:, a] * wl[:, b] - q[:, b] * wl[:, a]
     plen = np.linalg.norm(plane, axis=1)
     slack = t.opt.robust_radius_mm if t.opt.robust else 0.0
     dist = np.abs(plane @ t.sph_c.T - np.einsum("kj,kj->k", plane, pts)[:, None])
     reach = t.sph_r + slack + 1e-3
     near = (dist <= reach[None, :] * plen[:, None]) | (plen[:, None] < 1e-9)
-    # ... and they lie in the triangle (p_k, λ(z_lo), λ(z_hi)): its box, grown by R, must hold c.
-    to_lo, to_hi = z_lo[g][:, None] * wl - q, z_hi[g][:, None] * wl - q
-    lo = pts + np.minimum(np.minimum(to_lo, to_hi), 0.0)
-    hi = pts + np.maximum(np.maximum(to_lo, to_hi), 0.0)
+    # ... and they lie in the triangle (p_k, λ(z_lo), λ(z_hi)): its box, grown by R, must hold
+    # c (tested on the rows some sphere's plane test kept).
+    hot = np.flatnonzero(near.any(axis=1))
+    if len(hot) == 0:
+        return blocked
+    gh, qh, wh, ph = g[hot], q[hot], wl[hot], pts[hot]
+    to_lo, to_hi = z_lo[gh][:, None] * wh - qh, z_hi[gh][:, None] * wh - qh
+    lo = ph + np.minimum(np.minimum(to_lo, to_hi), 0.0)
+    hi = ph + np.maximum(np.maximum(to_lo, to_hi), 0.0)
+    near_hot = near[hot]
     for k in range(3):  # (rows, S) per coordinate: no reduction over a short axis
         c_k = t.sph_c[None, :, k]
-        near &= (c_k >= lo[:, k:k + 1] - reach[None, :]) & (c_k <= hi[:, k:k + 1] + reach[None, :])
+        near_hot &= (c_k >= lo[:, k:k + 1] - reach[None, :]) & (c_k <= hi[:, k:k + 1] + reach[None, :])
+    near[hot] = near_hot
     centres = t.sph_c - rot_centre
     near_any = near.any(axis=1)
     if not near_any.any():
