@@ -57,8 +57,8 @@ import numpy as np
 from lrplan.app.pipeline import Planned, run
 from lrplan.model.cell import Cell
 from lrplan.model.kinematics import Configurations, grid, motion_of
-from lrplan.solve.flow import solve
 from lrplan.sampling.adaptive import refine
+from lrplan.solve.flow import solve
 from lrplan.solve.reduce import dominated_rows
 from lrplan.visibility.engine import VisibilityEngine
 
@@ -212,7 +212,8 @@ def bench_cell(label: str, cell: Cell, runs: int, max_conf: int, grids: list[str
     vis = scattered_visibility(cell, max(3, runs)) if scattered else None
     if vis is not None:
         logging.info("%s visibility: %.1f µs/configuration scattered, %.1f µs uniform 10x5 (%.2f ×)", label,
-                     vis["adaptive_us_per_configuration"], vis["uniform_10x5_us_per_configuration"], vis["ratio"])
+                     vis["adaptive_us_per_configuration"], vis["uniform_10x5_us_per_configuration"],
+                     vis["ratio"])
     uniform: dict[str, Any] = {}
     for name, dz, dt in (g for g in GRIDS if g[0] in grids):
         n = len(grid(cell, z_step_mm=dz, theta_step_deg=dt))
@@ -286,7 +287,8 @@ def main() -> None:
             continue
         cell = build()
         if args.scattered_only:
-            rows.append({"cell": label, "visibility_scattered": scattered_visibility(cell, max(3, args.runs))})
+            rows.append({"cell": label,
+                         "visibility_scattered": scattered_visibility(cell, max(3, args.runs))})
             logging.info("%s: %s", label, rows[-1]["visibility_scattered"])
             continue
         rows.append(bench_cell(label, cell, runs, args.max_configurations, grids, args.certify,

@@ -546,7 +546,8 @@ Progress = Callable[[int, int], None]
 
 def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | None = None,
            method: str | None = None, time_limit_s: float = 300.0, engine: str | VisibilityEngine = "auto",
-           progress: Progress | None = None, clock: Callable[[], float] = time.perf_counter) -> AdaptiveResult:
+           progress: Progress | None = None, clock: Callable[[], float] = time.perf_counter
+           ) -> AdaptiveResult:
     """Adaptive sampling from the ``coarse`` grid (see the module docstring).
 
     Returns the configuration set with its exact visibility; the caller solves it (with the
