@@ -168,7 +168,9 @@ class _Rows:
 class _Line:
     """Per row (one point at one θ, float64), that θ's source line λ_t(z) = e + z·w in the
     table frame: d = p − λ_t = q − z·w, r² = (z − b)² + perp2, n·(λ − p) = z·c − dn; head
-    components of d are qh − z·wh, ``wh`` per group (G, 3): rows g·P … g·P + P − 1 share it."""
+    components of d are qh − z·wh, ``wh`` per group (G, 3): rows g·P … g·P + P − 1 share it.
+    ``qh`` holds the components the head limits read: (x, y, z) with azimuth limits, (z,)
+    with elevation limits only, none without limits (z is always the last column)."""
 
     q: FloatArray
     b: FloatArray
@@ -187,10 +189,13 @@ class _Line:
         c = np.matmul(t.nrm[None], w[:, :, None])[..., 0]
         dn = np.einsum("gpj,gpj->gp", np.broadcast_to(t.nrm, q3.shape), q3)
         perp2 = np.maximum(np.einsum("gpj,gpj->gp", q3, q3) - b * b, 0.0)
-        qh = np.matmul(q3, head.transpose(0, 2, 1))
+        if t.limit_az:
+            qh = np.matmul(q3, head.transpose(0, 2, 1))
+        else:  # only the vertical component, or none
+            qh = np.matmul(q3, head[:, 2:, :].transpose(0, 2, 1)) if t.limit_el else q3[:, :, :0]
         wh = np.matmul(head, w[:, :, None])[..., 0]
         return cls(q3.reshape(-1, 3), b.reshape(-1), c.reshape(-1), dn.reshape(-1), perp2.reshape(-1),
-                   qh.reshape(-1, 3), wh)
+                   qh.reshape(-1, qh.shape[2]), wh)
 
     def grouped(self, x: FloatArray) -> FloatArray:
         """A per-row array as (G, P): group by point."""
@@ -218,7 +223,7 @@ def _whole_rows(t: Targets, rs: _Rows, ln: _Line, z_lo: FloatArray, z_hi: FloatA
         safe[:] = False
     elif t.limit_el:
         r_lo, r_hi = np.sqrt(r2_min), np.sqrt(r2_max)
-        qz, wz = ln.grouped(ln.qh[:, 2]), ln.wh[:, 2:3]
+        qz, wz = ln.grouped(ln.qh[:, -1]), ln.wh[:, 2:3]
         dz_lo = np.minimum(qz - zl * wz, qz - zh * wz)
         dz_hi = np.maximum(qz - zl * wz, qz - zh * wz)
         s_lo, s_hi = float(t.sin_el[0]), float(t.sin_el[1])
@@ -268,7 +273,7 @@ def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray
         pu = rows[unsafe]
         zu = z_rows[unsafe] if len(z_rows) > 1 else z_rows
         qh, wh = ln.qh, np.take(ln.wh, pu // t.n_points, axis=0)
-        dz = qh[pu, 2].astype(F32)[:, None] - zu * wh[:, 2].astype(F32)[:, None]
+        dz = qh[pu, -1].astype(F32)[:, None] - zu * wh[:, 2].astype(F32)[:, None]
         dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[:, 0].astype(F32)[:, None],
                 qh[pu, 1].astype(F32)[:, None] - zu * wh[:, 1].astype(F32)[:, None]) if t.limit_az else None)
         ok_head = t.head_ok(dz, ru, dxy)
