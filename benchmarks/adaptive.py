@@ -30,7 +30,7 @@ gives only it): the visibility CPU per configuration of every call adaptive samp
 (its coarse grid and each round's scattered configurations, on one engine as the plan
 does), against one call on the uniform 10 mm × 5° grid, each on a fresh engine,
 alternating, median of max(3, ``--runs``) runs; ``one_call_ratio``: the adaptive set cast
-again in one call. Target: ``ratio`` ≤ 2.
+again in one call; the rays cast per configuration beside them. Target: ``ratio`` ≤ 2.
 
 A uniform grid with more than ``--max-configurations`` configurations (the 2 mm × 1° grid:
 540,000 on the 3 m track) is not planned end to end here (it can be: ``benchmarks/plan.py
@@ -114,13 +114,14 @@ class _CountedEngine(VisibilityEngine):
 
     def __init__(self, cell: Cell) -> None:
         super().__init__(cell)
-        self.cpu_s, self.configurations = 0.0, 0
+        self.cpu_s, self.configurations, self.rays = 0.0, 0, 0
 
     def compute(self, conf: Configurations, **kwargs: Any) -> Any:
         c0 = time.process_time()
         out = super().compute(conf, **kwargs)
         self.cpu_s += time.process_time() - c0
         self.configurations += len(conf)
+        self.rays += int(out.stats["rays"])
         return out
 
 
@@ -132,15 +133,16 @@ def scattered_visibility(cell: Cell, runs: int) -> dict[str, Any]:
     uniform = grid(cell, z_step_mm=10.0, theta_step_deg=5.0)
     coarse = grid(cell, z_step_mm=COARSE[0], theta_step_deg=COARSE[1])
     per: dict[str, list[float]] = {"uniform": [], "adaptive": [], "one_call": []}
-    n_ada = 0
+    n_ada, rays = 0, {"uniform": 0.0, "adaptive": 0.0}
     for _ in range(runs):
         eng = _CountedEngine(cell)
         eng.compute(uniform)
         per["uniform"].append(1e6 * eng.cpu_s / eng.configurations)
+        rays["uniform"] = eng.rays / eng.configurations
         eng = _CountedEngine(cell)
         res = refine(cell, coarse, engine=eng, time_limit_s=TIME_LIMIT_S)
         per["adaptive"].append(1e6 * eng.cpu_s / eng.configurations)
-        n_ada = eng.configurations
+        n_ada, rays["adaptive"] = eng.configurations, eng.rays / eng.configurations
         eng = _CountedEngine(cell)
         eng.compute(res.configurations)
         per["one_call"].append(1e6 * eng.cpu_s / eng.configurations)
@@ -151,6 +153,9 @@ def scattered_visibility(cell: Cell, runs: int) -> dict[str, Any]:
             "ratio": round(med["adaptive"] / med["uniform"], 3),
             "one_call_ratio": round(med["one_call"] / med["uniform"], 3),
             "uniform_configurations": len(uniform), "adaptive_configurations": n_ada, "runs": runs,
+            # rays cast per configuration (counts, not times): adaptive's configurations see more
+            "uniform_rays_per_configuration": round(rays["uniform"], 1),
+            "adaptive_rays_per_configuration": round(rays["adaptive"], 1),
             "meets_target": med["adaptive"] <= 2.0 * med["uniform"]}
 
 
