@@ -321,8 +321,8 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
     if cell.sampling.adaptive if o["adaptive"] is None else o["adaptive"]:
         engine = VisibilityEngine(cell, o["engine"])  # its scenes serve every round and the recheck
         sampled = refine(cell, conf, options=AdaptiveOptions.of(cell.sampling, o["certify_lattice"]),
-                         method=o["method"], time_limit_s=o["time_limit_s"], engine=engine,
-                         progress=(lambda r, n: progress("adaptive", r, n)) if progress else None, clock=clock)
+                         method=o["method"], time_limit_s=o["time_limit_s"], engine=engine, clock=clock,
+                         progress=(lambda r, n: progress("adaptive", r, n)) if progress else None)
         conf, vis = sampled.configurations, sampled.visibility
     else:
         vis = _visibility_reaching(cell, conf, o["engine"], vis_progress, moved)
