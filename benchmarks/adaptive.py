@@ -66,7 +66,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))  # the
 from example_cells import generate_cell  # noqa: E402
 
 GRIDS = (("60x15", 60.0, 15.0), ("10x5", 10.0, 5.0), ("10x2", 10.0, 2.0), ("2x1", 2.0, 1.0))
-FAMILY_FEATURES = 500      # the many-station family (benchmarks/family.py)
+FAMILY_FEATURES = 900      # the many-station family (benchmarks/family.py: its default)
 COARSE = (60.0, 15.0)
 TIME_LIMIT_S = 300.0
 CHUNK = 20_000

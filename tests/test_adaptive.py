@@ -303,3 +303,28 @@ def test_sweep_gains_an_adaptive_row() -> None:
     uniform, ada = rows
     assert ada["samples_per_axis"] == 4 and ada["configurations"] > uniform["configurations"]
     assert (ada["unreached"], ada["stations"]) < (uniform["unreached"], uniform["stations"])
+
+
+def test_count_only_solve_gives_the_minimal_count_in_a_feasible_order() -> None:
+    """The rounds' re-solve (solve(count_only=True)): the same proven station count as the full
+    solve, no cycle search, stations in an order that obeys the N_s rule."""
+    from lrplan.model.kinematics import motion_of
+    from lrplan.solve.feasibility import is_feasible
+    from lrplan.solve.flow import solve
+
+    cell = _ends_cell()
+    conf = grid(cell, z_step_mm=100.0, theta_step_deg=20.0)
+    vis = compute_visibility(cell, conf)
+    motion = motion_of(cell, conf)
+    full = solve(vis.coverage, vis.spheres, cell.n_s, motion, clock=frozen)
+    quick = solve(vis.coverage, vis.spheres, cell.n_s, motion, count_only=True, clock=frozen)
+    assert full.stations_proven and quick.stations_proven and quick.status == full.status
+    assert quick.n_stations == full.n_stations >= 2 and quick.unreachable == full.unreachable
+    assert quick.stats["cycle"]["search"] == "none (count only)" and not quick.cycle_time_proven
+    assert vis.coverage[quick.stations].any(axis=0).sum() == vis.coverage[full.stations].any(axis=0).sum()
+    sph = vis.spheres[quick.stations]
+    seen = sph[0].copy()
+    for row in sph[1:]:  # each station re-measures N_s spheres measured before
+        assert (row & seen).sum() >= cell.n_s
+        seen |= row
+    assert is_feasible(sph, cell.n_s) and quick.cycle_time_s >= full.cycle_time_s - 1e-9

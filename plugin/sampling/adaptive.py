@@ -511,7 +511,7 @@ def _count_solve(s: _Samples, method: str | None, limit: _Limit) -> Solution:
     conf = s.vis.configurations.subset(keep)
     # a minimal program steers the refinement; the shortest cycle is searched once, at the end
     sol = solve(s.vis.coverage[keep], s.vis.spheres[keep], s.cell.n_s, motion_of(s.cell, conf),
-                quick_cycle=True, **kwargs)
+                count_only=True, **kwargs)
     sol.stations = keep[sol.stations]
     return sol
 

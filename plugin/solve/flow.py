@@ -140,9 +140,10 @@ class _Run:
     """One solve: the phases in order, and the best state kept for a stop."""
 
     def __init__(self, cov: BoolArray, sph: BoolArray, n_s: int, motion: Motion, method: str,
-                 clock: _Clock, progress: Progress | None, orderer: Orderer, quick_cycle: bool = False):
+                 clock: _Clock, progress: Progress | None, orderer: Orderer, quick_cycle: bool = False,
+                 count_only: bool = False):
         self.cov, self.sph, self.n_s, self.motion = cov, sph, n_s, motion
-        self.quick_cycle = quick_cycle
+        self.quick_cycle, self.count_only = quick_cycle, count_only
         self.method, self.clock, self.progress = method, clock, progress
 
         def bounded(sp: BoolArray, travel: FloatArray, n_s: int, *, time_limit_s: float) -> Any:
@@ -265,6 +266,14 @@ class _Run:
             self.timings.update({f"cycle_time_{k}": v for k, v in self.cycle.timings_s.items()})
         self.done("cycle_time")
 
+    def count_order(self) -> None:
+        """``count_only``: the minimal program in a feasible order (Algorithm 2's rounds), no
+        cycle-time search."""
+        assert self.best is not None
+        self.cycle = CycleResult(self.rounds_order(self.best), self.measuring, False,
+                                 {"station_sets_compared": 1, "search": "none (count only)"})
+        self.done("cycle_time")
+
     def rounds_order(self, stations: IntArray) -> Priced:
         """A feasible order without a search (after Ctrl-C): Algorithm 2's rounds."""
         st = np.asarray(stations, dtype=np.int64)
@@ -286,7 +295,8 @@ class _Run:
 def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,
           method: str = "chains", time_limit_s: float = 300.0,
           progress: Progress | None = None, orderer: Orderer | None = None,
-          quick_cycle: bool = False, clock: Callable[[], float] = time.perf_counter) -> Solution:
+          quick_cycle: bool = False, count_only: bool = False,
+          clock: Callable[[], float] = time.perf_counter) -> Solution:
     """The fewest stations, then the shortest cycle time (docs/model.md, the paper's Figure 3).
 
     coverage (N, F), spheres (N, S) bool; n_s spheres to share; motion gives positions,
@@ -300,7 +310,9 @@ def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,
     re-ordered swaps: the same proven
     station count, a cycle that may be longer and a weaker cycle bound — for a caller that
     needs a minimal program, not the shortest one (adaptive sampling's rounds; the final
-    solve there is a full one). ``clock`` is what the time limit is read from (seconds,
+    solve there is a full one). ``count_only`` goes further: no cycle-time phase at all,
+    the minimal program in a feasible order (the paper's Algorithm 2 rounds), its cycle
+    bound the weak one. ``clock`` is what the time limit is read from (seconds,
     monotonic): a host or test may pass its own, e.g. a frozen one to make the limit
     never pass.
     """
@@ -308,7 +320,8 @@ def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,
     sph = np.asarray(spheres, dtype=bool)
     _check_input(cov, sph, n_s, motion)
     limit = _Clock(time_limit_s, clock)
-    run = _Run(cov, sph, n_s, motion, method, limit, progress, orderer or order_stations, quick_cycle)
+    run = _Run(cov, sph, n_s, motion, method, limit, progress, orderer or order_stations, quick_cycle,
+               count_only)
     status, stopped = OPTIMAL, ""
     try:
         if not run.reachability():
@@ -319,7 +332,10 @@ def solve(coverage: BoolArray, spheres: BoolArray, n_s: int, motion: Motion, *,
         limit.check()
         run.exact(cover)
         limit.check()
-        run.cycle_time()
+        if count_only:
+            run.count_order()
+        else:
+            run.cycle_time()
     except TimeUp:
         status, stopped = TIME_LIMIT, PHASES[min(run.phase, len(PHASES) - 1)]
         log.warning("time limit in the %s phase: returning the best program found", stopped)
@@ -365,7 +381,8 @@ def _finish(run: _Run, status: str, stopped: str) -> Solution:
         return sol
     cyc = run.cycle
     if cyc is None:   # stopped before the cycle phase: order the best program found
-        first = run.price(run.best) if status != INTERRUPTED else run.rounds_order(run.best)
+        first = run.price(run.best) if status != INTERRUPTED and not run.count_only \
+            else run.rounds_order(run.best)
         cyc = CycleResult(first, run.measuring, False, {"station_sets_compared": 1})
     best = cyc.best
     proven_cycle = bool(cyc.proven and run.proven)
