@@ -6,11 +6,13 @@ triangles, 800 features). Each is planned end to end (``lrplan.app.pipeline.run`
 visibility, solve with the cycle-time search) on uniform grids of 60 mm × 15°,
 10 mm × 5°, 10 mm × 2° and 2 mm × 1°, and adaptively from the 60 mm × 15° grid.
 ``--family`` adds the many-station family (``benchmarks/family.py``: nacelle skin, wing-rib
-bay, door surround; 500 features, 14–18 stations) beside them.
+bay, door surround; 900 features and 13–26 stations by default, ``--family-features N``)
+beside them.
 
     python benchmarks/adaptive.py [--json] [--runs 3] [--quick] [--max-configurations N]
                                   [--cells NAME …] [--grids 60x15 10x5 10x2 2x1] [--jsonl FILE]
-                                  [--certify] [--family] [--no-scattered] [--scattered-only]
+                                  [--certify] [--family] [--family-features N] [--no-scattered]
+                                  [--scattered-only]
 
 Each adaptive row also gives the lower bound on the station count over the whole finest
 lattice (``adaptive_lattice_lower_bound``, ``adaptive_lattice_gap``,
@@ -159,16 +161,17 @@ def scattered_visibility(cell: Cell, runs: int) -> dict[str, Any]:
             "meets_target": med["adaptive"] <= 2.0 * med["uniform"]}
 
 
-def cells(quick: bool, family: bool = False) -> list[tuple[str, Callable[[], Cell]]]:
+def cells(quick: bool, family: bool = False, family_features: int = FAMILY_FEATURES
+          ) -> list[tuple[str, Callable[[], Cell]]]:
     """(label, builder) of the benchmark cells: the example cells, and with ``family``
-    the many-station family's (benchmarks/family.py, 500 features, 14–18 stations)."""
+    the many-station family's (benchmarks/family.py, ``family_features`` features)."""
     def example(**kw: Any) -> Callable[[], Cell]:
         return lambda: generate_cell(**kw)
 
     def fam(shape: str) -> Callable[[], Cell]:
         from family import family_cell  # benchmarks/family.py
 
-        return lambda: family_cell(shape, 0, features=FAMILY_FEATURES, z_step_mm=COARSE[0],
+        return lambda: family_cell(shape, 0, features=family_features, z_step_mm=COARSE[0],
                                    theta_step_deg=COARSE[1])
 
     extra = [(f"family-{shape}", fam(shape)) for shape in ("nacelle", "rib_bay", "door")] if family else []
@@ -272,6 +275,8 @@ def main() -> None:
                     help="uniform grids to compare with (10x5 is the time baseline: always run)")
     ap.add_argument("--family", action="store_true",
                     help="also the many-station family's cells (benchmarks/family.py)")
+    ap.add_argument("--family-features", type=int, default=FAMILY_FEATURES,
+                    help=f"features of each family cell (default {FAMILY_FEATURES})")
     ap.add_argument("--jsonl", help="also append each cell's result to this file as it finishes")
     ap.add_argument("--certify", action="store_true",
                     help="adaptive with the exact lattice certificate (lrplan.sampling.lattice.certify): "
@@ -287,7 +292,7 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     runs = 1 if args.quick else args.runs
     rows = []
-    for label, build in cells(args.quick, args.family):
+    for label, build in cells(args.quick, args.family, args.family_features):
         if args.cells and label not in args.cells:
             continue
         cell = build()
