@@ -19,6 +19,7 @@ import sys
 import sysconfig
 import time
 from pathlib import Path
+from typing import Any
 
 import lrplan
 import numpy as np
@@ -34,6 +35,7 @@ CLI = [sys.executable, "-c", "import sys; from lrplan.app.cli import main; sys.e
 SITE = sysconfig.get_paths()["purelib"]  # this environment's site-packages (lrplan, numpy ≥ 2)
 BLENDER = shutil.which("blender")
 FREECADCMD = shutil.which("freecadcmd")
+XVFB_RUN = shutil.which("xvfb-run")
 BPY_PYTHON = os.environ.get("LRPLAN_BPY_PYTHON")  # a Python 3.11 with bpy 4.x
 needs_blender = pytest.mark.skipif(
     BLENDER is None,
@@ -519,6 +521,63 @@ def test_addon_with_bpy_plans_like_the_cli(tmp_path: Path) -> None:
     assert _stations(addon) == _stations(cli)
 
 
+def _run_modal(python_cmd: list[str], out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run(
+        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_modal.py"), "--", str(out), SITE],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert res.returncode == 0 and (out / "modal.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
+    assert "blender.crash" not in res.stdout + res.stderr, res.stdout[-2000:]
+    return dict(json.loads((out / "modal.json").read_text()))
+
+
+def _check_modal(result: dict[str, Any]) -> None:
+    """The add-on's modal(), driven by TIMER/ESC events over real plans (tests/hosts/blender_modal.py):
+    progress moves, Esc in the solve keeps the best program and draws it, Esc before the solve
+    leaves the last plan, an uncancelled run plans as wait=True does."""
+    ref = result["reference"]
+    solve, vis, plain = result["solve"], result["visibility"], result["plain"]
+    for run in (solve, vis, plain):
+        assert not run["running"] and len(run["reports"]) == 1
+        percents = [p for p, _status in run["seen"]]
+        assert percents == sorted(percents), run["seen"]  # the bar never goes back
+    assert len({p for p, _ in solve["seen"]}) >= 4 and solve["seen"][-1][0] == 100
+    statuses = [status for _, status in solve["seen"]]
+    assert any(x.startswith("visibility ") for x in statuses)
+    assert any(x.startswith("solve ") for x in statuses)
+    assert "solve 2/5 (cancelling)" in statuses
+    answers = solve["answers"]
+    assert ["ESC", ["RUNNING_MODAL"]] in answers and ["MOUSEMOVE", ["PASS_THROUGH"]] in answers
+    assert answers[-1] == ["TIMER", ["FINISHED"]]
+    got = solve["program"]
+    assert got["status"] == "interrupted" and got["n"] >= ref["n"] >= got["bound"]
+    assert solve["reports"][0][0] == ["INFO"] and "interrupted" in solve["reports"][0][1]
+    drawn = solve["drawn"]  # the interrupted program is what is drawn
+    assert [[z, t] for _name, z, t in drawn] == got["stations"]
+    assert [name for name, _z, _t in drawn] == [f"Station_{i:03d}" for i in range(1, got["n"] + 1)]
+    assert vis["answers"][-1] == ["TIMER", ["CANCELLED"]] and vis["state"] == "cancelled"
+    assert vis["reports"][0][0] == ["WARNING"] and "no program yet" in vis["reports"][0][1]
+    assert vis["drawn"] == drawn and vis["program"] == got  # the last plan stays (drawn, for Export)
+    assert plain["state"] == "finished" and plain["program"]["stations"] == ref["stations"]
+    assert [[z, t] for _name, z, t in plain["drawn"]] == ref["stations"]
+
+
+@needs_blender
+def test_addon_modal_path_in_debians_blender(tmp_path: Path) -> None:
+    assert BLENDER is not None
+    _check_modal(_run_modal([BLENDER, "-b", "--factory-startup", "--python"], tmp_path))
+
+
+@needs_bpy
+def test_addon_modal_path_with_bpy(tmp_path: Path) -> None:
+    assert BPY_PYTHON is not None
+    _check_modal(_run_modal([BPY_PYTHON], tmp_path))
+
+
 @needs_bpy
 def test_blender_usd_import_of_the_plan_layer(tmp_path: Path) -> None:
     """Blender's USD importer: stations keep their names with a marker, beams land on the part,
@@ -555,6 +614,98 @@ def test_blender_usd_import_of_the_plan_layer(tmp_path: Path) -> None:
     assert "unreachable" not in res.stderr
 
 
+def _import_plan_in(python_cmd: list[str], tmp_path: Path) -> tuple[dict[str, Any], lrplan.Program]:
+    """A mm cell planned and exported as USD here, imported by tests/hosts/blender_import.py."""
+    program = lrplan.plan(small_cell(), time_limit_s=30)
+    lrplan.export(program, tmp_path / "p.usda")
+    assert UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(tmp_path / "p_root.usda"))) == 0.001
+    out = tmp_path / "out"
+    out.mkdir()
+    res = subprocess.run(
+        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_import.py"), "--", str(out), SITE,
+         str(tmp_path / "p_root.usda")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert (out / "import.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
+    return dict(json.loads((out / "import.json").read_text())), program
+
+
+def _check_at_size(result: dict[str, Any], program: lrplan.Program) -> None:
+    """In a metre scene and in a millimetre scene the radar and feature markers of every station
+    and the part land where the program put them (mm, table frame)."""
+    from lrplan.hosts.scene import drawing
+
+    want = {d.name: d for d in drawing(program, 1.0)}
+    for key in ("metre_scene", "mm_scene"):
+        got = result[key]
+        assert sorted(got["radar"]) == sorted(want), key
+        for name, d in want.items():
+            np.testing.assert_allclose(got["radar"][name], d.radar, atol=0.01, err_msg=f"{key} {name}")
+            np.testing.assert_allclose(got["features"][name], d.points.mean(axis=0), atol=0.01)
+        assert got["part_dims_mm"] == pytest.approx([600.0, 400.0, 300.0], abs=0.01), key
+
+
+@needs_blender
+def test_addon_imports_a_mm_plan_at_its_size_in_debians_blender(tmp_path: Path) -> None:
+    """Debian's Blender 3.4 has no USD importer: the add-on's import reads the program stored in
+    the plan layer and draws it, with the cell's meshes, at its size in any scene unit."""
+    assert BLENDER is not None
+    result, program = _import_plan_in([BLENDER, "-b", "--factory-startup", "--python"], tmp_path)
+    assert result["usd"] is False
+    _check_at_size(result, program)
+
+
+@needs_bpy
+def test_addon_imports_a_mm_plan_at_its_size_with_bpy(tmp_path: Path) -> None:
+    """bpy 4.2's USD importer ignores metersPerUnit (its own defaults bring the mm cell in 1000×
+    too large in a metre scene); the add-on's import applies it: at its size in both scenes,
+    the cell-frame beams too."""
+    assert BPY_PYTHON is not None
+    result, program = _import_plan_in([BPY_PYTHON], tmp_path)
+    assert result["usd"] is True
+    _check_at_size(result, program)
+    if result["blender"].startswith("4.2"):
+        assert result["plain_import_metre_scene"]["part_dims_mm"] == pytest.approx([6e5, 4e5, 3e5], rel=1e-6)
+    # the cell-frame beams come in too (purpose render), as the real beams: radar → target
+    for key in ("metre_scene", "mm_scene"):
+        beams = result[key]["cell_beams"]
+        assert sorted(beams) == [f"Station_{st.index:03d}" for st in program.stations], key
+        for st in program.stations:
+            targets = [m.beam.target_mm for m in st.spheres]
+            targets += [b.target_mm for f in st.features for b in f.beams]
+            pts = np.array(beams[f"Station_{st.index:03d}"])
+            np.testing.assert_allclose(pts[0::2], np.tile(st.source_mm, (len(targets), 1)), atol=0.01)
+            np.testing.assert_allclose(pts[1::2], np.array(targets), atol=0.01)
+
+
+def test_plan_layer_beams_are_renderable_and_valid(tmp_path: Path) -> None:
+    """Both beam curves of a station render (the cell-frame ones with purpose render: a DCC
+    importer brings them, a viewer's default purposes leave them out), and the 30 UsdValidation
+    validators find nothing in the plan layer or the composed stage."""
+    from pxr import UsdValidation
+
+    program = lrplan.plan(small_cell(), time_limit_s=30)
+    lrplan.export(program, tmp_path / "p.usda")
+    root = Usd.Stage.Open(str(tmp_path / "p_root.usda"))
+    for st in program.stations:
+        station = next(p for p in root.Traverse() if p.GetName() == f"Station_{st.index:03d}")
+        beams, table = station.GetChild("Beams"), station.GetChild("BeamsTable")
+        assert UsdGeom.Imageable(beams).ComputePurpose() == UsdGeom.Tokens.render
+        assert UsdGeom.Imageable(table).ComputePurpose() == UsdGeom.Tokens.default_
+        for curves in (beams, table):
+            assert UsdGeom.BasisCurves(curves).GetWidthsAttr().Get()[0] > 0  # a width: it renders
+    registry = UsdValidation.ValidationRegistry()
+    validators = registry.GetOrLoadAllValidators()
+    assert len(validators) >= 30
+    for stage in (root, Usd.Stage.Open(str(tmp_path / "p.usda"))):
+        errors = UsdValidation.ValidationContext(validators).Validate(stage)
+        assert [f"{e.GetName()}: {e.GetMessage()}" for e in errors] == []
+    assert lrplan.exporters.read(tmp_path / "p_root.usda", "usd").n_stations == program.n_stations
+
+
 @needs_freecad
 def test_freecad_macro_plans_the_active_document(tmp_path: Path) -> None:
     assert FREECADCMD is not None
@@ -570,6 +721,126 @@ def test_freecad_macro_plans_the_active_document(tmp_path: Path) -> None:
     assert _stations(freecad) == _stations(cli) and freecad["stations"]
     assert result["drawn"] == [f"Station_{i:03d}" for i in range(1, len(freecad["stations"]) + 1)]
     assert (tmp_path / "program.lrp.xml").is_file()
+
+
+@needs_freecad
+def test_freecad_command_plans_picked_faces_as_what_they_are(tmp_path: Path) -> None:
+    """The Plan stations command's logic under freecadcmd (no GUI: the module imports, register()
+    says why it cannot): real Part faces → features (a plane with its boundary, a pin and a
+    bore as cylinders, a dimple as an internal sphere, a fillet as a surface point); a GUI-like
+    face selection plans the document with its own settings, writes the program, draws the
+    stations, measures only points on the part, and is the CLI's program of the same cell."""
+    assert FREECADCMD is not None
+    env = {**os.environ, "LRPLAN_SITE": SITE, "LRPLAN_OUT": str(tmp_path)}
+    res = subprocess.run(
+        [FREECADCMD, str(ROOT / "tests" / "hosts" / "freecad_command.py")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
+    assert (tmp_path / "result.json").is_file(), res.stdout[-3000:] + res.stderr[-3000:]
+    r = json.loads((tmp_path / "result.json").read_text())
+    assert not r["gui_up"] and "GUI is not running" in r["register"] and "run_command" in r["register"]
+    faces = {f["index"]: f for f in r["faces"]}
+    assert all(f["off_face"] < 1e-9 for f in faces.values())  # the face's point is on it
+    top = faces[r["picked"]["top"][0]]["nominal"]
+    assert top["shape"] == "plane" and top["normal"] == pytest.approx([0, 0, 1])
+    ext = np.array(top["extent_mm"])
+    assert np.allclose(ext[:, 2], 400.0) and ext[:, 0].min() == pytest.approx(-300.0)
+    assert ext[:, 1].max() == pytest.approx(200.0)
+    pin = faces[r["picked"]["pin"][0]]["nominal"]
+    assert pin["shape"] == "cylinder" and not pin["internal"] and pin["diameter_mm"] == pytest.approx(60.0)
+    assert pin["length_mm"] == pytest.approx(80.0) and pin["axis_point_mm"] == pytest.approx([-150, 100, 400])
+    bore = faces[r["picked"]["bore"][0]]["nominal"]
+    assert bore["internal"] and bore["diameter_mm"] == pytest.approx(50.0)
+    assert bore["length_mm"] == pytest.approx(600.0) and abs(bore["direction"][0]) == pytest.approx(1.0)
+    dimple = faces[r["picked"]["dimple"][0]]["nominal"]
+    assert dimple["shape"] == "sphere" and dimple["internal"] and dimple["diameter_mm"] == pytest.approx(80.0)
+    assert faces[r["picked"]["fillet"][0]]["nominal"] is None  # a quarter cylinder: a surface point
+    # the selection: faces only (an edge and a whole object left out), in the order picked
+    p = r["picked"]
+    assert r["picks"] == [["part", i[0]] for i in (p["top"], p["pin"], p["side"], p["fillet"], p["dimple"])]
+    kinds = [k for _name, k, _shape in r["features"]]
+    assert kinds == ["plane", "cylinder", "plane", "surface_point", "sphere"]
+    assert r["settings_kept"] and r["is_active"] and r["resources"] == ["MenuText", "ToolTip"]
+    assert "no faces are picked" in r["no_features"] and "lrplan:features_file" in r["no_features"]
+    assert r["state"] == "finished" and r["percent"] == 100 and r["targets_off_part"] < 1e-6
+    assert r["unreached"] == [], r["unreached"]  # every picked face is measured
+    program = json.loads((tmp_path / "plan" / "program.json").read_text())
+    assert r["drawn"] == [f"Station_{i:03d}" for i in range(1, len(program["stations"]) + 1)]
+    assert (tmp_path / "plan" / "program.lrp.xml").is_file()
+    cli = _cli_program(tmp_path / "cell" / "cell.yaml", tmp_path / "cli.lrp.json")
+    assert _stations(program) == _stations(cli) and program["stations"]
+
+
+def _freecad_env(tmp_path: Path, **more: str) -> dict[str, str]:
+    """FreeCAD with its user folder in tmp_path (FREECAD_USER_HOME), without the venv's
+    VIRTUAL_ENV (FreeCAD then looks for an activate_this.py)."""
+    env = {k: v for k, v in os.environ.items() if k != "VIRTUAL_ENV"}
+    (tmp_path / "home").mkdir(exist_ok=True)  # else FreeCAD falls back to the real user folder
+    return {**env, "FREECAD_USER_HOME": str(tmp_path / "home"), **more}
+
+
+@needs_freecad
+def test_freecad_install_writes_the_workbench_where_freecad_looks(tmp_path: Path) -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "lrplan.hosts.freecad_install", "--freecadcmd", str(FREECADCMD)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env=_freecad_env(tmp_path),
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+    init = tmp_path / "home" / "Mod" / "lrplan" / "InitGui.py"
+    assert init.is_file() and f"wrote {init}" in res.stdout
+    text = init.read_text()
+    assert SITE in text and "Gui::PythonWorkbench" in text and "freecad_command.register()" in text
+    compile(text, str(init), "exec")
+
+
+@needs_freecad
+@pytest.mark.skipif(
+    XVFB_RUN is None, reason="no virtual display for FreeCAD's GUI: apt-get install xvfb (xvfb-run)"
+)
+def test_freecad_gui_workbench_plans_the_selected_faces(tmp_path: Path) -> None:
+    """FreeCAD's GUI under xvfb: the installed workbench registers both commands; faces selected
+    in Gui.Selection, runCommand("Lrplan_Plan"), and FreeCAD's own event loop (the Qt timer
+    polling the plan run) plans, shows progress in the status bar, writes the program beside
+    the saved document and draws the stations."""
+    env = _freecad_env(tmp_path, LRPLAN_OUT=str(tmp_path), QTWEBENGINE_DISABLE_SANDBOX="1")
+    subprocess.run(
+        [sys.executable, "-m", "lrplan.hosts.freecad_install", "--freecadcmd", str(FREECADCMD)],
+        capture_output=True,
+        timeout=300,
+        check=True,
+        env=env,
+    )
+    res = subprocess.run(
+        [str(XVFB_RUN), "-a", "freecad", str(ROOT / "tests" / "hosts" / "freecad_gui.py")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
+    assert (tmp_path / "gui.json").is_file(), res.stdout[-3000:] + res.stderr[-3000:]
+    r = json.loads((tmp_path / "gui.json").read_text())
+    assert "error" not in r, r.get("error")
+    assert r["gui_up"] and r["workbench"] == "LrplanWorkbench"
+    assert r["commands"] == ["Lrplan_Cancel", "Lrplan_Plan"]
+    assert r["selected"] == [["Face1", "Face2", "Face3", "Face4", "Face6"]]  # all but the bottom
+    assert r["plan_active"] and r["cancel_active_while_planning"] and not r["still_running"]
+    bar = r["status_bar"]  # the timer's samples: the phases with their percent, then the program
+    percents = [int(m.rsplit("(", 1)[1].rstrip(" %)")) for m in bar if m.endswith("%)")]
+    assert len(percents) >= 2 and percents == sorted(percents) and percents[-1] > 60
+    assert any(" stations (proven minimal, optimal)" in m for m in bar)
+    assert r["files"] == ["program.json", "program.lrp.xml"]
+    program = json.loads((tmp_path / "cell-lrplan" / "program.json").read_text())
+    assert r["drawn"] == [f"Station_{i:03d}" for i in range(1, len(program["stations"]) + 1)]
+    assert not program["unreached"]
 
 
 @needs_blender
@@ -591,6 +862,8 @@ def test_blender_install_is_one_step(tmp_path: Path) -> None:
     )
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "scripts" / "addons" / "lrplan_blender.py").is_file()
+    assert "enabled in the preferences of Blender 3." in res.stdout
+    assert (tmp_path / "config" / "userpref.blend").is_file()
     probe = (
         "import addon_utils, bpy; print('LRPLAN_STATE', addon_utils.check('lrplan_blender')[1], "
         "hasattr(bpy.types.Scene, 'lrplan'), 'lrplan.plan' in dir(bpy.ops.lrplan) or "
@@ -605,6 +878,55 @@ def test_blender_install_is_one_step(tmp_path: Path) -> None:
         env=env,
     )
     assert "LRPLAN_STATE True True True" in res.stdout, res.stdout[-2000:] + res.stderr[-2000:]
+
+
+@needs_bpy
+def test_blender_install_into_bpy_4_2(tmp_path: Path) -> None:
+    """--bpy-python: Blender 4.2 as a module is asked for its add-on folder (the legacy
+    scripts/addons, still loaded by 4.2 beside extensions), the add-on is loaded once to check
+    that it registers, the preferences are left alone (bpy reads none; an application's must
+    not be overwritten) and the installer says how to enable it after ``import bpy``."""
+    assert BPY_PYTHON is not None
+    env = {
+        **os.environ,
+        "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts"),
+        "BLENDER_USER_CONFIG": str(tmp_path / "config"),
+    }
+    res = subprocess.run(
+        [sys.executable, "-m", "lrplan.hosts.blender_install", "--bpy-python", BPY_PYTHON],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        env=env,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr[-2000:]
+    assert (tmp_path / "scripts" / "addons" / "lrplan_blender.py").is_file()
+    assert "Blender 4.2" in res.stdout and "legacy add-on" in res.stdout
+    assert "addon_utils.enable('lrplan_blender')" in res.stdout
+    assert not (tmp_path / "config" / "userpref.blend").exists()
+    probe = (
+        "import bpy, addon_utils\naddon_utils.enable('lrplan_blender')\n"
+        "print('LRPLAN_STATE', addon_utils.check('lrplan_blender')[1], hasattr(bpy.types.Scene, 'lrplan'), "
+        "'plan' in dir(bpy.ops.lrplan))"
+    )
+    res = subprocess.run(
+        [BPY_PYTHON, "-c", probe], capture_output=True, text=True, timeout=300, check=False, env=env
+    )
+    assert "LRPLAN_STATE True True True" in res.stdout, res.stdout[-2000:] + res.stderr[-2000:]
+
+
+def test_blender_install_refuses_another_python_with_what_to_do() -> None:
+    from lrplan.hosts.blender_install import advice, python_problem
+
+    assert python_problem([3, 11], (3, 11)) is None
+    problem = python_problem([3, 10], (3, 11))
+    assert problem is not None and "Python 3.10" in problem and "Python 3.11" in problem
+    assert "create a Python 3.10 environment" in problem
+    facts = {"version": [4, 2, 3], "addons": "/u/4.2/scripts/addons"}
+    assert any("legacy add-on" in line for line in advice(facts, module=False))
+    assert advice({"version": [3, 4, 1], "addons": "/u"}, module=False) == []
+    assert any("addon_utils.enable" in line for line in advice(facts, module=True))
 
 
 def test_a_foreign_embree_selects_the_child_or_numpy_with_a_named_warning(

@@ -9,13 +9,17 @@ In the 3D view's sidebar (N), tab "lrplan":
   all selected faces; Δ from the panel. A feature is an Empty parented to the object (it
   moves with the part; its points are stored relative to the Empty).
 - **Cell settings**: track, ranges, sampling, n_s, time limit, ray engine.
-- **Plan** runs in a worker thread (lrplan.plan_async) polled by a modal timer: the UI stays
+- **Plan** runs in a worker thread (lrplan.plan_async) that the modal operator drives through
+  lrplan.hosts.planrun.PlanRun on a timer (0.2 s): the UI stays
   responsive, the status line and the window's progress move; **Cancel** (or Esc) keeps
   the best program found with its gap. The plan is drawn in the collection "lrplan plan":
   per station an Empty ``Station_001`` at the radar (table frame), its beams as a curve
   with a bevel (renders) and the points it measures as a mesh of markers.
 - **Export** writes any lrplan format by its extension (.lrp.xml, .json, .qif, .dmi, .usda,
   .html, .png) through lrplan.export.
+- **Import** (File → Import → lrplan plan) brings a USD plan in at its size: the stage's
+  metersPerUnit against the scene's unit scale (Blender's USD importer up to 4.2 ignores
+  metersPerUnit); without a USD importer (Debian's Blender 3.4) lrplan draws the stored program.
 
 Units: Blender's scene unit scale (metres per Blender unit) gives mm per unit; world
 space at frame time is the table frame at θ = 0.
@@ -24,12 +28,15 @@ space at frame time is the table frame at θ = 0.
 from __future__ import annotations
 
 import logging
+import os
 import time
+from pathlib import Path
 from typing import Any
 
 import bpy
 import lrplan
 import numpy as np
+from lrplan.hosts.planrun import FINISHED, PlanRun, RunStep
 from lrplan.hosts.scene import HostFeature, HostObject, HostSettings, cell_from_host, drawing, fit_circle
 from lrplan.model.cell import CircleNominal
 
@@ -48,9 +55,9 @@ PLAN_COLLECTION = "lrplan plan"
 ROLE_ITEMS = [("ignore", "Ignore", "not part of the cell"), ("part", "Part", "rotates with the table"),
               ("fixture", "Fixture", "rotates with the table"), ("static", "Static", "cell frame obstacle"),
               ("sphere", "Tooling sphere", "a sphere mesh: centre and radius fitted")]
-#: the last program planned per scene name (what Export writes), and the running jobs
+#: the last program planned per scene name (what Export writes), and the running plans
 PROGRAMS: dict[str, lrplan.Program] = {}
-JOBS: dict[str, lrplan.PlanJob] = {}
+RUNS: dict[str, PlanRun] = {}
 
 
 def mm_per_unit(scene: Any) -> float:
@@ -236,29 +243,113 @@ def draw_program(scene: Any, program: lrplan.Program) -> list[Any]:
     return stations
 
 
-def plan_scene(scene: Any, *, wait: bool = True) -> lrplan.PlanJob | lrplan.Program:
-    """Plan the scene: a running job (``wait=False``, what the modal operator polls), or the
-    program drawn (``wait=True``: background mode and scripts)."""
+def plan_scene(scene: Any, *, wait: bool = True, **options: Any) -> lrplan.PlanJob | lrplan.Program:
+    """Plan the scene: a running job (``wait=False``), or the program drawn (``wait=True``:
+    background mode and scripts). ``options`` go to :func:`lrplan.plan_async` (e.g. ``progress``)."""
     cell = scene_cell(scene)
     s = scene.lrplan
-    job = lrplan.plan_async(cell, time_limit_s=float(s.time_limit_s), engine=str(s.engine))
-    JOBS[scene.name] = job
+    options = {"time_limit_s": float(s.time_limit_s), "engine": str(s.engine), **options}
+    job = lrplan.plan_async(cell, **options)
     if not wait:
         return job
+    run = RUNS[scene.name] = PlanRun(job)
     while not job.done():
         time.sleep(0.05)
-    return finish(scene, job)
+    apply_step(scene, run.tick())
+    return job.result()  # raises what the run raised
 
 
-def finish(scene: Any, job: lrplan.PlanJob) -> lrplan.Program:
-    JOBS.pop(scene.name, None)
-    program = job.result()
+def start_run(scene: Any, **options: Any) -> PlanRun:
+    """Start planning the scene in the background: the run the modal operator drives."""
+    job = plan_scene(scene, wait=False, **options)
+    assert isinstance(job, lrplan.PlanJob)
+    run = RUNS[scene.name] = PlanRun(job)
+    scene.lrplan_status, scene.lrplan_progress = "starting", 0
+    return run
+
+
+def apply_step(scene: Any, step: RunStep) -> None:
+    """Show one step of a run in the scene (status line, progress bar); at its end forget the
+    run, and when it has a program keep it (what Export writes) and draw it. A run cancelled
+    before the solve leaves the last plan drawn."""
+    scene.lrplan_status = step.status
+    scene.lrplan_progress = step.percent
+    if not step.over:
+        return
+    RUNS.pop(scene.name, None)
+    if step.program is not None:
+        PROGRAMS[scene.name] = step.program
+        draw_program(scene, step.program)
+
+
+def stage_meters_per_unit(path: str | os.PathLike[str]) -> float:
+    """The stage's metersPerUnit (its root layer's; a float32 value that is a named unit within
+    USD's tolerance taken as that unit: Blender's 0.0010000000474974513 is the millimetre)."""
+    from lrplan.files.usdschema import named_length_unit
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path), Usd.Stage.LoadNone)
+    return named_length_unit(float(UsdGeom.GetStageMetersPerUnit(stage)))
+
+
+def usd_import_options(meters_per_unit: float, scene: Any) -> dict[str, Any]:
+    """Options of ``bpy.ops.wm.usd_import`` that bring a stage in at its size in this scene:
+    ``scale`` = the stage's metres per unit over the scene's (``unit_settings.scale_length``).
+    Blender up to 4.2 ignores metersPerUnit; 4.3+ applies it itself when
+    ``apply_unit_conversion_scale`` is on (then switched off here, so that it is applied once)."""
+    scene_m = float(scene.unit_settings.scale_length or 1.0)
+    options: dict[str, Any] = {"scale": meters_per_unit / scene_m}
+    if "apply_unit_conversion_scale" in bpy.ops.wm.usd_import.get_rna_type().properties.keys():
+        options["apply_unit_conversion_scale"] = False
+    return options
+
+
+def import_plan(scene: Any, path: str | os.PathLike[str], *, geometry: bool = True) -> list[Any]:
+    """Bring an lrplan USD plan (the ``*_root`` stage, or the plan layer alone) into the scene at
+    its size, whatever the stage's and the scene's units; the objects made.
+
+    With Blender's USD importer (4.x) the stage is imported with :func:`usd_import_options`:
+    stations keep their names (``Station_001`` with ``Radar``, ``BeamsTable``, ``Beams``,
+    ``Features``), the cell's geometry comes too. Without one (Debian's Blender 3.4 is built
+    without USD) lrplan reads the program stored in the layer and draws it
+    (:func:`draw_program`), with the cell's meshes when the stage has them (``geometry``)."""
+    path = Path(bpy.path.abspath(str(path)))
+    before = set(bpy.data.objects)
+    if bpy.app.build_options.usd:
+        options = usd_import_options(stage_meters_per_unit(path), scene)
+        bpy.ops.wm.usd_import(filepath=str(path), import_guide=False, **options)
+        return [o for o in bpy.data.objects if o not in before]
+    import lrplan.exporters
+
+    program = lrplan.exporters.read(path, "usd")
+    if geometry:
+        _draw_cell_geometry(scene, path)
     PROGRAMS[scene.name] = program
     draw_program(scene, program)
-    gap = "proven minimal" if program.stations_proven else f"bound {program.station_lower_bound}"
-    scene.lrplan_status = (f"{program.n_stations} stations ({gap}, {program.status}), "
-                           f"cycle {program.cycle_s:.0f} s")
-    return program
+    return [o for o in bpy.data.objects if o not in before]
+
+
+def _draw_cell_geometry(scene: Any, path: Path) -> None:
+    """The meshes (role part or static) and tooling spheres (Empties) of the stage's cell, in the
+    scene's units; nothing when the file is a plan layer without its cell."""
+    try:
+        cell = lrplan.load(path)
+    except lrplan.LrplanError as exc:
+        log.info("%s: no cell geometry drawn (%s)", path, exc)
+        return
+    unit = mm_per_unit(scene)
+    for m in cell.meshes:
+        me = bpy.data.meshes.new(m.name)
+        me.from_pydata((np.asarray(m.vertices_mm) / unit).tolist(), [], np.asarray(m.faces).tolist())
+        ob = bpy.data.objects.new(m.name, me)
+        ob.lrplan_role = "part" if m.rotating else "static"
+        scene.collection.objects.link(ob)
+    for sp in cell.spheres:
+        ob = bpy.data.objects.new(sp.name, None)
+        ob.empty_display_type = "SPHERE"
+        ob.empty_display_size = float(sp.radius_mm) / unit
+        ob.location = (np.asarray(sp.center_mm) / unit).tolist()
+        scene.collection.objects.link(ob)
 
 
 # ------------------------------------------------------------------ Blender types
@@ -324,19 +415,22 @@ class LRPLAN_OT_plan(bpy.types.Operator):
     bl_idname = "lrplan.plan"
     bl_label = "Plan"
     _timer: Any = None
-    _job: Any = None
+    _run: PlanRun | None = None
 
     def execute(self, context: Any) -> set[str]:
         scene = context.scene
+        if scene.name in RUNS:
+            self.report({"WARNING"}, "already planning this scene (Cancel stops it)")
+            return {"CANCELLED"}
         try:
-            job = plan_scene(scene, wait=bpy.app.background or context.window is None)
+            if bpy.app.background or context.window is None:  # no event loop: plan and draw now
+                plan_scene(scene, wait=True)
+                self.report({"INFO"}, scene.lrplan_status)
+                return {"FINISHED"}
+            self._run = start_run(scene)
         except lrplan.LrplanError as exc:
             self.report({"ERROR"}, str(exc))
             return {"CANCELLED"}
-        if isinstance(job, lrplan.Program):
-            self.report({"INFO"}, scene.lrplan_status)
-            return {"FINISHED"}
-        self._job = job
         wm = context.window_manager
         wm.progress_begin(0, 100)
         self._timer = wm.event_timer_add(0.2, window=context.window)
@@ -344,30 +438,27 @@ class LRPLAN_OT_plan(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def modal(self, context: Any, event: Any) -> set[str]:
+        """Drive the run (lrplan.hosts.planrun.PlanRun): a TIMER event polls it, Esc cancels it."""
+        assert self._run is not None
         if event.type == "ESC":
-            self._job.cancel()
-        if event.type != "TIMER":
+            step = self._run.cancel()
+        elif event.type == "TIMER":
+            step = self._run.tick()
+        else:
             return {"PASS_THROUGH"}
-        phase, done, total = self._job.progress
-        cancelling = " (cancelling)" if self._job.token.cancelled else ""
-        context.scene.lrplan_status = f"{phase} {done}/{total}{cancelling}"
-        context.window_manager.progress_update(int(100 * done / max(1, total)))
+        apply_step(context.scene, step)
+        wm = context.window_manager
+        wm.progress_update(step.percent)
         for area in context.screen.areas if context.screen else []:
             area.tag_redraw()
-        if not self._job.done():
-            return {"PASS_THROUGH"}
-        wm = context.window_manager
-        wm.event_timer_remove(self._timer)
+        if not step.over:
+            return {"RUNNING_MODAL"} if event.type == "ESC" else {"PASS_THROUGH"}
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
         wm.progress_end()
-        try:
-            finish(context.scene, self._job)
-        except lrplan.LrplanError as exc:
-            JOBS.pop(context.scene.name, None)
-            context.scene.lrplan_status = str(exc)
-            self.report({"ERROR"}, str(exc))
-            return {"CANCELLED"}
-        self.report({"INFO"}, context.scene.lrplan_status)
-        return {"FINISHED"}
+        self.report({"INFO"} if step.state == FINISHED else {"WARNING"}, step.status)
+        return {"FINISHED"} if step.state == FINISHED else {"CANCELLED"}
 
 
 class LRPLAN_OT_cancel(bpy.types.Operator):
@@ -377,9 +468,9 @@ class LRPLAN_OT_cancel(bpy.types.Operator):
     bl_label = "Cancel"
 
     def execute(self, context: Any) -> set[str]:
-        job = JOBS.get(context.scene.name)
-        if job is not None:
-            job.cancel()
+        run = RUNS.get(context.scene.name)
+        if run is not None:
+            apply_step(context.scene, run.cancel())
         return {"FINISHED"}
 
 
@@ -408,6 +499,33 @@ class LRPLAN_OT_export(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class LRPLAN_OT_import_plan(bpy.types.Operator):
+    """Import an lrplan USD plan at its size (the stage's metersPerUnit applied; also without USD)"""
+
+    bl_idname = "lrplan.import_plan"
+    bl_label = "lrplan plan (.usda)"
+    bl_options = {"REGISTER", "UNDO"}
+    filepath: bpy.props.StringProperty(subtype="FILE_PATH")  # type: ignore[valid-type]
+    filter_glob: bpy.props.StringProperty(default="*.usd;*.usda;*.usdc", options={"HIDDEN"})  # type: ignore[valid-type]
+
+    def invoke(self, context: Any, event: Any) -> set[str]:
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context: Any) -> set[str]:
+        try:
+            made = import_plan(context.scene, self.filepath)
+        except lrplan.LrplanError as exc:
+            self.report({"ERROR"}, str(exc))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"imported {len(made)} objects")
+        return {"FINISHED"}
+
+
+def _import_menu(self: Any, context: Any) -> None:
+    self.layout.operator(LRPLAN_OT_import_plan.bl_idname)
+
+
 class LRPLAN_PT_panel(bpy.types.Panel):
     bl_label = "lrplan"
     bl_space_type = "VIEW_3D"
@@ -429,12 +547,18 @@ class LRPLAN_PT_panel(bpy.types.Panel):
         row = layout.row()
         row.operator("lrplan.plan")
         row.operator("lrplan.cancel")
-        layout.label(text=context.scene.lrplan_status)
+        scene = context.scene
+        if scene.name in RUNS and hasattr(layout, "progress"):  # Blender 4.0+: a progress bar
+            layout.progress(factor=scene.lrplan_progress / 100.0, type="BAR", text=scene.lrplan_status)
+        else:
+            if scene.name in RUNS:
+                layout.prop(scene, "lrplan_progress", slider=True)
+            layout.label(text=scene.lrplan_status)
         layout.operator("lrplan.export")
 
 
 classes = (LRPLAN_PG_settings, LRPLAN_OT_set_role, LRPLAN_OT_add_features, LRPLAN_OT_plan, LRPLAN_OT_cancel,
-           LRPLAN_OT_export, LRPLAN_PT_panel)
+           LRPLAN_OT_export, LRPLAN_OT_import_plan, LRPLAN_PT_panel)
 
 
 def register() -> None:
@@ -442,12 +566,16 @@ def register() -> None:
         bpy.utils.register_class(cls)
     bpy.types.Scene.lrplan = bpy.props.PointerProperty(type=LRPLAN_PG_settings)
     bpy.types.Scene.lrplan_status = bpy.props.StringProperty(name="status", default="")
+    bpy.types.Scene.lrplan_progress = bpy.props.IntProperty(name="progress", subtype="PERCENTAGE", min=0,
+                                                            max=100, default=0)
     bpy.types.Object.lrplan_role = bpy.props.EnumProperty(name="lrplan role", items=ROLE_ITEMS,
                                                           default="ignore")
+    bpy.types.TOPBAR_MT_file_import.append(_import_menu)
 
 
 def unregister() -> None:
-    for name in ("lrplan", "lrplan_status"):
+    bpy.types.TOPBAR_MT_file_import.remove(_import_menu)
+    for name in ("lrplan", "lrplan_status", "lrplan_progress"):
         if hasattr(bpy.types.Scene, name):
             delattr(bpy.types.Scene, name)
     if hasattr(bpy.types.Object, "lrplan_role"):
