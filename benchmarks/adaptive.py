@@ -31,8 +31,9 @@ wall times mostly measure the other work; wall times are reported beside them.
 gives only it): the visibility CPU per configuration of every call adaptive sampling makes
 (its coarse grid and each round's scattered configurations, on one engine as the plan
 does), against one call on the uniform 10 mm × 5° grid, each on a fresh engine,
-alternating, median of max(3, ``--runs``) runs; ``one_call_ratio``: the adaptive set cast
-again in one call; the rays cast per configuration beside them. Target: ``ratio`` ≤ 2.
+alternating, median of max(3, ``--runs``) runs (one with ``--quick``); ``one_call_ratio``:
+the adaptive set cast again in one call; the rays cast per configuration beside them.
+Target: ``ratio`` ≤ 2.
 
 A uniform grid with more than ``--max-configurations`` configurations (the 2 mm × 1° grid:
 540,000 on the 3 m track) is not planned end to end here (it can be: ``benchmarks/plan.py
@@ -66,9 +67,10 @@ from lrplan.visibility.engine import VisibilityEngine
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))  # the example-cell generator
 from example_cells import generate_cell  # noqa: E402
+from family import FEATURES  # noqa: E402  (benchmarks/family.py, this script's folder)
 
 GRIDS = (("60x15", 60.0, 15.0), ("10x5", 10.0, 5.0), ("10x2", 10.0, 2.0), ("2x1", 2.0, 1.0))
-FAMILY_FEATURES = 900      # the many-station family (benchmarks/family.py: its default)
+FAMILY_FEATURES = FEATURES  # the many-station family's default (benchmarks/family.py)
 COARSE = (60.0, 15.0)
 TIME_LIMIT_S = 300.0
 CHUNK = 20_000
@@ -216,8 +218,8 @@ def _timed(cell: Cell, runs: int, **options: Any) -> tuple[dict[str, Any], float
 
 
 def bench_cell(label: str, cell: Cell, runs: int, max_conf: int, grids: list[str],
-               certify: bool = False, scattered: bool = True) -> dict[str, Any]:
-    vis = scattered_visibility(cell, max(3, runs)) if scattered else None
+               certify: bool = False, scattered_runs: int = 3) -> dict[str, Any]:
+    vis = scattered_visibility(cell, scattered_runs) if scattered_runs else None
     if vis is not None:
         logging.info("%s visibility: %.1f µs/configuration scattered, %.1f µs uniform 10x5 (%.2f ×)", label,
                      vis["adaptive_us_per_configuration"], vis["uniform_10x5_us_per_configuration"],
@@ -301,8 +303,9 @@ def main() -> None:
                          "visibility_scattered": scattered_visibility(cell, max(3, args.runs))})
             logging.info("%s: %s", label, rows[-1]["visibility_scattered"])
             continue
+        scattered_runs = 0 if args.no_scattered else 1 if args.quick else max(3, runs)
         rows.append(bench_cell(label, cell, runs, args.max_configurations, grids, args.certify,
-                               not args.no_scattered))
+                               scattered_runs))
         if args.jsonl:
             with open(args.jsonl, "a", encoding="utf-8") as out:
                 out.write(json.dumps(rows[-1]) + "\n")
