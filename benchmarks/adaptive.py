@@ -6,11 +6,13 @@ triangles, 800 features). Each is planned end to end (``lrplan.app.pipeline.run`
 visibility, solve with the cycle-time search) on uniform grids of 60 mm × 15°,
 10 mm × 5°, 10 mm × 2° and 2 mm × 1°, and adaptively from the 60 mm × 15° grid.
 ``--family`` adds the many-station family (``benchmarks/family.py``: nacelle skin, wing-rib
-bay, door surround; 500 features, 14–18 stations) beside them.
+bay, door surround; 900 features and 13–26 stations by default, ``--family-features N``)
+beside them.
 
     python benchmarks/adaptive.py [--json] [--runs 3] [--quick] [--max-configurations N]
                                   [--cells NAME …] [--grids 60x15 10x5 10x2 2x1] [--jsonl FILE]
-                                  [--certify] [--family]
+                                  [--certify] [--family] [--family-features N] [--no-scattered]
+                                  [--scattered-only]
 
 Each adaptive row also gives the lower bound on the station count over the whole finest
 lattice (``adaptive_lattice_lower_bound``, ``adaptive_lattice_gap``,
@@ -24,6 +26,14 @@ uniform grid reaches, in at most 2 × the time of the uniform 10 mm × 5° plan 
 in the same run (the baseline). Times are medians of ``--runs`` runs, as CPU time of the
 process (all threads: ``time.process_time``), because the 2-core machine is shared and
 wall times mostly measure the other work; wall times are reported beside them.
+
+``visibility_scattered`` (per cell; ``--no-scattered`` leaves it out, ``--scattered-only``
+gives only it): the visibility CPU per configuration of every call adaptive sampling makes
+(its coarse grid and each round's scattered configurations, on one engine as the plan
+does), against one call on the uniform 10 mm × 5° grid, each on a fresh engine,
+alternating, median of max(3, ``--runs``) runs (one with ``--quick``); ``one_call_ratio``:
+the adaptive set cast again in one call; the rays cast per configuration beside them.
+Target: ``ratio`` ≤ 2.
 
 A uniform grid with more than ``--max-configurations`` configurations (the 2 mm × 1° grid:
 540,000 on the 3 m track) is not planned end to end here (it can be: ``benchmarks/plan.py
@@ -50,15 +60,17 @@ import numpy as np
 from lrplan.app.pipeline import Planned, run
 from lrplan.model.cell import Cell
 from lrplan.model.kinematics import Configurations, grid, motion_of
+from lrplan.sampling.adaptive import refine
 from lrplan.solve.flow import solve
 from lrplan.solve.reduce import dominated_rows
 from lrplan.visibility.engine import VisibilityEngine
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))  # the example-cell generator
 from example_cells import generate_cell  # noqa: E402
+from family import FEATURES  # noqa: E402  (benchmarks/family.py, this script's folder)
 
 GRIDS = (("60x15", 60.0, 15.0), ("10x5", 10.0, 5.0), ("10x2", 10.0, 2.0), ("2x1", 2.0, 1.0))
-FAMILY_FEATURES = 500      # the many-station family (benchmarks/family.py)
+FAMILY_FEATURES = FEATURES  # the many-station family's default (benchmarks/family.py)
 COARSE = (60.0, 15.0)
 TIME_LIMIT_S = 300.0
 CHUNK = 20_000
@@ -100,16 +112,68 @@ def streamed_count(cell: Cell, z_step_mm: float, theta_step_deg: float) -> tuple
     return out, time.process_time() - c0
 
 
-def cells(quick: bool, family: bool = False) -> list[tuple[str, Callable[[], Cell]]]:
+class _CountedEngine(VisibilityEngine):
+    """A visibility engine that adds up the CPU time (all threads) and configurations of
+    its calls."""
+
+    def __init__(self, cell: Cell) -> None:
+        super().__init__(cell)
+        self.cpu_s, self.configurations, self.rays = 0.0, 0, 0
+
+    def compute(self, conf: Configurations, **kwargs: Any) -> Any:
+        c0 = time.process_time()
+        out = super().compute(conf, **kwargs)
+        self.cpu_s += time.process_time() - c0
+        self.configurations += len(conf)
+        self.rays += int(out.stats["rays"])
+        return out
+
+
+def scattered_visibility(cell: Cell, runs: int) -> dict[str, Any]:
+    """Visibility CPU per configuration: every call adaptive sampling makes (its coarse grid
+    and each round's scattered configurations, one engine for all, as the plan does)
+    against one call on the uniform 10 mm × 5° grid, and the adaptive set cast again in one
+    call; each on a fresh engine, alternating, median of ``runs`` (µs)."""
+    uniform = grid(cell, z_step_mm=10.0, theta_step_deg=5.0)
+    coarse = grid(cell, z_step_mm=COARSE[0], theta_step_deg=COARSE[1])
+    per: dict[str, list[float]] = {"uniform": [], "adaptive": [], "one_call": []}
+    n_ada, rays = 0, {"uniform": 0.0, "adaptive": 0.0}
+    for _ in range(runs):
+        eng = _CountedEngine(cell)
+        eng.compute(uniform)
+        per["uniform"].append(1e6 * eng.cpu_s / eng.configurations)
+        rays["uniform"] = eng.rays / eng.configurations
+        eng = _CountedEngine(cell)
+        res = refine(cell, coarse, engine=eng, time_limit_s=TIME_LIMIT_S)
+        per["adaptive"].append(1e6 * eng.cpu_s / eng.configurations)
+        n_ada, rays["adaptive"] = eng.configurations, eng.rays / eng.configurations
+        eng = _CountedEngine(cell)
+        eng.compute(res.configurations)
+        per["one_call"].append(1e6 * eng.cpu_s / eng.configurations)
+    med = {k: statistics.median(v) for k, v in per.items()}
+    return {"uniform_10x5_us_per_configuration": round(med["uniform"], 1),
+            "adaptive_us_per_configuration": round(med["adaptive"], 1),
+            "adaptive_one_call_us_per_configuration": round(med["one_call"], 1),
+            "ratio": round(med["adaptive"] / med["uniform"], 3),
+            "one_call_ratio": round(med["one_call"] / med["uniform"], 3),
+            "uniform_configurations": len(uniform), "adaptive_configurations": n_ada, "runs": runs,
+            # rays cast per configuration (counts, not times): adaptive's configurations see more
+            "uniform_rays_per_configuration": round(rays["uniform"], 1),
+            "adaptive_rays_per_configuration": round(rays["adaptive"], 1),
+            "meets_target": med["adaptive"] <= 2.0 * med["uniform"]}
+
+
+def cells(quick: bool, family: bool = False, family_features: int = FAMILY_FEATURES
+          ) -> list[tuple[str, Callable[[], Cell]]]:
     """(label, builder) of the benchmark cells: the example cells, and with ``family``
-    the many-station family's (benchmarks/family.py, 500 features, 14–18 stations)."""
+    the many-station family's (benchmarks/family.py, ``family_features`` features)."""
     def example(**kw: Any) -> Callable[[], Cell]:
         return lambda: generate_cell(**kw)
 
     def fam(shape: str) -> Callable[[], Cell]:
         from family import family_cell  # benchmarks/family.py
 
-        return lambda: family_cell(shape, 0, features=FAMILY_FEATURES, z_step_mm=COARSE[0],
+        return lambda: family_cell(shape, 0, features=family_features, z_step_mm=COARSE[0],
                                    theta_step_deg=COARSE[1])
 
     extra = [(f"family-{shape}", fam(shape)) for shape in ("nacelle", "rib_bay", "door")] if family else []
@@ -154,7 +218,12 @@ def _timed(cell: Cell, runs: int, **options: Any) -> tuple[dict[str, Any], float
 
 
 def bench_cell(label: str, cell: Cell, runs: int, max_conf: int, grids: list[str],
-               certify: bool = False) -> dict[str, Any]:
+               certify: bool = False, scattered_runs: int = 3) -> dict[str, Any]:
+    vis = scattered_visibility(cell, scattered_runs) if scattered_runs else None
+    if vis is not None:
+        logging.info("%s visibility: %.1f µs/configuration scattered, %.1f µs uniform 10x5 (%.2f ×)", label,
+                     vis["adaptive_us_per_configuration"], vis["uniform_10x5_us_per_configuration"],
+                     vis["ratio"])
     uniform: dict[str, Any] = {}
     for name, dz, dt in (g for g in GRIDS if g[0] in grids):
         n = len(grid(cell, z_step_mm=dz, theta_step_deg=dt))
@@ -182,10 +251,7 @@ def bench_cell(label: str, cell: Cell, runs: int, max_conf: int, grids: list[str
         "time_ratio_vs_10x5": round(ratio, 3), "wall_ratio_vs_10x5": round(ada["wall_s"] / base["wall_s"], 3),
         "adaptive_cpu_s": round(sec, 3), "adaptive_wall_s": ada["wall_s"],
         "adaptive_configurations": ada["configurations"],
-        # wall time of visibility per configuration, scattered (adaptive) over the 10 × 5 grid
-        "visibility_per_configuration_vs_10x5": round(
-            (ada["visibility_s"] / max(1, ada["configurations"]))
-            / (base["visibility_s"] / max(1, base["configurations"])), 3),
+        "visibility_scattered": vis,
         "adaptive_off_grid_stations": ada["off_grid_stations"], "adaptive_rounds": ada["rounds"],
         "adaptive_stop": ada["stop"], "adaptive_proven": ada["proven"],
         **{f"adaptive_{k}": ada[k] for k in LATTICE_KEYS},
@@ -211,10 +277,16 @@ def main() -> None:
                     help="uniform grids to compare with (10x5 is the time baseline: always run)")
     ap.add_argument("--family", action="store_true",
                     help="also the many-station family's cells (benchmarks/family.py)")
+    ap.add_argument("--family-features", type=int, default=FAMILY_FEATURES,
+                    help=f"features of each family cell (default {FAMILY_FEATURES})")
     ap.add_argument("--jsonl", help="also append each cell's result to this file as it finishes")
     ap.add_argument("--certify", action="store_true",
                     help="adaptive with the exact lattice certificate (lrplan.sampling.lattice.certify): "
                          "a proof, not a speed figure — the time target is for the plain adaptive plan")
+    ap.add_argument("--no-scattered", action="store_true",
+                    help="leave out the scattered-visibility figure (visibility_scattered)")
+    ap.add_argument("--scattered-only", action="store_true",
+                    help="only the scattered-visibility figure, no plans")
     args = ap.parse_args()
     grids = sorted(set(args.grids) | {"10x5"}, key=[g[0] for g in GRIDS].index)
     logging.basicConfig(level=logging.INFO, format="%(message)s")  # stderr: progress, also with --json
@@ -222,20 +294,33 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     runs = 1 if args.quick else args.runs
     rows = []
-    for label, build in cells(args.quick, args.family):
+    for label, build in cells(args.quick, args.family, args.family_features):
         if args.cells and label not in args.cells:
             continue
         cell = build()
-        rows.append(bench_cell(label, cell, runs, args.max_configurations, grids, args.certify))
+        if args.scattered_only:
+            rows.append({"cell": label,
+                         "visibility_scattered": scattered_visibility(cell, max(3, args.runs))})
+            logging.info("%s: %s", label, rows[-1]["visibility_scattered"])
+            continue
+        scattered_runs = 0 if args.no_scattered else 1 if args.quick else max(3, runs)
+        rows.append(bench_cell(label, cell, runs, args.max_configurations, grids, args.certify,
+                               scattered_runs))
         if args.jsonl:
             with open(args.jsonl, "a", encoding="utf-8") as out:
                 out.write(json.dumps(rows[-1]) + "\n")
+    ratios = [r["visibility_scattered"]["ratio"] for r in rows if r.get("visibility_scattered")]
+    if args.scattered_only:
+        print(json.dumps({"cells": rows, "max_scattered_visibility_ratio": max(ratios, default=None)}))
+        return
     summary = {
         "cells": len(rows), "runs": runs, "coarse_grid": "60x15", "certify": args.certify,
         "meets_target": sum(r["meets_target"] for r in rows),
         "beats_every_uniform": [r["cell"] for r in rows if r["beats_every_uniform"]],
         "max_time_ratio_vs_10x5": max(r["time_ratio_vs_10x5"] for r in rows),
         "proven_over_lattice": [r["cell"] for r in rows if r["adaptive_proven_over_lattice"]],
+        # visibility CPU per configuration, adaptive's calls over the uniform 10 × 5 grid's
+        "max_scattered_visibility_ratio": max(ratios, default=None),
     }
     if args.json:
         print(json.dumps({"cells": rows, "summary": summary}))

@@ -26,7 +26,14 @@ from numpy.typing import NDArray
 from ..arrays import FloatArray, IntArray
 from ..model.cell import Cell, MeshPart, Turntable
 from ..model.kinematics import cell_to_table
-from .raycast import Caster, default_edge_margin_mm, make_caster, resolve_engine, scene_centre
+from .raycast import (
+    Caster,
+    EmbreeCaster,
+    default_edge_margin_mm,
+    make_caster,
+    resolve_engine,
+    scene_centre,
+)
 from .targets import F32, Rays
 
 # Rays collected before a cast: casts run in the background while the next θ are tested.
@@ -144,10 +151,13 @@ def _triangle_boxes(v: FloatArray, f: IntArray, max_single: int, block: int
 
 
 class _StaticPerTheta:
-    """A small static scene rotated into the table frame of each θ (built on first use).
+    """A small static scene rotated into the table frame of each θ (built on first use, and
+    kept for the engine's later calls).
 
     Its rays are then the very arrays cast into the rotating scene (same frame and centre),
-    so no cell-frame copies of the rays are needed.
+    so no cell-frame copies of the rays are needed. The scenes of all θ a batch needs are
+    built at once (:meth:`prepare`: one rotation and dilation pass, one Embree device), so
+    scattered configurations — hundreds of θ with a few z each — do not pay a build per θ.
     """
 
     MAX_TRIANGLES = 20_000  # beyond this, one cell-frame scene is cheaper than a scene per θ
@@ -158,11 +168,24 @@ class _StaticPerTheta:
         self.centre, self.margin_mm = centre, margin_mm
         self._casters: dict[float, Caster] = {}
 
+    def prepare(self, thetas: FloatArray) -> None:
+        """Build the scenes of the θ (degrees) not built yet, together."""
+        new = [float(t) for t in np.unique(thetas) if float(t) not in self._casters]
+        if not new:
+            return
+        nv = len(self.vertices)
+        v_table = cell_to_table(np.tile(self.vertices, (len(new), 1)), np.repeat(new, nv),
+                                self.table).reshape(len(new), nv, 3)
+        if self.engine == "embree" and self.margin_mm > 0:
+            casters: list[Caster] = list(EmbreeCaster.poses(v_table, self.faces, centre=self.centre,
+                                                            edge_margin_mm=self.margin_mm))
+        else:
+            casters = [make_caster(v, self.faces, self.engine, centre=self.centre,
+                                   edge_margin_mm=self.margin_mm) for v in v_table]
+        self._casters.update(zip(new, casters, strict=True))
+
     def caster(self, theta: float) -> Caster:
-        if theta not in self._casters:
-            v_table = cell_to_table(self.vertices, np.full(len(self.vertices), theta), self.table)
-            self._casters[theta] = make_caster(v_table, self.faces, self.engine, centre=self.centre,
-                                               edge_margin_mm=self.margin_mm)
+        self.prepare(np.array([theta]))
         return self._casters[theta]
 
 
@@ -315,14 +338,18 @@ class _RayBatches:
         """The static scene's casts of the rays it may block (``blocked`` filled in)."""
         sc = self.scenes
         with_static = [(b, a) for b, a in zip(batches, starts, strict=True) if b["static"] is not None]
-        if sc.sta_theta is not None:  # small static scene, in the table frame of each θ
-            for b, a in with_static:
-                st: _StaticRays = b["static"]
-                assert st.theta is not None
-                for theta in np.unique(st.theta[st.mask]):
-                    sel = np.flatnonzero(st.mask & (st.theta == theta))
-                    blocked[a + sel] = self._cast(sc.sta_theta.caster(float(theta)), "static", b["o"][sel],
-                                                  b["d"][sel], b["len"][sel])
+        if sc.sta_theta is not None and with_static:  # small static scene, in the table frame of each θ
+            index = np.concatenate([a + np.flatnonzero(b["static"].mask) for b, a in with_static])
+            theta = np.concatenate([b["static"].theta[b["static"].mask] for b, _ in with_static])
+            sc.sta_theta.prepare(theta)
+            cat = {k: np.concatenate([b[k][b["static"].mask] for b, _ in with_static])
+                   for k in ("o", "d", "len")}
+            order = np.argsort(theta, kind="stable")  # the rays of each θ together: one cast per θ
+            values, starts = np.unique(theta[order], return_index=True)
+            for value, lo, hi in zip(values, starts, np.append(starts[1:], len(order)), strict=True):
+                sel = order[lo:hi]
+                blocked[index[sel]] = self._cast(sc.sta_theta.caster(float(value)), "static", cat["o"][sel],
+                                                 cat["d"][sel], cat["len"][sel])
         elif sc.sta is not None and with_static:  # static scene in the cell frame
             index = np.concatenate([a + np.flatnonzero(b["static"].mask) for b, a in with_static])
             statics: list[_StaticRays] = [b["static"] for b, _ in with_static]

@@ -370,10 +370,12 @@ class _VisibilityRun:
         rays = feature_rays(t, g.lam_t.reshape(-1, 3), rot_centre, tests.ray_z, tests.ray_point)
         group = rays.conf // g.idx.shape[1]
         rays.blocked = feature_rays_vs_spheres(t, rays, rot_centre, g.e, g.w, g.z_lo, g.z_hi, group)
-        # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it.
-        tgt_c = t.centre + np.matmul(t.pts - t.centre, g.rot.transpose(0, 2, 1))  # (G, P, 3)
+        # Static scene: only if the bundle's box (sources, targets in the cell frame) meets it;
+        # the targets by coordinate (G, 3, P), so their box reduces along contiguous rows.
+        tgt_c = np.matmul(g.rot, t.pts_rel_t)
         slack = t.opt.robust_radius_mm if t.opt.robust else 0.0
-        static = self._static(g, tgt_c.min(axis=1) - slack, tgt_c.max(axis=1) + slack, rays, group)
+        static = self._static(g, t.centre + tgt_c.min(axis=2) - slack, t.centre + tgt_c.max(axis=2) + slack,
+                              rays, group)
         rays.target = np.take(t.owner, rays.target)  # the batches want feature indices
         batches.queue(np.take(g.idx.reshape(-1), rays.conf), rays, 0, static)
 

@@ -11,6 +11,7 @@ The status codes (``VISIBLE`` … ``OCCLUDED``) and their ``REASONS`` live here 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,6 +77,11 @@ class Targets:
     @property
     def n_points(self) -> int:
         return len(self.pts)
+
+    @functools.cached_property
+    def pts_rel_t(self) -> FloatArray:
+        """The points about the table's centre, by coordinate (3, P)."""
+        return np.ascontiguousarray((self.pts - self.centre).T)
 
     @property
     def n_feat(self) -> int:
@@ -162,7 +168,9 @@ class _Rows:
 class _Line:
     """Per row (one point at one θ, float64), that θ's source line λ_t(z) = e + z·w in the
     table frame: d = p − λ_t = q − z·w, r² = (z − b)² + perp2, n·(λ − p) = z·c − dn; head
-    components of d are qh − z·wh."""
+    components of d are qh − z·wh, ``wh`` per group (G, 3): rows g·P … g·P + P − 1 share it.
+    ``qh`` holds the components the head limits read: (x, y, z) with azimuth limits, (z,)
+    with elevation limits only, none without limits (z is always the last column)."""
 
     q: FloatArray
     b: FloatArray
@@ -175,31 +183,39 @@ class _Line:
     @classmethod
     def of(cls, t: Targets, e: FloatArray, w: FloatArray, head: FloatArray) -> _Line:
         """e, w (G, 3), head (G, 3, 3) of G groups → rows in (group, point) order."""
-        p = t.n_points
         q3 = t.pts[None, :, :] - e[:, None, :]
         # batched matmul: per group the very sums (and rounding) of the 2-D products
         b = np.matmul(q3, w[:, :, None])[..., 0]
         c = np.matmul(t.nrm[None], w[:, :, None])[..., 0]
         dn = np.einsum("gpj,gpj->gp", np.broadcast_to(t.nrm, q3.shape), q3)
         perp2 = np.maximum(np.einsum("gpj,gpj->gp", q3, q3) - b * b, 0.0)
-        qh = np.matmul(q3, head.transpose(0, 2, 1))
-        wh = np.repeat(np.matmul(head, w[:, :, None])[..., 0], p, axis=0)
+        if t.limit_az:
+            qh = np.matmul(q3, head.transpose(0, 2, 1))
+        else:  # only the vertical component, or none
+            qh = np.matmul(q3, head[:, 2:, :].transpose(0, 2, 1)) if t.limit_el else q3[:, :, :0]
+        wh = np.matmul(head, w[:, :, None])[..., 0]
         return cls(q3.reshape(-1, 3), b.reshape(-1), c.reshape(-1), dn.reshape(-1), perp2.reshape(-1),
-                   qh.reshape(-1, 3), wh)
+                   qh.reshape(-1, qh.shape[2]), wh)
+
+    def grouped(self, x: FloatArray) -> FloatArray:
+        """A per-row array as (G, P): group by point."""
+        return x.reshape(len(self.wh), -1)
 
 
-def _whole_rows(t: Targets, rs: _Rows, ln: _Line, zl: FloatArray, zh: FloatArray
+def _whole_rows(t: Targets, rs: _Rows, ln: _Line, z_lo: FloatArray, z_hi: FloatArray
                 ) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """(features decided for all z in [zl, zh] at once, rows safe from range/head failures);
-    zl, zh per row.
+    """(features decided for all z in [z_lo, z_hi] at once, rows safe from range/head
+    failures); z_lo, z_hi per group (G,), the tests on (G, P) (each row its group's range).
 
     A feature is decided when a point faces away over the whole z-range (n·(λ − p) is
     linear in z) and all its points meet range and head limits everywhere (ANGLE, NaN).
     """
     se = t.sensor
-    away = np.maximum(zl * ln.c - ln.dn, zh * ln.c - ln.dn) < -1e-6
-    r2_min = (np.clip(ln.b, zl, zh) - ln.b) ** 2 + ln.perp2
-    r2_max = np.maximum((zl - ln.b) ** 2, (zh - ln.b) ** 2) + ln.perp2
+    zl, zh = z_lo[:, None], z_hi[:, None]
+    b, c, dn, perp2 = (ln.grouped(x) for x in (ln.b, ln.c, ln.dn, ln.perp2))
+    away = (np.maximum(zl * c - dn, zh * c - dn) < -1e-6).reshape(-1)
+    r2_min = (np.clip(b, zl, zh) - b) ** 2 + perp2
+    r2_max = np.maximum((zl - b) ** 2, (zh - b) ** 2) + perp2
     slack = 1e-5  # relative, ≫ float32 rounding of the per-pair tests
     safe = ((r2_min >= (se.range_min_mm * (1 + slack)) ** 2)
             & (r2_max <= (se.range_max_mm * (1 - slack)) ** 2))
@@ -207,12 +223,14 @@ def _whole_rows(t: Targets, rs: _Rows, ln: _Line, zl: FloatArray, zh: FloatArray
         safe[:] = False
     elif t.limit_el:
         r_lo, r_hi = np.sqrt(r2_min), np.sqrt(r2_max)
-        dz_lo = np.minimum(ln.qh[:, 2] - zl * ln.wh[:, 2], ln.qh[:, 2] - zh * ln.wh[:, 2])
-        dz_hi = np.maximum(ln.qh[:, 2] - zl * ln.wh[:, 2], ln.qh[:, 2] - zh * ln.wh[:, 2])
+        qz, wz = ln.grouped(ln.qh[:, -1]), ln.wh[:, 2:3]
+        dz_lo = np.minimum(qz - zl * wz, qz - zh * wz)
+        dz_hi = np.maximum(qz - zl * wz, qz - zh * wz)
         s_lo, s_hi = float(t.sin_el[0]), float(t.sin_el[1])
         pad = slack * r_hi
         safe &= dz_hi <= np.minimum(r_lo * s_hi, r_hi * s_hi) - pad
         safe &= dz_lo >= np.maximum(r_lo * s_lo, r_hi * s_lo) + pad
+    safe = safe.reshape(-1)
     if rs.single_point:
         return away & safe, safe
     return np.logical_or.reduceat(away, rs.starts) & np.logical_and.reduceat(safe, rs.starts), safe
@@ -254,10 +272,10 @@ def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray
     if t.limit_el or t.limit_az:
         pu = rows[unsafe]
         zu = z_rows[unsafe] if len(z_rows) > 1 else z_rows
-        qh, wh = ln.qh, ln.wh
-        dz = qh[pu, 2].astype(F32)[:, None] - zu * wh[pu, 2].astype(F32)[:, None]
-        dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[pu, 0].astype(F32)[:, None],
-                qh[pu, 1].astype(F32)[:, None] - zu * wh[pu, 1].astype(F32)[:, None]) if t.limit_az else None)
+        qh, wh = ln.qh, np.take(ln.wh, pu // t.n_points, axis=0)
+        dz = qh[pu, -1].astype(F32)[:, None] - zu * wh[:, 2].astype(F32)[:, None]
+        dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[:, 0].astype(F32)[:, None],
+                qh[pu, 1].astype(F32)[:, None] - zu * wh[:, 1].astype(F32)[:, None]) if t.limit_az else None)
         ok_head = t.head_ok(dz, ru, dxy)
         if ok_head is not None:
             rh = np.where(ok_head | (rh != 255), rh, np.uint8(HEAD_LIMIT))
@@ -287,7 +305,7 @@ def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, z_lo: FloatArray
     ln = _Line.of(t, e, w, head)
     n_g, n_z = z.shape
     n_rows, n_feat = n_g * t.n_points, n_g * t.n_feat
-    skip_f, safe = _whole_rows(t, rs, ln, np.repeat(z_lo, t.n_points), np.repeat(z_hi, t.n_points))
+    skip_f, safe = _whole_rows(t, rs, ln, z_lo, z_hi)
     comp = np.flatnonzero(~skip_f)
     fstat = np.full((n_feat, n_z), ANGLE, dtype=np.uint8)
     finc = np.full((n_feat, n_z), np.nan, dtype=np.float32)
