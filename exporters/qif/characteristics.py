@@ -16,7 +16,6 @@ from .header import _comment_text, _Ids
 log = logging.getLogger(__name__)
 
 
-
 STANDARDS_ORGANIZATIONS = ("AIAG", "ANSI", "ASAM", "ASME", "AWS", "BSI", "DIN", "DOD", "EASC", "GOST",
                            "IEC", "ISO", "JIS", "NIST", "SAC")
 

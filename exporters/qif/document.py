@@ -30,7 +30,6 @@ from .schema import check_document
 log = logging.getLogger(__name__)
 
 
-
 def to_element(program: Program) -> etree._Element:
     """The QIF document of a program (validates against the QIF 3.0 XSD set).
 

@@ -15,7 +15,6 @@ from .header import _Ids
 log = logging.getLogger(__name__)
 
 
-
 def _plan(b: _Builder, root: etree._Element, program: Program, ids: _Ids) -> None:
     if not any(ids.sphere_items) and not any(ids.feature_items):
         return  # a plan needs at least one measuring step

@@ -118,7 +118,7 @@ def nominal_cov6(centres: FloatArray, js: IntArray, valid: Any, cov: FloatArray,
                                                                        FloatArray]:
     """Every station fitted onto the calibrated nominals (module docstring), B programs of m stations.
 
-    ``fit`` is :func:`lrplan.accuracy.uncertainty._fit_operator`. → (Cov ξ (B, m, 6, 6), centroid
+    ``fit`` is :func:`lrplan.accuracy.registration._fit_operator`. → (Cov ξ (B, m, 6, 6), centroid
     (B, m, 3), condition (B, m), weights (B, m, n))."""
     b_n, m, n = js.shape
     cal = np.full(len(centres), np.inf) if calibration_mm is None or len(calibration_mm) == 0 else \
