@@ -37,13 +37,14 @@ def numpy_problem() -> str | None:
 
 def _numpy_version(package: str, where: str) -> str | None:
     """The version of the numpy in ``package`` (its folder) without importing it: its
-    ``version.py`` (``version = "2.4.6"``, every numpy since 1.9), else its distribution's
+    ``version.py`` when it holds the literal (``version = "2.4.6"``; Debian's computes it:
+    ``version = vinfo["version"]``), else its distribution's
     metadata in ``where`` (importlib.metadata: 0.1 s of imports, so only when needed)."""
     import re
 
     try:
         with open(f"{package}/version.py", encoding="utf-8") as f:
-            m = re.search(r"^version\s*[:=][^\n'\"]*['\"]([^'\"]+)['\"]", f.read(), re.M)
+            m = re.search(r"^version\s*[:=][^\n'\"]*['\"](\d[^'\"]*)['\"]", f.read(), re.M)
     except OSError:
         m = None
     if m:

@@ -393,6 +393,27 @@ def test_host_script_reads_its_arguments_after_the_hosts() -> None:
     assert host_script.script_arguments(["host_script.py", "cell.usda"]) == ["cell.usda"]
 
 
+def test_numpy_version_is_read_from_a_literal_or_the_distribution(tmp_path: Path) -> None:
+    """A pip numpy's version.py holds the literal; Debian's computes it (``version =
+    vinfo["version"]``): then the distribution's metadata beside it gives the version."""
+    from lrplan.version import _numpy_version
+
+    pip_np = tmp_path / "pip" / "numpy"
+    pip_np.mkdir(parents=True)
+    (pip_np / "version.py").write_text('version: str = "2.4.6"\n__version__ = version\n')
+    assert _numpy_version(str(pip_np), str(pip_np.parent)) == "2.4.6"
+    deb = tmp_path / "deb"
+    (deb / "numpy").mkdir(parents=True)
+    (deb / "numpy" / "version.py").write_text('vinfo = {"version": "1.24.2"}\nversion = vinfo["version"]\n')
+    info = deb / "numpy-1.24.2.egg-info"
+    info.mkdir()
+    (info / "PKG-INFO").write_text("Metadata-Version: 2.1\nName: numpy\nVersion: 1.24.2\n")
+    assert _numpy_version(str(deb / "numpy"), str(deb)) == "1.24.2"
+    (info / "PKG-INFO").unlink()
+    info.rmdir()
+    assert _numpy_version(str(deb / "numpy"), str(deb)) is None  # neither: no guess
+
+
 def test_import_lrplan_names_an_old_numpy_and_its_folder() -> None:
     system = "/usr/bin/python3"
     probe = (
