@@ -4,7 +4,7 @@ The console script imports this module and calls :func:`main`. It lives outside 
 ``lrplan`` package on purpose: importing ``lrplan.anything`` runs the package's
 ``__init__`` first, and nothing of lrplan, numpy or USD should load before the SIGINT
 handler is in place. So importing this module installs the handler, with its first two
-statements (``_signal`` and ``posix`` are built into Python and loaded by its start-up:
+statements (``_signal`` and ``os`` are loaded by Python's own start-up, on every platform:
 importing them costs nothing); it is meant for the console script only.
 
 Until the command has installed its own handler (:func:`lrplan.app.cli.main`: a Ctrl-C
@@ -19,7 +19,7 @@ import) and the console script's first lines; docs/operations.md measures that w
 """
 
 import _signal
-import posix
+import os
 import sys
 
 #: the exit code of a Ctrl-C (lrplan.app.console.EXIT_LIMIT; not imported: this loads first)
@@ -29,11 +29,11 @@ MESSAGE = "interrupted; nothing written"
 
 def interrupted_while_starting(signum: int, frame: object) -> None:
     """SIGINT before the command's own handler: the one line (and JSON object), exit 3."""
-    posix.write(2, f"lrplan: {MESSAGE}\n".encode())
+    os.write(2, f"lrplan: {MESSAGE}\n".encode())
     if "--json" in sys.argv[1:]:
-        posix.write(1, f'{{"status": "interrupted", "error": "{MESSAGE}", "exit_code": {EXIT_INTERRUPTED}}}\n'
+        os.write(1, f'{{"status": "interrupted", "error": "{MESSAGE}", "exit_code": {EXIT_INTERRUPTED}}}\n'
                     .encode())
-    posix._exit(EXIT_INTERRUPTED)
+    os._exit(EXIT_INTERRUPTED)
 
 
 _signal.signal(_signal.SIGINT, interrupted_while_starting)
