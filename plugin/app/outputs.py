@@ -146,7 +146,7 @@ def folders_locked(files: Sequence[str]) -> Iterator[None]:
     and says which run it waits for (the lock file names its holder). The lock file is
     there only while a run holds it (removed before the lock is let go; a killed run's is
     taken over by the next). Where the file system cannot lock (some network file
-    systems), the run goes on unlocked and says so."""
+    systems) or the platform has no flock (Windows), the run goes on unlocked and says so."""
     import os
 
     held: list[tuple[int, Path]] = []
@@ -165,11 +165,16 @@ def folders_locked(files: Sequence[str]) -> Iterator[None]:
 
 def _lock(path: Path) -> int | None:
     """The open, locked lock file ``path`` (waiting for its holder, named once); None when
-    the file system cannot lock."""
-    import fcntl
+    the file system or the platform cannot lock (Windows has no flock)."""
     import os
     import socket
     import sys
+
+    try:
+        import fcntl
+    except ImportError:
+        log.info("%s: this platform has no fcntl.flock; writing without the folder lock", path.parent)
+        return None
 
     said = False
     while True:
