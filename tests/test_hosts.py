@@ -864,23 +864,24 @@ def test_freecad_gui_workbench_plans_the_selected_faces(tmp_path: Path) -> None:
     assert not program["unreached"]
 
 
-@needs_blender
-def test_blender_install_is_one_step(tmp_path: Path) -> None:
-    """python -m lrplan.hosts.blender_install --blender: written, enabled, registered at start-up."""
-    assert BLENDER is not None
+def _run_installer(tmp_path: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], dict[str, str]]:
+    """``python -m lrplan.hosts.blender_install ARGS`` with Blender's user folders in
+    ``tmp_path`` (the user's own are never touched), and that environment."""
     env = {
         **os.environ,
         "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts"),
         "BLENDER_USER_CONFIG": str(tmp_path / "config"),
     }
-    res = subprocess.run(
-        [sys.executable, "-m", "lrplan.hosts.blender_install", "--blender", BLENDER],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-        env=env,
-    )
+    res = subprocess.run([sys.executable, "-m", "lrplan.hosts.blender_install", *args],
+                         capture_output=True, text=True, timeout=600, check=False, env=env)
+    return res, env
+
+
+@needs_blender
+def test_blender_install_is_one_step(tmp_path: Path) -> None:
+    """python -m lrplan.hosts.blender_install --blender: written, enabled, registered at start-up."""
+    assert BLENDER is not None
+    res, env = _run_installer(tmp_path, "--blender", BLENDER)
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "scripts" / "addons" / "lrplan_blender.py").is_file()
     assert "enabled in the preferences of Blender 3." in res.stdout
@@ -908,19 +909,7 @@ def test_blender_install_into_bpy_4_2(tmp_path: Path) -> None:
     that it registers, the preferences are left alone (bpy reads none; an application's must
     not be overwritten) and the installer says how to enable it after ``import bpy``."""
     assert BPY_PYTHON is not None
-    env = {
-        **os.environ,
-        "BLENDER_USER_SCRIPTS": str(tmp_path / "scripts"),
-        "BLENDER_USER_CONFIG": str(tmp_path / "config"),
-    }
-    res = subprocess.run(
-        [sys.executable, "-m", "lrplan.hosts.blender_install", "--bpy-python", BPY_PYTHON],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-        env=env,
-    )
+    res, env = _run_installer(tmp_path, "--bpy-python", BPY_PYTHON)
     assert res.returncode == 0, res.stdout + res.stderr[-2000:]
     assert (tmp_path / "scripts" / "addons" / "lrplan_blender.py").is_file()
     assert "Blender 4.2" in res.stdout and "legacy add-on" in res.stdout
