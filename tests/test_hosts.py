@@ -460,18 +460,26 @@ def _stations(program: dict[str, object]) -> list[tuple[object, ...]]:
     ]  # type: ignore[attr-defined]
 
 
-def _run_scene(python_cmd: list[str], out: Path) -> dict[str, object]:
+def _host_script(python_cmd: list[str], script: str, out: Path,
+                 *extra: str) -> subprocess.CompletedProcess[str]:
+    """tests/hosts/SCRIPT run by a Blender (``blender -b … --python`` or bpy's Python), given
+    ``-- OUT SITE EXTRA…``: the folder it writes its result into and this venv's site-packages."""
+    return subprocess.run([*python_cmd, str(ROOT / "tests" / "hosts" / script), "--", str(out), SITE, *extra],
+                          capture_output=True, text=True, timeout=600, check=False)
+
+
+def _host_result(python_cmd: list[str], script: str, out: Path, result: str) -> dict[str, Any]:
+    """Run tests/hosts/SCRIPT (:func:`_host_script`): it exits 0 without a crash and writes
+    OUT/RESULT, whose JSON this returns."""
     out.mkdir(parents=True, exist_ok=True)
-    res = subprocess.run(
-        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_scene.py"), "--", str(out), SITE],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert res.returncode == 0 and (out / "result.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
+    res = _host_script(python_cmd, script, out)
+    assert res.returncode == 0 and (out / result).is_file(), res.stdout[-2000:] + res.stderr[-2000:]
     assert "blender.crash" not in res.stdout + res.stderr, res.stdout[-2000:]
-    return dict(json.loads((out / "result.json").read_text()))
+    return dict(json.loads((out / result).read_text()))
+
+
+def _run_scene(python_cmd: list[str], out: Path) -> dict[str, object]:
+    return _host_result(python_cmd, "blender_scene.py", out, "result.json")
 
 
 @needs_blender
@@ -543,17 +551,7 @@ def test_addon_with_bpy_plans_like_the_cli(tmp_path: Path) -> None:
 
 
 def _run_modal(python_cmd: list[str], out: Path) -> dict[str, Any]:
-    out.mkdir(parents=True, exist_ok=True)
-    res = subprocess.run(
-        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_modal.py"), "--", str(out), SITE],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert res.returncode == 0 and (out / "modal.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
-    assert "blender.crash" not in res.stdout + res.stderr, res.stdout[-2000:]
-    return dict(json.loads((out / "modal.json").read_text()))
+    return _host_result(python_cmd, "blender_modal.py", out, "modal.json")
 
 
 def _check_modal(result: dict[str, Any]) -> None:
@@ -642,14 +640,7 @@ def _import_plan_in(python_cmd: list[str], tmp_path: Path) -> tuple[dict[str, An
     assert UsdGeom.GetStageMetersPerUnit(Usd.Stage.Open(str(tmp_path / "p_root.usda"))) == 0.001
     out = tmp_path / "out"
     out.mkdir()
-    res = subprocess.run(
-        [*python_cmd, str(ROOT / "tests" / "hosts" / "blender_import.py"), "--", str(out), SITE,
-         str(tmp_path / "p_root.usda")],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    res = _host_script(python_cmd, "blender_import.py", out, str(tmp_path / "p_root.usda"))
     assert (out / "import.json").is_file(), res.stdout[-2000:] + res.stderr[-2000:]
     return dict(json.loads((out / "import.json").read_text())), program
 
