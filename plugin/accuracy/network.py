@@ -17,17 +17,21 @@ is s (table frame) is y = s − A(s, c_t) ξ_t + ε, A(x, c) ξ = ω × (x − c
   spheres where they fix it; else a minimal constraint — the pseudo-inverse of N_red, i.e.
   the inner constraint (the sphere estimates' rigid motion relative to the nominals is
   zero, least squares), over the directions the calibration leaves free. Then
-  Cov ξ_t = N_ξξ⁻¹ + K_t Q_ss K_tᵀ, K_t = N_ξξ⁻¹ N_ξs. Batched over programs (B) and stations;
-  no loop over features or programs.
+  Cov ξ_t = N_ξξ⁻¹ + K_t Q_ss K_tᵀ, K_t = N_ξξ⁻¹ N_ξs. Each station's part (N_ξξ⁻¹, K_t and
+  its block of N_red, :class:`StationTerms`) depends on that station alone, so planning
+  computes it once per configuration and a program's network is the sum of its stations'
+  blocks and one 3S × 3S pseudo-inverse (:func:`network_from_terms`; :mod:`.network_plan`).
+  Batched over programs (B) and stations; no loop over features or programs.
 
-Monte Carlo (:func:`monte_carlo_transforms`): samples the readings (and calibration
-errors), runs the *non-linear* estimators — per-station weighted Kabsch fits (nominal), or
-a Gauss–Newton bundle adjustment with rotations updated on SO(3) (network, 3 iterations,
-the same datum) — and returns each sample's fitted transforms.
+Monte Carlo (:mod:`.montecarlo`): samples the readings (and calibration errors) and runs the
+*non-linear* estimators — per-station weighted Kabsch fits (nominal), or the bundle
+adjustment (:func:`bundle_fit`: the exact least-squares solution, rotations on SO(3), the
+same datum).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -80,37 +84,83 @@ def station_centroids(centres: FloatArray, js: IntArray, valid: Any) -> FloatArr
     return out
 
 
+@dataclass
+class StationTerms:
+    """Each station's own part of the network, B programs of m stations with n sphere slots (the
+    slots' coordinates flattened, row 3q + i): ``n_inv`` (B, m, 6, 6) N_ξξ⁻¹, ``k`` (B, m, 6, 3n)
+    K = N_ξξ⁻¹ (W A)ᵀ, ``red`` (B, m, 3n, 3n) the station's block of the reduced normal matrix
+    W − (W A) N_ξξ⁻¹ (W A)ᵀ (positive semi-definite, zero on padding), ``centroid`` (B, m, 3) c_t.
+    They depend on the station alone: planning computes them once per configuration."""
+
+    n_inv: FloatArray
+    k: FloatArray
+    red: FloatArray
+    centroid: FloatArray
+
+
+def station_terms(centres: FloatArray, js: IntArray, valid: Any, cov: FloatArray) -> StationTerms:
+    """:class:`StationTerms` of stations measuring spheres ``js`` (B, m, n) (any value where not
+    ``valid``) with reading covariances ``cov`` (B, m, n, 3, 3)."""
+    v = np.asarray(valid, dtype=bool)
+    safe = np.where(v[..., None, None], cov, np.eye(3))
+    w = np.where(v[..., None, None], np.linalg.inv(safe), 0.0)
+    return _terms_of_weights(centres, js, v, w, station_centroids(centres, js, v))
+
+
+def _terms_of_weights(centres: FloatArray, js: IntArray, v: Any, w: FloatArray,
+                      c: FloatArray) -> StationTerms:
+    b_n, m, n = js.shape
+    a = _design(centres[js], c[:, :, None]).reshape(b_n, m, 3 * n, 6)
+    wa = (w @ a.reshape(b_n, m, n, 3, 6)).reshape(a.shape)                      # zero where not valid
+    n_inv = _pinv_sym(np.swapaxes(a, -1, -2) @ wa, 1e-12)
+    k = n_inv @ np.swapaxes(wa, -1, -2)
+    blocks = np.zeros((b_n, m, n, 3, n, 3))
+    q = np.arange(n)
+    blocks[:, :, q, :, q, :] = np.moveaxis(w, 2, 0)
+    red = blocks.reshape(b_n, m, 3 * n, 3 * n) - wa @ k
+    return StationTerms(n_inv, k, red, c)
+
+
+def _slot_rows(js: IntArray) -> IntArray:
+    """(B, m, 3n): each slot coordinate's row 3 j + i in the spheres' unknowns."""
+    b_n, m, n = js.shape
+    out: IntArray = (3 * np.asarray(js)[..., None] + np.arange(3)).reshape(b_n, m, 3 * n)
+    return out
+
+
+def reduced_matrix(terms: StationTerms, js: IntArray, n_s: int, cal_w: FloatArray) -> FloatArray:
+    """N_red (B, 3S, 3S): the stations' blocks scattered onto their spheres (summed in station
+    order), plus the calibration weights on the diagonal."""
+    b_n = js.shape[0]
+    dim = 3 * n_s
+    rows = _slot_rows(js)
+    lin = np.arange(b_n)[:, None, None, None] * dim * dim + rows[..., :, None] * dim + rows[..., None, :]
+    mat = np.bincount(lin.ravel(), weights=terms.red.ravel(), minlength=b_n * dim * dim)
+    mat = mat.reshape(b_n, dim, dim)
+    mat += np.diag(np.repeat(cal_w, 3))
+    return mat
+
+
+def network_from_terms(terms: StationTerms, js: IntArray, n_s: int, cal_w: FloatArray) -> FloatArray:
+    """Cov ξ_t (B, m, 6, 6) = N_ξξ⁻¹ + K_t Q_ss K_tᵀ, Q_ss the pseudo-inverse of
+    :func:`reduced_matrix` (the datum: module docstring)."""
+    q = _pinv_sym(reduced_matrix(terms, js, n_s, cal_w))
+    rows = _slot_rows(js)
+    q_slots = q[np.arange(js.shape[0])[:, None, None, None], rows[..., :, None], rows[..., None, :]]
+    out: FloatArray = terms.n_inv + terms.k @ q_slots @ np.swapaxes(terms.k, -1, -2)
+    return out
+
+
 def network_cov6(centres: FloatArray, js: IntArray, valid: Any, cov: FloatArray,
                  calibration_mm: FloatArray | None) -> tuple[FloatArray, FloatArray]:
     """The bundle adjustment of B programs of m stations with n sphere slots (module docstring).
 
     ``js`` (B, m, n) sphere indices (any value where not ``valid``), ``cov`` (B, m, n, 3, 3)
     the readings' covariances (table frame). → (Cov ξ_t (B, m, 6, 6), c_t (B, m, 3))."""
-    b_n, m, n = js.shape
+    terms = station_terms(centres, js, valid, cov)
+    js0 = np.where(np.asarray(valid, dtype=bool), js, 0)
     n_s = len(centres)
-    c = station_centroids(centres, js, valid)
-    a = _design(centres[js], c[:, :, None])                                     # (B, m, n, 3, 6)
-    v = np.asarray(valid, dtype=bool)
-    safe = np.where(v[..., None, None], cov, np.eye(3))
-    w = np.where(v[..., None, None], np.linalg.inv(safe), 0.0)                   # (B, m, n, 3, 3)
-    wa = w @ a
-    n_xx = np.einsum("zmqka,zmqkc->zmac", a, wa)                                 # (B, m, 6, 6)
-    n_xx_inv = _pinv_sym(n_xx, 1e-12)
-    e = ((js[..., None] == np.arange(n_s)) & v[..., None]).astype(np.float64)   # (B, m, n, S)
-    n_ss = np.einsum("zmqs,zmqij->zsij", e, w)                                    # (B, S, 3, 3)
-    n_ss = n_ss + _calibration_weights(calibration_mm, n_s)[None, :, None, None] * np.eye(3)
-    # Schur complement: Σ_t (W A)_q N_ξξ⁻¹ (W A)_rᵀ scattered to spheres (j_q, j_r)
-    k = np.einsum("zmqia,zmac->zmqic", wa, n_xx_inv)                             # (B, m, n, 3, 6)
-    inner = np.einsum("zmqic,zmrjc->zmqirj", k, wa)                              # (B, m, n, 3, n, 3)
-    red = -np.einsum("zmqs,zmqirj,zmrt->zsitj", e, inner, e, optimize=True)
-    idx = np.arange(n_s)
-    red[:, idx, :, idx, :] += np.moveaxis(n_ss, 0, 1)
-    q_ss = _pinv_sym(red.reshape(b_n, 3 * n_s, 3 * n_s)).reshape(b_n, n_s, 3, n_s, 3)
-    q_slots = np.einsum("zmqs,zsitj,zmrt->zmqirj", e, q_ss, e, optimize=True)     # (B, m, n, 3, n, 3)
-    # ξ_t = N_ξξ⁻¹ Σ_q (W A)_qᵀ (δs_q − y_q): the sphere part K_t = N_ξξ⁻¹ Σ_q (W A)_qᵀ
-    kt = np.einsum("zmac,zmqic->zmaqi", n_xx_inv, wa)                            # (B, m, 6, n, 3)
-    cov6 = n_xx_inv + np.einsum("zmaqi,zmqirj,zmcrj->zmac", kt, q_slots, kt, optimize=True)
-    return cov6, c
+    return network_from_terms(terms, js0, n_s, _calibration_weights(calibration_mm, n_s)), terms.centroid
 
 
 def nominal_cov6(centres: FloatArray, js: IntArray, valid: Any, cov: FloatArray,
@@ -157,86 +207,58 @@ def _rodrigues(w: FloatArray) -> FloatArray:
 
 def bundle_fit(readings: FloatArray, valid: Any, js: IntArray, centres: FloatArray, weights: FloatArray,
                c: FloatArray, calib_obs: FloatArray, calib_w: FloatArray,
-               iterations: int = 3) -> tuple[FloatArray, FloatArray]:
+               iterations: int = 4) -> tuple[FloatArray, FloatArray]:
     """The non-linear bundle adjustment of N samples of one program.
 
     ``readings`` (N, m, n, 3) sphere readings (table frame), ``weights`` (m, n, 3, 3) their
     W, ``c`` (m, 3) the stations' points, ``calib_obs`` (N, S, 3) the calibrated centres
     sampled, ``calib_w`` (S,) 1/σ² (0: free). The map of station t is x ↦ R_t (x − c_t) + c_t + τ_t.
     → (R (N, m, 3, 3), τ (N, m, 3)). The datum as :func:`network_cov6`: the sphere estimates
-    keep Gᵀ(ŝ − s⁰) = 0 on the directions G the linearised network leaves free (KKT steps)."""
+    keep Gᵀ(ŝ − s⁰) = 0 on the directions G the linearised network leaves free (KKT steps).
+
+    Newton steps on the exact gradient (the residuals and Jacobians of every sample at its
+    current estimate, rotations updated on SO(3)) with the normal matrix of the nominal
+    geometry, the same for every sample (a chord method): its fixed point is the exact
+    least-squares solution, as Gauss–Newton's, and each step shrinks the error by about the
+    relative change of the Jacobian (≈ 1e-3 on the test cells), so four steps converge to
+    rounding. The step operator is factored once for all samples."""
     n_smp, m, n, _ = readings.shape
     n_s = len(centres)
     v = np.asarray(valid, dtype=bool)
-    e = ((js[..., None] == np.arange(n_s)) & v[..., None]).astype(np.float64)    # (m, n, S)
+    e = (js[..., None] == np.arange(n_s)) & v[..., None]                          # (m, n, S)
     w = np.where(v[..., None, None], weights, 0.0)
+    terms = _terms_of_weights(centres, js[None], v[None], w[None], c[None])
+    mat = reduced_matrix(terms, np.where(v, js, 0)[None], n_s, calib_w)[0]       # (3S, 3S)
+    lam, vec = np.linalg.eigh(mat)
+    g_datum = vec[:, lam <= DATUM_RTOL * max(float(lam[-1]), 1e-300)]          # (3S, k): the datum's
+    k_d, dim = g_datum.shape[1], 3 * n_s
+    kkt = np.zeros((dim + k_d, dim + k_d))
+    kkt[:dim, :dim], kkt[:dim, dim:], kkt[dim:, :dim] = mat, g_datum, g_datum.T
+    step = np.linalg.inv(kkt)[:dim]                                              # (3S, 3S + k)
+    n_inv, k = terms.n_inv[0], terms.k[0]                                        # (m, 6, 6), (m, 6, 3n)
     rot = np.broadcast_to(np.eye(3), (n_smp, m, 3, 3)).copy()
     tau = np.zeros((n_smp, m, 3))
     s0 = np.broadcast_to(centres, (n_smp, n_s, 3))
-    s = s0.copy()
-    if (calib_w > 0).any():
-        s = np.where((calib_w > 0)[None, :, None], calib_obs, s)
-    idx = np.arange(n_s)
-    g_datum = _datum_directions(centres, js, v, w, c, calib_w)             # (3S, k)
-    k_d = g_datum.shape[1]
+    s = np.where((calib_w > 0)[None, :, None], calib_obs, s0) if (calib_w > 0).any() else s0.copy()
+    ef = e.astype(np.float64)
     for _ in range(iterations):
-        vrel = np.einsum("smij,smnj->smni", rot, readings - c[None, :, None])    # R (y − c)
-        res = vrel + (c + np.zeros_like(tau))[:, :, None] + tau[:, :, None] - np.einsum("mnk,skj->smnj", e, s)
-        jac = np.zeros((n_smp, m, n, 3, 6))
-        jac[..., :3] = -_skew(vrel)
-        jac[..., 3:] = np.eye(3)
-        wj = w[None] @ jac                                                          # (N, m, n, 3, 6)
-        n_xx = np.einsum("smnka,smnkb->smab", jac, wj)
-        g_x = np.einsum("smnka,smnk->sma", wj, res)
-        n_xx_inv = _pinv_sym(n_xx, 1e-12)
-        # sphere part: ∂res/∂s = −I (per slot)
-        wres = np.einsum("mnij,smnj->smni", w, res)
-        g_s = -np.einsum("mnk,smni->ski", e, wres) + calib_w[None, :, None] * (s - calib_obs)
-        n_ss = np.einsum("mnk,mnij->kij", e, w) + calib_w[:, None, None] * np.eye(3)
-        # reduce onto the spheres: N_sx = −(W J)ᵀ per slot
-        k = np.einsum("smnia,smab->smnib", wj, n_xx_inv)
-        inner = np.einsum("smqib,smrjb->smqirj", k, wj)
-        red = -np.einsum("mqk,smqirj,mrl->skilj", e, inner, e, optimize=True)
-        red[:, idx, :, idx, :] += n_ss[:, None]
-        # g_s' = g_s − N_sx N_xx⁻¹ g_x, N_sx = −(W J)ᵀ e: + e (W J) N_xx⁻¹ g_x
-        red_g = (g_s + np.einsum("mqk,smqia,sma->ski", e, k, g_x)).reshape(n_smp, -1)
-        # the datum: Gᵀ(s + ds − s0) = 0 on the directions the observations leave free (KKT)
-        kkt = np.zeros((n_smp, 3 * n_s + k_d, 3 * n_s + k_d))
-        kkt[:, :3 * n_s, :3 * n_s] = red.reshape(n_smp, 3 * n_s, 3 * n_s)
-        kkt[:, :3 * n_s, 3 * n_s:] = g_datum
-        kkt[:, 3 * n_s:, :3 * n_s] = g_datum.T
-        rhs = np.concatenate([-red_g, -(s - s0).reshape(n_smp, -1) @ g_datum], axis=1)
-        ds = np.linalg.solve(kkt, rhs[..., None])[:, :3 * n_s, 0].reshape(n_smp, n_s, 3)
-        # station steps: N_xx dξ = −(g_x + N_xs ds), N_xs ds = −Σ_q (W J)_qᵀ ds_{j_q}
-        ds_slots = np.einsum("mnk,ski->smni", e, ds)
-        dxi = -np.einsum("smab,smb->sma", n_xx_inv, g_x - np.einsum("smnia,smni->sma", wj, ds_slots))
+        vrel = np.einsum("zmij,zmnj->zmni", rot, readings - c[None, :, None])    # R (y − c)
+        res = vrel + (c + tau)[:, :, None] - np.einsum("mnk,zkj->zmnj", ef, s)
+        wres = np.einsum("mnij,zmnj->zmni", w, res)
+        g_x = np.concatenate([np.cross(vrel, wres).sum(2), wres.sum(2)], axis=-1)  # Jᵀ W r, J = [−[v]×, I]
+        g_s = -np.einsum("mnk,zmni->zki", ef, wres) + calib_w[None, :, None] * (s - calib_obs)
+        # the stations eliminated: g_s − N_sξ N_ξξ⁻¹ g_ξ, with −N_sξ N_ξξ⁻¹ = (W A) N_ξξ⁻¹ = Kᵀ per slot
+        kg = np.einsum("mar,zma->zmr", k, g_x).reshape(n_smp, m, n, 3)
+        red_g = g_s + np.einsum("mnk,zmni->zki", ef, kg)
+        rhs = np.concatenate([-red_g.reshape(n_smp, dim), -(s - s0).reshape(n_smp, dim) @ g_datum], axis=1)
+        ds = (rhs @ step.T).reshape(n_smp, n_s, 3)
+        # the stations' steps: N_ξξ dξ = −(g_ξ + N_ξs ds) = −g_ξ + (W A)ᵀ ds per slot
+        ds_slots = np.einsum("mnk,zki->zmni", ef, ds).reshape(n_smp, m, 3 * n)
+        dxi = np.einsum("mar,zmr->zma", k, ds_slots) - np.einsum("mab,zmb->zma", n_inv, g_x)
         rot = _rodrigues(dxi[..., :3]) @ rot
         tau = tau + dxi[..., 3:]
         s = s + ds
     return rot, tau
-
-
-def _datum_directions(centres: FloatArray, js: IntArray, valid: Any, w: FloatArray, c: FloatArray,
-                      calib_w: FloatArray) -> FloatArray:
-    """Orthonormal basis (3S, k) of the sphere-parameter directions the linearised network at
-    the nominals leaves undetermined (the datum defect: rigid motions not fixed by the
-    calibrated spheres, and spheres nobody measures) — the null space :func:`network_cov6`'s
-    pseudo-inverse removes, so both paths use one datum."""
-    n_s = len(centres)
-    # the reduced normal matrix of network_cov6 at the nominals, via its covariance path
-    a = _design(centres[js], c[:, None])[None]
-    wv = np.where(np.asarray(valid)[None, ..., None, None], w[None], 0.0)
-    wa = wv @ a
-    n_xx_inv = _pinv_sym(np.einsum("zmqka,zmqkc->zmac", a, wa), 1e-12)
-    e = ((js[..., None] == np.arange(n_s)) & np.asarray(valid)[..., None]).astype(np.float64)[None]
-    inner = np.einsum("zmqic,zmrjc->zmqirj", np.einsum("zmqia,zmac->zmqic", wa, n_xx_inv), wa)
-    red = -np.einsum("zmqs,zmqirj,zmrt->zsitj", e, inner, e, optimize=True)
-    n_ss = np.einsum("zmqs,zmqij->zsij", e, wv) + calib_w[None, :, None, None] * np.eye(3)
-    red[:, np.arange(n_s), :, np.arange(n_s), :] += np.moveaxis(n_ss, 0, 1)
-    lam, vec = np.linalg.eigh(red.reshape(3 * n_s, 3 * n_s))
-    free = lam <= DATUM_RTOL * max(float(lam[-1]), 1e-300)
-    out: FloatArray = vec[:, free]
-    return out
 
 
 def check_strategy(strategy: str) -> None:
