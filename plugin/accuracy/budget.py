@@ -92,6 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
+from .network_plan import network_floor
 
 log = logging.getLogger(__name__)
 
@@ -114,12 +115,17 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     m = cell.budget.budget_margin if margin is None else float(margin)
     target = budget * (1.0 - m)
     lower = floor_u95(cell, inst, conf, vis.coverage, vis.spheres, cell.registration)
+    floor_best = lower.min(axis=0, initial=np.inf)
+    if cell.registration.strategy == "network":  # the network's own bound, tighter (.network_plan)
+        lower = network_floor(cell, inst, conf, vis.spheres, vis.coverage & (lower <= target[None]), lower,
+                              target)
     best_achievable = lower.min(axis=0, initial=np.inf)
     seen = vis.coverage.any(axis=0)
     impossible = seen & (best_achievable > target)
     allowed = vis.coverage & ((lower <= target[None]) | impossible[None])
     prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(), _NoiseCache(cell, inst, conf))
-    over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m)
+    over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m,
+                                                       float(floor_best[k]))
                             for k in np.flatnonzero(impossible)}
     unshown, unshown_why, first_best = _chain_witness(prob, allowed, impossible)
     prob.exempt |= unshown  # not held to the target: no program is known to meet it (listed if over)
@@ -255,8 +261,13 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
     return {k: "; " + "; ".join(v) for k, v in lines.items() if v}
 
 
-def _impossible_reason(best: float, budget: float, margin: float) -> str:
-    """Why a feature cannot be planned within its target."""
+def _impossible_reason(best: float, budget: float, margin: float, floor: float | None = None) -> str:
+    """Why a feature cannot be planned within its target (``floor`` under it: the network's bound is over)."""
+    if floor is not None and floor <= budget * (1.0 - margin) < best:
+        return (f"no program can meet it under network registration: even the network of every "
+                f"configuration gives it u95 {best:.6f} mm at best (a proven bound), over the target "
+                f"{budget * (1.0 - margin):.6f} mm; its floor, the station's own sphere readings alone, is "
+                f"{floor:.6f} mm")
     if best <= budget:
         return (f"within budget only without the {margin:.0%} margin: its best achievable u95 "
                 f"(instrument noise plus the station's own sphere readings, on the best registration) "

@@ -23,6 +23,7 @@ from .budget_floor import _pair_point_covariances
 from .chain import Accuracy, build_chain
 from .linearised import _displacement_operator, linearised
 from .montecarlo import monte_carlo
+from .network_plan import NetworkCache
 from .quantile import radius95
 from .registration import Registrations, chain_prefix_states, registrations
 
@@ -169,6 +170,7 @@ class _Problem:
     masks: NDArray[np.uint64] = field(init=False)
     readings: dict[int, tuple[IntArray, FloatArray]] = field(default_factory=dict)
 
+    network: NetworkCache | None = None   # the network's per-configuration terms, on first use
     work: int = 0              # (station, feature) pairs evaluated so far (the repair's effort)
     work_limit: int = 0
 
@@ -204,8 +206,13 @@ class _Problem:
 
     def registrations(self, orders: IntArray, strategy: str | None = None) -> Registrations:
         """The registrations of the programs ``orders`` (B, m) (configuration indices), at once
-        (the cell's strategy, or ``strategy``)."""
+        (the cell's strategy, or ``strategy``; ``network`` from the stations' cached terms)."""
         reg = self.cell.registration
+        if (strategy or reg.strategy) == "network":
+            if self.network is None:
+                cal = reg.calibration_mm(self.cell.sphere_names)
+                self.network = NetworkCache(self.centres, self.padded, cal, len(self.conf))
+            return self.network.registrations(orders)
         return registrations(self.centres, *self.padded(orders), strategy or reg.strategy,
                              reg.calibration_mm(self.cell.sphere_names))
 

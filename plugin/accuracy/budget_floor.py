@@ -213,11 +213,12 @@ def first_station_registration(cell: Cell, inst: Instrument, conf: Configuration
 
 
 def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
-                  regs: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
+                  regs: list[tuple[FloatArray, FloatArray]], exact: bool = False) -> list[FloatArray]:
     """(N, F) per registration ``(cov6 (N, 6, 6), centroid (N, 3))`` the u95 (tabulated radius)
     of each covered feature measured from each configuration: the exact instrument noise of
     its points there (table frame) plus A·cov6·Aᵀ; +inf where not covered or the registration
-    is. The noise is computed once for all. Vectorised over the pairs, in chunks."""
+    is (``exact``: the polished radius). The noise is computed once for all. Vectorised over
+    the pairs, in chunks."""
     pts, nrm, owner, _ = feature_points(cell)
     n_f = coverage.shape[1]
     counts = np.bincount(owner, minlength=n_f)
@@ -232,7 +233,7 @@ def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: 
             fin = np.asarray(np.isfinite(reg_cov[pc]).all(axis=(1, 2)), dtype=bool)
             reg_term: FloatArray = a @ np.where(fin[:, None, None], reg_cov[pc], 0.0) @ np.swapaxes(a, 1, 2)
             total = noise + reg_term
-            out[pc, pf] = np.where(fin, radius95(total, exact=False), np.inf)
+            out[pc, pf] = np.where(fin, radius95(total, exact=exact), np.inf)
     return outs
 
 
