@@ -241,20 +241,25 @@ def bundle_fit(readings: FloatArray, valid: Any, js: IntArray, centres: FloatArr
     s0 = np.broadcast_to(centres, (n_smp, n_s, 3))
     s = np.where((calib_w > 0)[None, :, None], calib_obs, s0) if (calib_w > 0).any() else s0.copy()
     ef = e.astype(np.float64)
+    onehot = ef.reshape(m * n, n_s).T                                            # (S, m n)
+    vf = v[None, :, :, None]
+    d = readings - c[None, :, None]
+    w_flat = np.broadcast_to(w.reshape(m * n, 3, 3), (n_smp, m * n, 3, 3))
     for _ in range(iterations):
-        vrel = np.einsum("zmij,zmnj->zmni", rot, readings - c[None, :, None])    # R (y − c)
-        res = vrel + (c + tau)[:, :, None] - np.einsum("mnk,zkj->zmnj", ef, s)
-        wres = np.einsum("mnij,zmnj->zmni", w, res)
+        vrel = d @ np.swapaxes(rot, -1, -2)                                      # R (y − c), (N, m, n, 3)
+        res = vrel + (c + tau)[:, :, None] - np.where(vf, s[:, js], 0.0)
+        wres = (w_flat @ res.reshape(n_smp, m * n, 3, 1)).reshape(n_smp, m, n, 3)
         g_x = np.concatenate([np.cross(vrel, wres).sum(2), wres.sum(2)], axis=-1)  # Jᵀ W r, J = [−[v]×, I]
-        g_s = -np.einsum("mnk,zmni->zki", ef, wres) + calib_w[None, :, None] * (s - calib_obs)
+        g_s = -(onehot @ wres.reshape(n_smp, m * n, 3)) + calib_w[None, :, None] * (s - calib_obs)
         # the stations eliminated: g_s − N_sξ N_ξξ⁻¹ g_ξ, with −N_sξ N_ξξ⁻¹ = (W A) N_ξξ⁻¹ = Kᵀ per slot
-        kg = np.einsum("mar,zma->zmr", k, g_x).reshape(n_smp, m, n, 3)
-        red_g = g_s + np.einsum("mnk,zmni->zki", ef, kg)
+        kg = np.swapaxes(np.swapaxes(g_x, 0, 1) @ k, 0, 1)                       # (N, m, 3n)
+        red_g = g_s + onehot @ kg.reshape(n_smp, m * n, 3)
         rhs = np.concatenate([-red_g.reshape(n_smp, dim), -(s - s0).reshape(n_smp, dim) @ g_datum], axis=1)
         ds = (rhs @ step.T).reshape(n_smp, n_s, 3)
         # the stations' steps: N_ξξ dξ = −(g_ξ + N_ξs ds) = −g_ξ + (W A)ᵀ ds per slot
-        ds_slots = np.einsum("mnk,zki->zmni", ef, ds).reshape(n_smp, m, 3 * n)
-        dxi = np.einsum("mar,zmr->zma", k, ds_slots) - np.einsum("mab,zmb->zma", n_inv, g_x)
+        ds_slots = np.where(vf, ds[:, js], 0.0).reshape(n_smp, m, 3 * n)
+        dxi = np.swapaxes(np.swapaxes(ds_slots, 0, 1) @ np.swapaxes(k, 1, 2)
+                          - np.swapaxes(g_x, 0, 1) @ n_inv, 0, 1)                # n_inv symmetric
         rot = _rodrigues(dxi[..., :3]) @ rot
         tau = tau + dxi[..., 3:]
         s = s + ds
