@@ -92,7 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
-from .network_plan import network_floor
+from .network_plan import network_complete, network_floor
 
 log = logging.getLogger(__name__)
 
@@ -137,6 +137,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         if rounds == 1:
             bound, proven = sol.station_lower_bound, sol.stations_proven
         order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed)
+        if cell.registration.strategy == "network":  # stations that only tighten the network (.network_plan)
+            order = network_complete(prob, order, allowed)
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None

@@ -135,10 +135,10 @@ def reduced_matrix(terms: StationTerms, js: IntArray, n_s: int, cal_w: FloatArra
     dim = 3 * n_s
     rows = _slot_rows(js)
     lin = np.arange(b_n)[:, None, None, None] * dim * dim + rows[..., :, None] * dim + rows[..., None, :]
-    mat = np.bincount(lin.ravel(), weights=terms.red.ravel(), minlength=b_n * dim * dim)
-    mat = mat.reshape(b_n, dim, dim)
-    mat += np.diag(np.repeat(cal_w, 3))
-    return mat
+    flat = np.asarray(np.bincount(lin.ravel(), weights=terms.red.ravel(), minlength=b_n * dim * dim),
+                      dtype=np.float64)
+    out: FloatArray = flat.reshape(b_n, dim, dim) + np.diag(np.repeat(cal_w, 3))
+    return out
 
 
 def network_from_terms(terms: StationTerms, js: IntArray, n_s: int, cal_w: FloatArray) -> FloatArray:
