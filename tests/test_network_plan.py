@@ -13,7 +13,7 @@ from _brute import order_ok
 from cells import simple_cell
 from lrplan.accuracy.budget import _NoiseCache, _Problem, floor_u95
 from lrplan.accuracy.network import bundle_fit, station_centroids
-from lrplan.accuracy.network_plan import network_bounds, network_floor
+from lrplan.accuracy.network_budget import network_bounds, network_floor
 from lrplan.accuracy.registration import registrations
 from lrplan.model.cell import validate_cell
 from lrplan.model.instrument import Instrument, Registration
@@ -35,8 +35,9 @@ def _problem(cell, conf, vis, calibration_um: float | None):  # type: ignore[no-
     cell.registration = Registration("network", calibration_um)
     n_f = len(cell.features)
     floor = floor_u95(cell, INST, conf, vis.coverage, vis.spheres, cell.registration)
-    return cell, floor, _Problem(cell, INST, conf, vis, np.full(n_f, np.inf), floor, np.zeros(n_f, dtype=bool),
-                                 _NoiseCache(cell, INST, conf))
+    prob = _Problem(cell, INST, conf, vis, np.full(n_f, np.inf), floor, np.zeros(n_f, dtype=bool),
+                    _NoiseCache(cell, INST, conf))
+    return cell, floor, prob
 
 
 def _programs(vis, n_s: int, m: int) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -160,3 +161,36 @@ def test_network_bounds_cover_every_sphere_set(small: tuple) -> None:
         want = sum(1 for u in unions if np.all(np.array(u) >= vis.spheres[c]))
         got = sum(1 for cov6, _ in regs if np.isfinite(cov6[c]).all())
         assert got == want
+
+
+def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple) -> None:
+    """From a one-station program with a target between the network bound and that program's
+    figures: the screened figure of every candidate equals the full solve of the program with
+    it (to rounding), and the completion appends stations until every feature the network can
+    meet (by its bound) is within the target."""
+    from lrplan.accuracy.network_budget import _Screen, _with_candidates, network_complete
+
+    cell, conf, vis = small
+    cell, floor, prob = _problem(cell, conf, vis, None)
+    bound = network_floor(cell, INST, conf, vis.spheres, vis.coverage, floor, np.full(floor.shape[1], np.inf))
+    start = np.array([int(np.argmax(vis.spheres.sum(axis=1)))])
+    now = prob.u95(start[None], vis.coverage)[0].min(axis=0, initial=np.inf)
+    best = bound.min(axis=0, initial=np.inf)
+    seen = np.isfinite(now)
+    assert seen.any()
+    target = np.where(seen, 0.5 * (now + best), 1e9)                         # between: met only with more
+    prob.budget = target
+    fail = prob.failing(now)
+    assert fail.any()
+    cands = np.setdiff1d(np.flatnonzero(vis.spheres.sum(axis=1) >= cell.n_s), start)
+    screen = _Screen(prob)
+    got = _with_candidates(prob, screen, start, cands, fail, vis.coverage)
+    full = prob.u95(np.stack([np.broadcast_to(start, (len(cands), 1))[:, 0], cands], axis=1),
+                    vis.coverage).min(axis=1)
+    fin = np.isfinite(got[:, fail])
+    assert fin.any()
+    assert np.allclose(got[:, fail][fin], full[:, fail][fin], rtol=1e-9)
+    prob.work_limit = 10**9
+    order = network_complete(prob, start, vis.coverage)
+    after = prob.u95(order[None], vis.coverage)[0].min(axis=0, initial=np.inf)
+    assert len(order) > 1 and not prob.failing(after).any()

@@ -92,7 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
-from .network_plan import network_complete, network_floor
+from .network_budget import network_complete, network_floor
 
 log = logging.getLogger(__name__)
 
@@ -116,7 +116,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     target = budget * (1.0 - m)
     lower = floor_u95(cell, inst, conf, vis.coverage, vis.spheres, cell.registration)
     floor_best = lower.min(axis=0, initial=np.inf)
-    if cell.registration.strategy == "network":  # the network's own bound, tighter (.network_plan)
+    if cell.registration.strategy == "network":  # the network's own bound, tighter (.network_budget)
         lower = network_floor(cell, inst, conf, vis.spheres, vis.coverage & (lower <= target[None]), lower,
                               target)
     best_achievable = lower.min(axis=0, initial=np.inf)
@@ -137,7 +137,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         if rounds == 1:
             bound, proven = sol.station_lower_bound, sol.stations_proven
         order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed)
-        if cell.registration.strategy == "network":  # stations that only tighten the network (.network_plan)
+        if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
             order = network_complete(prob, order, allowed)
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)

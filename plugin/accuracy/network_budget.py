@@ -1,0 +1,222 @@
+"""Budgets under ``network`` registration: a lower bound on every (configuration, feature) pair's
+u95 under the network, tighter than the floor (:func:`network_floor`), and the completion of a
+program by stations that only tighten the network (:func:`network_complete`).
+
+**The network bound.** Adding a station to a program adds a positive semi-definite block to
+N_red (a Schur complement of its normal matrix), so for programs measuring the same sphere
+set U — whose datum (the null space of N_red: the rigid motions the calibrated spheres of U
+leave free) is the same — Q_ss = N_red⁺ only decreases (for matrices of equal range,
+A ≼ B ⇒ B⁺ ≼ A⁺), and with it every station's Cov ξ_t = N_ξξ⁻¹ + K_t Q_ss K_tᵀ and every
+feature's 95 % radius (monotone in the Loewner order). So the network of *every*
+configuration whose spheres lie in U bounds the figure of a station there in any program
+measuring U; the bound of a pair is the least over the sphere sets U a program containing
+the configuration can measure (unions of the configurations' sphere sets, containing its
+own). For U the set every configuration's spheres lie in (usually all of them) the bound is
+reached, by the program of every configuration. Assumed: the program's network has the
+datum defect of U (every station registers on spheres spanning 3-D; what the N_s rule and
+the registration's condition check give); checked against every program of a small cell
+(tests/test_network_plan.py). Configurations with more than MAX_SUPERSETS such sets keep the
+floor (no tightening), and so do cells with more than MAX_SPHERES spheres.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from ..arrays import BoolArray, FloatArray, IntArray
+from ..model.cell import Cell
+from ..model.instrument import Instrument
+from ..model.kinematics import Configurations
+from ..solve.sequence import orders_feasible
+from .budget_assess import _pair_u95, _Problem
+from .budget_floor import TABLE_SLACK, _pair_figures, configuration_sphere_covariances
+from .chain import ILL_CONDITIONED
+from .network import StationTerms, _calibration_weights, _pinv_sym, reduced_matrix, station_terms
+from .registration import _fit_operator
+
+log = logging.getLogger(__name__)
+
+#: sphere sets a configuration's pairs are bounded over (more: the floor is kept)
+MAX_SUPERSETS = 16
+#: cells with more spheres keep the floor (the sphere sets are bit masks of one int64)
+MAX_SPHERES = 30
+
+
+def _closure(keys: IntArray) -> IntArray:
+    """The distinct unions of the sphere sets ``keys`` (bit masks), sorted."""
+    out = np.unique(keys)
+    while True:
+        more = np.unique(np.concatenate([out, np.bitwise_or.outer(out, out).ravel()]))
+        if len(more) == len(out):
+            return out
+        out = more
+
+
+def network_bounds(cell: Cell, inst: Instrument, conf: Configurations, seen: BoolArray,
+                   pairs: BoolArray) -> tuple[list[tuple[FloatArray, FloatArray]], BoolArray]:
+    """The registrations the network bound of every configuration is the least over: a list
+    (one per superset rank) of (Cov ξ (N, 6, 6), c (N, 3)), +inf where a configuration has no
+    sphere set of that rank or no pair in ``pairs``; and (N,) the configurations bounded
+    (the others keep the floor). Module docstring."""
+    centres = np.array([s.center_mm for s in cell.spheres], dtype=np.float64).reshape(-1, 3)
+    n_c, n_s = seen.shape
+    none = np.zeros(n_c, dtype=bool)
+    if n_s > MAX_SPHERES or n_c == 0:
+        return [], none
+    cov = configuration_sphere_covariances(cell, inst, conf, seen)             # (N, S, 3, 3)
+    n = int(seen.sum(axis=1).max(initial=0))
+    order = np.argsort(~seen, axis=1, kind="stable")[:, :n]                   # the seen spheres first
+    valid = np.take_along_axis(seen, order, axis=1)
+    js = np.where(valid, order, 0)
+    cv = np.take_along_axis(cov, order[..., None, None], axis=1)
+    terms = station_terms(centres, js[None], valid[None], cv[None])
+    keys = (seen.astype(np.int64) << np.arange(n_s, dtype=np.int64)).sum(axis=1)
+    groups, grp = np.unique(keys, return_inverse=True)
+    dim = 3 * n_s
+    rows = (3 * js[..., None] + np.arange(3)).reshape(n_c, 3 * n)
+    lin = grp.reshape(-1)[:, None, None] * dim * dim + rows[:, :, None] * dim + rows[:, None, :]
+    m_v = np.bincount(lin.ravel(), weights=terms.red[0].ravel(), minlength=len(groups) * dim * dim)
+    m_v = m_v.reshape(len(groups), dim, dim)                                   # per sphere set V: Σ blocks
+    sets = _closure(groups)
+    within = (groups[None, :] & ~sets[:, None]) == 0                          # (U, V): V ⊆ U
+    m_u = np.einsum("ug,gij->uij", within.astype(np.float64), m_v) + np.diag(np.repeat(
+        _calibration_weights(cell.registration.calibration_mm(cell.sphere_names), n_s), 3))
+    q_u = _pinv_sym(m_u)                                                        # (U, 3S, 3S)
+    sup = (keys[:, None] & ~sets[None, :]) == 0                                # (N, U): U ⊇ V_c
+    ok = pairs.any(axis=1) & (sup.sum(axis=1) <= MAX_SUPERSETS)
+    rank = np.cumsum(sup, axis=1) - 1
+    out = []
+    for r in range(int(np.where(ok, sup.sum(axis=1), 0).max(initial=0))):   # ≤ MAX_SUPERSETS ranks
+        has = ok & (sup & (rank == r)).any(axis=1)
+        u_of = np.argmax(sup & (rank == r), axis=1)
+        cov6 = np.full((n_c, 6, 6), np.inf)
+        ci = np.flatnonzero(has)
+        q = q_u[u_of[ci][:, None, None], rows[ci][:, :, None], rows[ci][:, None, :]]
+        kc = terms.k[0, ci]
+        cov6[ci] = terms.n_inv[0, ci] + kc @ q @ np.swapaxes(kc, -1, -2)
+        out.append((cov6, terms.centroid[0]))
+    return out, ok
+
+
+def network_floor(cell: Cell, inst: Instrument, conf: Configurations, seen: BoolArray, pairs: BoolArray,
+                  floor: FloatArray, target: FloatArray) -> FloatArray:
+    """(N, F) the floor raised, on ``pairs``, to the network bound (module docstring): the
+    least u95 over the sphere sets a program can measure, lowered by TABLE_SLACK for the
+    tabulated radius; the features whose best bound would then be within the target but their
+    exact best (``exact`` radius, 1e-6 slack) is over it get the exact figures, so that a
+    feature the network cannot meet is told apart however close it is."""
+    regs, ok = network_bounds(cell, inst, conf, seen, pairs)
+    if not regs:
+        return floor
+    sel = pairs & ok[:, None]
+    figs = np.min(_pair_figures(cell, inst, conf, sel, regs), axis=0)
+    out = np.where(sel, np.maximum(floor, figs * (1.0 - TABLE_SLACK)), floor)
+    best_tab = np.where(sel, figs, np.inf).min(axis=0, initial=np.inf)
+    close = (best_tab * (1.0 - TABLE_SLACK) <= target) & (best_tab * (1.0 + TABLE_SLACK) > target)
+    if close.any():
+        near = sel & close[None]
+        exact = np.min(_pair_figures(cell, inst, conf, near, regs, exact=True), axis=0)
+        out = np.where(near, np.maximum(floor, exact * (1.0 - 1e-6)), out)
+    return out
+
+
+#: candidates kept after the first completion step (the best by the first step's score)
+COMPLETION_POOL = 128
+#: candidates evaluated at once by :func:`network_complete` (bounds the temporaries)
+CANDIDATE_CHUNK = 512
+
+
+class _Screen:
+    """Every configuration's network terms at once, from the vectorised sphere covariances
+    (:func:`~.budget_floor.configuration_sphere_covariances`): what :func:`network_complete`
+    screens candidates with (equal to the cached terms up to rounding)."""
+
+    def __init__(self, prob: _Problem) -> None:
+        cell, seen = prob.cell, prob.vis.spheres
+        cov = configuration_sphere_covariances(cell, prob.inst, prob.conf, seen)
+        n = int(seen.sum(axis=1).max(initial=0))
+        order = np.argsort(~seen, axis=1, kind="stable")[:, :n]               # the seen spheres first
+        self.valid = np.take_along_axis(seen, order, axis=1)
+        self.js = np.where(self.valid, order, 0)
+        cv = np.take_along_axis(cov, order[..., None, None], axis=1)
+        t = station_terms(prob.centres, self.js[None], self.valid[None], cv[None])
+        self.n_inv, self.k, self.red, self.centroid = t.n_inv[0], t.k[0], t.red[0], t.centroid[0]
+        w_s = np.where(self.valid, 1.0 / np.maximum(np.einsum("pqii->pq", cv) / 3, 1e-300), 0.0)
+        cond = _fit_operator(prob.centres[self.js], w_s)[2]
+        self.broken = ~np.isfinite(cond) | (cond > ILL_CONDITIONED)
+        cal = cell.registration.calibration_mm(cell.sphere_names)
+        self.cal_w = _calibration_weights(cal, len(prob.centres))
+
+
+def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
+                     allowed: BoolArray) -> FloatArray:
+    """(B, F) the best u95 of the features ``feats`` (+inf elsewhere) in the program ``order``
+    with one of ``cands`` (B,) added: N_red plus the candidate's cached block, one batched
+    3S × 3S pseudo-inverse, then Cov ξ_t = N_ξξ⁻¹ + K_t Q K_tᵀ at the stations (and the
+    candidate) that may measure them (``allowed`` pairs). Counted in the plan's work."""
+    net = screen
+    n_s = len(prob.centres)
+    dim = 3 * n_s
+    terms = StationTerms(net.n_inv[order][None], net.k[order][None], net.red[order][None],
+                         net.centroid[order][None])
+    m0 = reduced_matrix(terms, net.js[order][None], n_s, net.cal_w)             # (1, 3S, 3S)
+    rows_c = (3 * net.js[cands][..., None] + np.arange(3)).reshape(len(cands), -1)   # (B, 3n)
+    lin = np.arange(len(cands))[:, None, None] * dim * dim + rows_c[:, :, None] * dim + rows_c[:, None, :]
+    add = np.bincount(lin.ravel(), weights=net.red[cands].ravel(), minlength=len(cands) * dim * dim)
+    q = _pinv_sym(m0 + add.reshape(len(cands), dim, dim))                        # (B, 3S, 3S)
+    stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
+    confs = np.concatenate([np.broadcast_to(stations, (len(cands), len(stations))), cands[:, None]], 1)
+    rows = (3 * net.js[confs][..., None] + np.arange(3)).reshape(*confs.shape, -1)   # (B, m', 3n)
+    qs = q[np.arange(len(cands))[:, None, None, None], rows[..., :, None], rows[..., None, :]]
+    kk = net.k[confs]
+    cov6 = net.n_inv[confs] + kk @ qs @ np.swapaxes(kk, -1, -2)                  # (B, m', 6, 6)
+    only = allowed & feats[None]
+    bi, ti = np.nonzero(~net.broken[confs])
+    st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
+    prob.work += u.size
+    out = np.full((len(cands), len(feats)), np.inf)
+    np.minimum.at(out, (bi[st], f), u)
+    return out
+
+
+def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> IntArray:
+    """``network``: stations appended greedily while features held to their target fail — each
+    step the candidate (a configuration whose spheres the program already measures, so the
+    datum stays, that keeps the N_s rule) leaving the fewest failing, then the least excess.
+    Adding a station never raises a figure under the network (module docstring), so only the
+    failing features are evaluated (:func:`_with_candidates`), in chunks of CANDIDATE_CHUNK;
+    the first step screens every candidate, later ones the COMPLETION_POOL best of it. Stops
+    when none fails, no candidate improves, or the plan's work limit is spent (counted work,
+    no clock); the program is then evaluated in full once."""
+    order = np.asarray(order, dtype=np.int64)
+    best = prob.u95(order[None], allowed)[0].min(axis=0, initial=np.inf)
+    fail = prob.failing(best)
+    if not fail.any():
+        return order
+    measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
+    pool = np.flatnonzero(~(prob.vis.spheres & ~measured[None]).any(axis=1))
+    pool = pool[~np.isin(pool, order)]
+    screen = _Screen(prob)
+    first = True
+    while fail.any() and prob.work < prob.work_limit:
+        count, excess = prob.score(best)
+        trials = np.concatenate([np.broadcast_to(order, (len(pool), len(order))), pool[:, None]], axis=1)
+        cands = pool[orders_feasible(trials, prob.masks, prob.cell.n_s)] if len(pool) else pool
+        if len(cands) == 0:
+            break
+        got = np.concatenate([_with_candidates(prob, screen, order, cands[a:a + CANDIDATE_CHUNK], fail,
+                                               allowed) for a in range(0, len(cands), CANDIDATE_CHUNK)])
+        got = np.where(fail[None], np.minimum(best[None], got), best[None])
+        counts, excesses = prob.score(got)
+        rank = np.lexsort((cands, excesses, counts))
+        j = rank[0]
+        if not (counts[j] < count or excesses[j] < excess):
+            break
+        order, best = np.append(order, cands[j]), got[j]
+        fail = prob.failing(best)
+        pool = cands[rank[1:COMPLETION_POOL + 1]] if first else cands[cands != cands[j]]
+        first = False
+        log.debug("network completion: %d stations, %d failing", len(order), int(fail.sum()))
+    return order
