@@ -124,6 +124,8 @@ def network_floor(cell: Cell, inst: Instrument, conf: Configurations, seen: Bool
 
 #: candidates kept after the first completion step (the best by the first step's score)
 COMPLETION_POOL = 128
+#: completion steps between screenings of every candidate (the others screen the pool)
+COMPLETION_REFRESH = 8
 #: candidates evaluated at once by :func:`network_complete` (bounds the temporaries)
 CANDIDATE_CHUNK = 512
 
@@ -187,7 +189,8 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> Int
     datum stays, that keeps the N_s rule) leaving the fewest failing, then the least excess.
     Adding a station never raises a figure under the network (module docstring), so only the
     failing features are evaluated (:func:`_with_candidates`), in chunks of CANDIDATE_CHUNK;
-    the first step screens every candidate, later ones the COMPLETION_POOL best of it. Stops
+    every COMPLETION_REFRESH-th step screens every candidate, the others the COMPLETION_POOL
+    best of the last such screening. Stops
     when none fails, no candidate improves, or the plan's work limit is spent (counted work,
     no clock); the program is then evaluated in full once."""
     order = np.asarray(order, dtype=np.int64)
@@ -199,9 +202,11 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> Int
     pool = np.flatnonzero(~(prob.vis.spheres & ~measured[None]).any(axis=1))
     pool = pool[~np.isin(pool, order)]
     screen = _Screen(prob)
-    first = True
+    every, step = pool, 0
     while fail.any() and prob.work < prob.work_limit:
         count, excess = prob.score(best)
+        full = step % COMPLETION_REFRESH == 0                                     # every candidate again
+        pool = every if full else pool
         trials = np.concatenate([np.broadcast_to(order, (len(pool), len(order))), pool[:, None]], axis=1)
         cands = pool[orders_feasible(trials, prob.masks, prob.cell.n_s)] if len(pool) else pool
         if len(cands) == 0:
@@ -216,7 +221,8 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> Int
             break
         order, best = np.append(order, cands[j]), got[j]
         fail = prob.failing(best)
-        pool = cands[rank[1:COMPLETION_POOL + 1]] if first else cands[cands != cands[j]]
-        first = False
+        every = every[every != cands[j]]
+        pool = cands[rank[1:COMPLETION_POOL + 1]] if full else cands[cands != cands[j]]
+        step += 1
         log.debug("network completion: %d stations, %d failing", len(order), int(fail.sum()))
     return order
