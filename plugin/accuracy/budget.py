@@ -117,8 +117,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     lower = floor_u95(cell, inst, conf, vis.coverage, vis.spheres, cell.registration)
     floor_best = lower.min(axis=0, initial=np.inf)
     if cell.registration.strategy == "network":  # the network's own bound, tighter (.network_budget)
-        lower = network_floor(cell, inst, conf, vis.spheres, vis.coverage & (lower <= target[None]), lower,
-                              target)
+        held = vis.coverage & (lower <= target[None]) & np.isfinite(target)[None]
+        lower = network_floor(cell, inst, conf, vis.spheres, held, lower, target)
     best_achievable = lower.min(axis=0, initial=np.inf)
     seen = vis.coverage.any(axis=0)
     impossible = seen & (best_achievable > target)
