@@ -119,6 +119,10 @@ def test_the_repairs_prefix_copy_equals_a_full_evaluation(small: tuple) -> None:
     full = prob.u95(trials, vis.coverage)
     assert np.array_equal(np.isinf(fast), np.isinf(full))
     assert np.allclose(fast[np.isfinite(full)], full[np.isfinite(full)], rtol=1e-12)
+    # propagated from the state the shared prefix leaves: the same figures
+    cont = prob.u95(trials, vis.coverage, base=base, first=at, states=prob.prefix_states(order))
+    assert np.array_equal(np.isinf(cont), np.isinf(full))
+    assert np.allclose(cont[np.isfinite(full)], full[np.isfinite(full)], rtol=1e-10)
     for b in range(0, len(trials), 5):  # and each equals the program evaluated alone
         assert np.allclose(prob.evaluate(trials[b], vis.coverage)[2], full[b], rtol=1e-12, equal_nan=True)
 
@@ -177,3 +181,20 @@ def test_the_screened_insertion_is_the_inserted_stations_exact_registration(smal
     ok = ~broken
     assert np.allclose(cov6[ok], full.cov6[rows, at][ok], rtol=1e-10, atol=0)
     assert np.allclose(centroid, full.centroid[rows, at], rtol=1e-12)
+
+
+def test_the_cached_sphere_readings_are_the_chains(small: tuple) -> None:
+    """The repair's sphere readings, computed for many configurations at once, are the
+    covariances a program's chain gives the same spheres."""
+    cell, conf, vis = small
+    inst = Instrument(azimuth_urad=8.0)
+    n_f = len(cell.features)
+    prob = _Problem(cell, inst, conf, vis, np.full(n_f, 1.0), np.zeros((len(conf), n_f)),
+                    np.zeros(n_f, dtype=bool), _NoiseCache(cell, inst, conf))
+    confs = np.arange(len(conf))
+    js, cov = prob.padded(confs)
+    for c in confs:
+        seen = np.flatnonzero(vis.spheres[c])
+        ch = build_chain(cell, inst, conf.z_mm[[c]], conf.theta_deg[[c]], [seen], np.full(n_f, -1))
+        assert list(js[c, :len(seen)]) == list(seen) and np.all(js[c, len(seen):] == -1)
+        assert np.allclose(cov[c, :len(seen)], ch.sphere_cov[0], rtol=1e-12, atol=0)

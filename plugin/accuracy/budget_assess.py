@@ -19,12 +19,12 @@ from ..model.kinematics import Configurations
 from ..solve.bits import pack_rows
 from ..solve.flow import Solution
 from ..visibility.engine import Visibility
-from .budget_floor import _pair_point_covariances
+from .budget_floor import configuration_sphere_covariances, pair_noise
 from .chain import Accuracy, build_chain
 from .linearised import _displacement_operator, linearised
 from .montecarlo import monte_carlo
 from .quantile import radius95
-from .registration import Registrations, chain_prefix_states, registrations
+from .registration import Registrations, chain_continued, chain_prefix_states, registrations
 
 
 @dataclass
@@ -91,10 +91,7 @@ class _NoiseCache:
         pair = np.repeat(np.arange(feats.size), counts)
         first = np.concatenate([[0], np.cumsum(counts)[:-1]])
         rows = starts[pair] + (np.arange(pair.size) - first[pair])
-        cov = _pair_point_covariances(self.cell, self.inst, self.conf, np.full(pair.size, c), rows)
-        sq = (counts.astype(np.float64) ** 2)[:, None, None]
-        out: FloatArray = np.add.reduceat(cov, first, axis=0) / sq
-        return out
+        return pair_noise(self.cell, self.inst, self.conf, np.full(pair.size, c), rows, first, counts)
 
 
 def station_feature_u95(cell: Cell, inst: Instrument, conf: Configurations, order: IntArray,
@@ -193,6 +190,13 @@ class _Problem:
         """The spheres (..., n) (−1 padding) configurations ``confs`` (...) measure, and their
         covariances (..., n, 3, 3), n the most spheres any configuration sees."""
         uniq, inv = np.unique(confs, return_inverse=True)
+        new = np.array([c for c in uniq if int(c) not in self.readings], dtype=np.int64)
+        if new.size:  # the configurations not seen yet, all at once
+            sub = Configurations(self.conf.z_mm[new], self.conf.theta_deg[new], len(new), 1)
+            covs = configuration_sphere_covariances(self.cell, self.inst, sub, self.vis.spheres[new])
+            for i, c in enumerate(new):
+                js = np.flatnonzero(self.vis.spheres[c])
+                self.readings[int(c)] = (js, covs[i, js])
         got = [self.sphere_readings(int(c)) for c in uniq]
         n = int(self.vis.spheres.sum(axis=1).max(initial=0))
         idx = np.full((len(uniq), n), -1, dtype=np.int64)
@@ -216,12 +220,15 @@ class _Problem:
             self.cell.sphere_names))
 
     def u95(self, orders: IntArray, allowed: BoolArray, base: FloatArray | None = None,
-            first: IntArray | None = None, strategy: str | None = None) -> FloatArray:
+            first: IntArray | None = None, strategy: str | None = None,
+            states: list[Any] | None = None) -> FloatArray:
         """(B, m, F) linearised U95 (mm) of each feature if measured at station t of program b
         (instrument noise there + that station's registration); +inf where not allowed or the
         registration is ill-conditioned. Rows t < ``first[b]`` are a prefix shared with the
         program ``base`` (m', F) was computed for: a station's registration depends only on
-        the stations before it, so they are copied, not recomputed."""
+        the stations before it, so they are copied, not recomputed; with that program's
+        :meth:`prefix_states` (``chain``), neither are their registrations (the chain is
+        propagated from the state the shared prefix leaves)."""
         b_n, m = orders.shape
         out = np.full((b_n, m, allowed.shape[1]), np.inf)
         start = np.zeros(b_n, dtype=np.int64) if first is None else np.asarray(first, dtype=np.int64)
@@ -229,7 +236,10 @@ class _Problem:
             prefix = np.arange(m)[None, :] < start[:, None]
             bp, tp = np.nonzero(prefix)
             out[bp, tp] = base[tp]
-        regs = self.registrations(orders, strategy)
+        if states is not None and first is not None and (strategy or self.cell.registration.strategy) == "chain":
+            regs = chain_continued(self.centres, states, start, *self.padded(orders))
+        else:
+            regs = self.registrations(orders, strategy)
         bi, ti = np.nonzero((np.arange(m)[None, :] >= start[:, None]) & ~regs.broken)
         st, f, u = _pair_u95(self.cache, orders[bi, ti], regs.cov6[bi, ti], regs.centroid[bi, ti], allowed)
         self.work += u.size

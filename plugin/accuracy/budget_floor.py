@@ -48,7 +48,7 @@ def _pair_point_covariances(cell: Cell, inst: Instrument, conf: Configurations, 
     """Noise covariance (mm², table frame) of point ``rows`` measured from configurations
     ``conf_of``: the beam's range, azimuth and elevation directions (found in the cell frame,
     where the sensor's axes are) rotated into the table frame, where the covariance is formed."""
-    pts, nrm, _, _ = feature_points(cell)
+    pts, nrm = _points_normals(cell)
     tt = cell.turntable
     used, which = np.unique(conf_of, return_inverse=True)
     which = which.reshape(-1)
@@ -66,6 +66,65 @@ def _pair_point_covariances(cell: Cell, inst: Instrument, conf: Configurations, 
                        + (s_az**2)[:, None, None] * e_az[:, :, None] * e_az[:, None, :]
                        + (s_el**2)[:, None, None] * e_el[:, :, None] * e_el[:, None, :])
     return out
+
+
+def _isotropic_transverse(inst: Instrument) -> bool:
+    """The transverse σ is the same along the azimuth and the elevation directions (no σ_α
+    given, equal per-metre terms): the noise is then σ_t² I + (σ_r² − σ_t²) u uᵀ."""
+    return inst.azimuth_urad is None and inst.sigma_azimuth_um_per_m == inst.sigma_elevation_um_per_m
+
+
+#: the 6 entries (i, j), i ≤ j, of a symmetric 3 × 3 matrix, and each entry's place among them
+_UPPER = np.array([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)])
+_SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+
+
+def pair_noise(cell: Cell, inst: Instrument, conf: Configurations, conf_of: IntArray, rows: IntArray,
+               first: IntArray, counts: IntArray) -> FloatArray:
+    """(n, 3, 3) instrument-noise covariance (table frame, mm²) of n features' positions (the
+    mean of their points): point rows ``rows`` measured from configurations ``conf_of``, the
+    pairs' rows starting at ``first`` (``counts`` each). With an isotropic transverse σ the
+    point covariance σ_t² I + (σ_r² − σ_t²) u uᵀ is summed as 6 scalars per point in the
+    table frame (u the beam there; no rotation to the sensor frame); otherwise through
+    :func:`_pair_point_covariances`."""
+    sq = (np.asarray(counts, dtype=np.float64) ** 2)[:, None, None]
+    if not _isotropic_transverse(inst):
+        cov = _pair_point_covariances(cell, inst, conf, conf_of, rows)
+        out: FloatArray = np.add.reduceat(cov, first, axis=0) / sq
+        return out
+    pts, nrm = _points_normals(cell)
+    used, which = np.unique(conf_of, return_inverse=True)
+    d = pts[rows] - _sources_in_table(cell, conf, used)[which.reshape(-1)]
+    rng = np.sqrt(np.einsum("ij,ij->i", d, d))
+    u = d / np.maximum(rng, 1e-300)[:, None]
+    cos_inc = np.clip(np.abs(np.einsum("ij,ij->i", nrm[rows], u)), 0.0, 1.0)
+    var_r = range_sigma_mm(inst, rng, np.degrees(np.arccos(cos_inc))) ** 2
+    var_t = lateral_sigmas_mm(inst, rng, 1.0)[1] ** 2
+    w = var_r - var_t
+    terms = np.empty((len(rows), 7))
+    terms[:, :6] = w[:, None] * u[:, _UPPER[:, 0]] * u[:, _UPPER[:, 1]]
+    terms[:, 6] = var_t
+    sums = np.add.reduceat(terms, first, axis=0)
+    out = sums[:, _SYM]
+    out[:, [0, 1, 2], [0, 1, 2]] += sums[:, 6:7]
+    out /= sq
+    return out
+
+
+def _points_normals(cell: Cell) -> tuple[FloatArray, FloatArray]:
+    """The cell's feature points and normals (:func:`feature_points`), kept on the cell's
+    features list (planning asks for them in every chunk)."""
+    key = id(cell.features)
+    got = _POINTS.get(key)
+    if got is None or got[0] is not cell.features:
+        pts, nrm, _, _ = feature_points(cell)
+        got = _POINTS[key] = (cell.features, pts, nrm)
+        while len(_POINTS) > 4:
+            _POINTS.pop(next(iter(_POINTS)))
+    return got[1], got[2]
+
+
+_POINTS: dict[int, tuple[object, FloatArray, FloatArray]] = {}
 
 
 def _sources_in_table(cell: Cell, conf: Configurations, which: IntArray | None = None) -> FloatArray:
@@ -225,8 +284,7 @@ def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: 
     mean = np.add.reduceat(pts, starts, axis=0) / counts[:, None] if len(pts) else np.zeros((0, 3))
     outs = [np.full(coverage.shape, np.inf, dtype=np.float64) for _ in regs]
     for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
-        cov = _pair_point_covariances(cell, inst, conf, pc[pair], rows)
-        noise = np.add.reduceat(cov, first, axis=0) / (pn.astype(np.float64) ** 2)[:, None, None]
+        noise = pair_noise(cell, inst, conf, pc[pair], rows, first, pn)
         for out, (reg_cov, reg_c) in zip(outs, regs, strict=True):
             a = _displacement_operator(mean[pf], reg_c[pc])
             fin = np.asarray(np.isfinite(reg_cov[pc]).all(axis=(1, 2)), dtype=bool)

@@ -5,6 +5,7 @@ cheap screening of insertions, the exact evaluation of the best few, within a co
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import numpy as np
 
@@ -64,8 +65,8 @@ def _insertions(prob: _Problem, order: IntArray, cands: IntArray) -> tuple[IntAr
     return trials[ok], cand[ok], at[ok]
 
 
-def _screen(prob: _Problem, order: IntArray, allowed: BoolArray,
-            best: FloatArray) -> tuple[IntArray, IntArray]:
+def _screen(prob: _Problem, order: IntArray, allowed: BoolArray, best: FloatArray,
+            states: list[Any] | None = None) -> tuple[IntArray, IntArray]:
     """The EXACT_PER_STEP most promising insertions (programs, insertion positions), ranked
     by the failing features' count, then total excess, after the insertion: each candidate
     at its best position after the first, and the best few as a new first station. ``chain``: the
@@ -81,7 +82,7 @@ def _screen(prob: _Problem, order: IntArray, allowed: BoolArray,
         return trials, at
     only = allowed & fail[None]
     if prob.cell.registration.strategy == "chain":
-        states = prob.prefix_states(order)
+        states = prob.prefix_states(order) if states is None else states
         js, cov = prob.padded(cand)
         cov6, cen, broken = chain_inserted(prob.centres, states, at, js, cov)
         ok = np.flatnonzero(~broken)
@@ -135,23 +136,25 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
     prefix copied); ties go to the first in screening order. Deterministic: no clock."""
     u95 = prob.evaluate(order, allowed)[2]
     best = u95.min(axis=0, initial=np.inf)
+    chain = prob.cell.registration.strategy == "chain"
     for _ in range(max_insertions):  # steps: insertions, and the chain's moves between them
         count, excess = prob.score(best)
         if count == 0 or prob.work >= prob.work_limit:
             break
+        states = prob.prefix_states(order) if chain else None
         moved, moved_at = _moves(prob, order)  # chain: re-rooted, no station added
         if len(moved):
-            rows_m = prob.u95(moved, allowed, base=u95, first=moved_at)
+            rows_m = prob.u95(moved, allowed, base=u95, first=moved_at, states=states)
             counts_m, excess_m = prob.score(rows_m.min(axis=1, initial=np.inf))
             j = int(np.lexsort((np.arange(len(moved)), excess_m, counts_m))[0])
             if counts_m[j] < count:  # fewer failing (excess alone would spend the steps)
                 order, u95 = moved[j], rows_m[j]
                 best = u95.min(axis=0, initial=np.inf)
                 continue
-        trials, at = _screen(prob, order, allowed, best)
+        trials, at = _screen(prob, order, allowed, best, states)
         if len(trials) == 0:
             break
-        rows = prob.u95(trials, allowed, base=u95, first=at)
+        rows = prob.u95(trials, allowed, base=u95, first=at, states=states)
         counts, excesses = prob.score(rows.min(axis=1, initial=np.inf))
         log.debug("repair step: %d failing (excess %.4f mm); best exact insertion %d", count, excess,
                   int(counts.min()))

@@ -247,6 +247,43 @@ def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, sphe
     return cov6, c, broken
 
 
+def _take(st: _State, rows: IntArray) -> _State:
+    return _State(st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows])
+
+
+def chain_continued(centres: FloatArray, states: list[_State], start: IntArray, spheres: IntArray,
+                    sphere_cov: FloatArray) -> Registrations:
+    """The ``chain`` registrations of B programs of m stations that share their first
+    ``start[b]`` stations with the program whose :func:`chain_prefix_states` are ``states``:
+    program b is propagated from ``states[start[b]]`` on, its stations t ≥ start[b] only (a
+    station's registration depends only on the stations before it; exactly what
+    :func:`registrations` gives them). Rows t < start[b] are not computed (cov6 +inf,
+    broken): the caller has them from the shared program."""
+    b_n, m, n = spheres.shape
+    start = np.asarray(start, dtype=np.int64)
+    valid = spheres >= 0
+    js = np.where(valid, spheres, 0)
+    cov = np.where(valid[..., None, None], sphere_cov, 0.0)
+    n_s = len(centres)
+    st = _State(np.empty((b_n, n_s, 3, n_s, 3)), np.empty((b_n, n_s)), np.empty((b_n, n_s), dtype=bool),
+                np.empty((b_n, n_s), dtype=bool))
+    for b, a in enumerate(start):
+        src = states[int(a)]
+        st.p[b], st.sum_w[b], st.known[b], st.bad[b] = src.p[0], src.sum_w[0], src.known[0], src.bad[0]
+    out = Registrations(np.full((b_n, m, 6, 6), np.inf), np.zeros((b_n, m, 3)), np.full((b_n, m), np.inf),
+                        np.ones((b_n, m), dtype=bool), np.zeros((b_n, m, n), dtype=bool),
+                        np.zeros((b_n, m, n)), np.zeros((b_n, m, n)))
+    for t in range(int(start.min(initial=m)), m):
+        rows = np.flatnonzero(start <= t)
+        sub = _take(st, rows)
+        got = _station(sub, centres, t, js[rows, t], valid[rows, t], cov[rows, t])
+        st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows] = sub.p, sub.sum_w, sub.known, sub.bad
+        for name, x in zip(("cov6", "centroid", "condition", "broken", "registered", "weights",
+                            "est_weights"), got, strict=True):
+            getattr(out, name)[rows, t] = x
+    return out
+
+
 def _registrations_other(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray, strategy: str,
                          calibration_mm: FloatArray | None) -> Registrations:
     """``nominal`` or ``network`` (:mod:`.network`), in the :class:`Registrations` form (the
