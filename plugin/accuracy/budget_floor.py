@@ -25,7 +25,7 @@ from ..model.kinematics import Configurations, beam_sources, rotation_matrices
 from .linearised import _displacement_operator
 from .network import nominal_cov6
 from .quantile import radius95
-from .registration import _fit_operator, registrations
+from .registration import _fit_operator, first_stations
 
 #: r95 / √λ_max ≥ this (all the variance on one axis: the 1-D 95 % point)
 R95_MIN_FACTOR = 1.959963984540054
@@ -264,11 +264,9 @@ def first_station_registration(cell: Cell, inst: Instrument, conf: Configuration
     valid = np.take_along_axis(seen, order, axis=1)
     idx = np.where(valid, order, -1)
     cv = np.take_along_axis(cov, order[..., None, None], axis=1)
-    reg = registrations(centres, idx[:, None], cv[:, None], "chain", registration.calibration_mm(
-        cell.sphere_names))
-    out = reg.cov6[:, 0].copy()
-    out[reg.broken[:, 0]] = np.inf
-    return out, reg.centroid[:, 0]
+    out, centroid, broken = first_stations(centres, idx, cv, registration.calibration_mm(cell.sphere_names))
+    out[broken] = np.inf
+    return out, centroid
 
 
 def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,

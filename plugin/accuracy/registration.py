@@ -96,9 +96,10 @@ def _reading_cov(gy: FloatArray, cov: FloatArray) -> FloatArray:
 
 
 def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, ok: NDArray[np.bool_],
-             cov: FloatArray) -> tuple[Any, ...]:
+             cov: FloatArray, update: bool = True) -> tuple[Any, ...]:
     """One station of B chains (at position ``t``, per chain or for all): its fit and
-    transform covariance, then the state update.
+    transform covariance, then (``update``) the state update; without it the estimate
+    weights returned are zero and ``st`` is left as it was.
 
     Every quantity is linear in (the station's readings y, the state X): the transform
     ξ = [ω; τ] = Gʸ y + Gˣ X, each sphere's new estimate y_q − [r_q]×ω + τ = Eʸ y + Eˣ X;
@@ -123,6 +124,8 @@ def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, o
         gx[bi, 3:, jt[bi, qi]] = (w[bi, qi] / (wsum[bi, 0] * sw[bi, qi]))[:, None, None] * eye
     cov6 = _reading_cov(gy, cov) + st.cov_of(gx)
     broken = (st.bad[rows, jt] & reg).any(1) | ~np.isfinite(cond) | (cond > ILL_CONDITIONED)
+    if not update:
+        return cov6, c, cond, broken, reg, w, np.zeros_like(w)
     # every sphere measured here gets a new estimate: reading + ω × (s − c) + τ
     k = _skew(centres[jt] - c[:, None])                                       # (B, n, 3, 3)
     ey = np.zeros((b_n, n, 3, n, 3))
@@ -243,8 +246,18 @@ def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, sphe
                 np.concatenate([x.known for x in pick]), np.concatenate([x.bad for x in pick]))
     valid = spheres >= 0
     cov6, c, _cond, broken, *_ = _station(st, centres, np.asarray(at), np.where(valid, spheres, 0), valid,
-                                          np.where(valid[..., None, None], sphere_cov, 0.0))
+                                          np.where(valid[..., None, None], sphere_cov, 0.0), update=False)
     return cov6, c, broken
+
+
+def first_stations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray,
+                   calibration_mm: FloatArray | None = None) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """The ``chain`` registration (cov6 (B, 6, 6), centroid (B, 3), broken (B,)) of B first
+    stations measuring ``spheres`` (B, n) (−1 padding), covariances (B, n, 3, 3): each fitted
+    on its own readings and the calibrated spheres (:func:`chain_inserted` at position 0 of
+    the empty program)."""
+    return chain_inserted(centres, [_initial_state(1, len(centres), calibration_mm)],
+                          np.zeros(len(spheres), dtype=np.int64), spheres, sphere_cov)
 
 
 def _take(st: _State, rows: IntArray) -> _State:
