@@ -5,7 +5,7 @@ Plans the industrial example (``python examples/make_example_cell.py --size indu
 two uncertainty paths over its program and compares them:
 
     python benchmarks/uncertainty.py [--json] [--quick] [--runs 3] [--samples 2000] [--cell cell.yaml]
-    python benchmarks/uncertainty.py --budget 0.03 [--strategy network] [--json] [--runs 3]
+    python benchmarks/uncertainty.py --budget 0.03 [--strategy network] [--calibration 5] [--json] [--runs 3]
     python benchmarks/uncertainty.py --strategies [--stations 25] [--table u95.csv] [--json]
     python benchmarks/uncertainty.py --per-scan [--cell cell.yaml] [--json]
 
@@ -220,15 +220,19 @@ def measure_per_scan(cell_path: Path, samples: int) -> dict[str, Any]:
     return out
 
 
-def measure_budget(cell_path: Path, runs: int, budget_mm: float,
-                   strategy: str | None = None) -> dict[str, Any]:
+def measure_budget(cell_path: Path, runs: int, budget_mm: float, strategy: str | None = None,
+                   calibration_um: float | None = None) -> dict[str, Any]:
     """The budgeted plan of the cell (global budget ``budget_mm``; registration ``strategy``
-    instead of the cell's, spheres as the cell declares them): time and outcome."""
+    instead of the cell's; spheres as the cell declares them, or every one calibrated to
+    ``calibration_um`` (1σ per axis; ``nominal`` needs it)): time and outcome."""
     from lrplan.accuracy import budget as budget_module
     def load() -> Any:
         cell = lrplan.load(cell_path)
         if strategy:
             cell.registration = dataclasses.replace(cell.registration, strategy=strategy)
+        if calibration_um is not None:
+            cell.registration = dataclasses.replace(cell.registration, sphere_calibration_um=calibration_um,
+                                                    sphere_calibration_by_name_um={})
         return cell
 
     base = baseline_s(runs)
@@ -257,6 +261,7 @@ def measure_budget(cell_path: Path, runs: int, budget_mm: float,
     return {
         "cell": planned.cell.name, "budget_mm": budget_mm, "runs": runs,
         "registration_strategy": planned.cell.registration.strategy,
+        "sphere_calibration_um": planned.cell.registration.sphere_calibration_um,
         "budget_margin": planned.cell.budget.budget_margin,
         "features": len(lin),
         # the goal: every feature whose best achievable u95 is within the target ends within it
@@ -292,6 +297,8 @@ def main() -> None:
     ap.add_argument("--budget", type=float, metavar="MM", help="time the plan with this u95 budget (mm)")
     ap.add_argument("--strategy", choices=("chain", "nominal", "network"),
                     help="with --budget: plan with this registration strategy instead of the cell's")
+    ap.add_argument("--calibration", type=float, metavar="UM",
+                    help="with --budget: every sphere calibrated to UM (1σ per axis; nominal needs it)")
     ap.add_argument("--strategies", action="store_true",
                     help="u95 per feature for chain, nominal and network, linearised and Monte Carlo")
     ap.add_argument("--stations", type=int,
@@ -314,7 +321,7 @@ def main() -> None:
         elif args.per_scan:
             out = measure_per_scan(cell_path, args.samples)
         elif args.budget is not None:
-            out = measure_budget(cell_path, args.runs, args.budget, args.strategy)
+            out = measure_budget(cell_path, args.runs, args.budget, args.strategy, args.calibration)
         else:
             out = measure(cell_path, args.runs, args.samples)
     if args.json:

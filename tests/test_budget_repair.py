@@ -120,9 +120,18 @@ def test_the_repairs_prefix_copy_equals_a_full_evaluation(small: tuple) -> None:
     assert np.array_equal(np.isinf(fast), np.isinf(full))
     assert np.allclose(fast[np.isfinite(full)], full[np.isfinite(full)], rtol=1e-12)
     # propagated from the state the shared prefix leaves: the same figures
-    cont = prob.u95(trials, vis.coverage, base=base, first=at, states=prob.prefix_states(order))
+    states, kept = prob.prefix_states(order), []
+    cont = prob.u95(trials, vis.coverage, base=base, first=at, states=states, after=kept)
     assert np.array_equal(np.isinf(cont), np.isinf(full))
     assert np.allclose(cont[np.isfinite(full)], full[np.isfinite(full)], rtol=1e-10)
+    # and the states it kept are each program's own prefix states
+    from lrplan.accuracy.registration import kept_prefix_states
+    for b in range(0, len(trials), 4):
+        own, got = prob.prefix_states(trials[b]), kept_prefix_states(states, kept, b)
+        assert len(own) == len(got) == 4
+        for x, y in zip(own, got, strict=True):
+            assert np.allclose(x.p, y.p, rtol=1e-10, atol=1e-300) and np.array_equal(x.known, y.known)
+            assert np.allclose(x.sum_w, y.sum_w, rtol=1e-10) and np.array_equal(x.bad, y.bad)
     for b in range(0, len(trials), 5):  # and each equals the program evaluated alone
         assert np.allclose(prob.evaluate(trials[b], vis.coverage)[2], full[b], rtol=1e-12, equal_nan=True)
 

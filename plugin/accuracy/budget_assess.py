@@ -221,14 +221,15 @@ class _Problem:
 
     def u95(self, orders: IntArray, allowed: BoolArray, base: FloatArray | None = None,
             first: IntArray | None = None, strategy: str | None = None,
-            states: list[Any] | None = None) -> FloatArray:
+            states: list[Any] | None = None, after: list[Any] | None = None) -> FloatArray:
         """(B, m, F) linearised U95 (mm) of each feature if measured at station t of program b
         (instrument noise there + that station's registration); +inf where not allowed or the
         registration is ill-conditioned. Rows t < ``first[b]`` are a prefix shared with the
         program ``base`` (m', F) was computed for: a station's registration depends only on
         the stations before it, so they are copied, not recomputed; with that program's
         :meth:`prefix_states` (``chain``), neither are their registrations (the chain is
-        propagated from the state the shared prefix leaves)."""
+        propagated from the state the shared prefix leaves), and ``after`` (a list)
+        receives the states after each station (:func:`~.registration.kept_prefix_states`)."""
         b_n, m = orders.shape
         out = np.full((b_n, m, allowed.shape[1]), np.inf)
         start = np.zeros(b_n, dtype=np.int64) if first is None else np.asarray(first, dtype=np.int64)
@@ -237,7 +238,7 @@ class _Problem:
             bp, tp = np.nonzero(prefix)
             out[bp, tp] = base[tp]
         if states is not None and first is not None and (strategy or self.cell.registration.strategy) == "chain":
-            regs = chain_continued(self.centres, states, start, *self.padded(orders))
+            regs = chain_continued(self.centres, states, start, *self.padded(orders), after=after)
         else:
             regs = self.registrations(orders, strategy)
         bi, ti = np.nonzero((np.arange(m)[None, :] >= start[:, None]) & ~regs.broken)

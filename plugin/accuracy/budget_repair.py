@@ -12,7 +12,7 @@ import numpy as np
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..solve.sequence import orders_feasible
 from .budget_assess import _pair_u95, _Problem
-from .registration import chain_inserted
+from .registration import chain_inserted, kept_prefix_states
 
 log = logging.getLogger(__name__)
 
@@ -137,24 +137,29 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
     u95 = prob.evaluate(order, allowed)[2]
     best = u95.min(axis=0, initial=np.inf)
     chain = prob.cell.registration.strategy == "chain"
+    states: list[Any] | None = None  # chain: the prefix states of ``order``, kept from its evaluation
     for _ in range(max_insertions):  # steps: insertions, and the chain's moves between them
         count, excess = prob.score(best)
         if count == 0 or prob.work >= prob.work_limit:
             break
-        states = prob.prefix_states(order) if chain else None
+        if chain and states is None:
+            states = prob.prefix_states(order)
         moved, moved_at = _moves(prob, order)  # chain: re-rooted, no station added
         if len(moved):
-            rows_m = prob.u95(moved, allowed, base=u95, first=moved_at, states=states)
+            kept: list[Any] = []
+            rows_m = prob.u95(moved, allowed, base=u95, first=moved_at, states=states, after=kept)
             counts_m, excess_m = prob.score(rows_m.min(axis=1, initial=np.inf))
             j = int(np.lexsort((np.arange(len(moved)), excess_m, counts_m))[0])
             if counts_m[j] < count:  # fewer failing (excess alone would spend the steps)
                 order, u95 = moved[j], rows_m[j]
                 best = u95.min(axis=0, initial=np.inf)
+                states = kept_prefix_states(states, kept, j) if states is not None else None
                 continue
         trials, at = _screen(prob, order, allowed, best, states)
         if len(trials) == 0:
             break
-        rows = prob.u95(trials, allowed, base=u95, first=at, states=states)
+        kept = []
+        rows = prob.u95(trials, allowed, base=u95, first=at, states=states, after=kept)
         counts, excesses = prob.score(rows.min(axis=1, initial=np.inf))
         log.debug("repair step: %d failing (excess %.4f mm); best exact insertion %d", count, excess,
                   int(counts.min()))
@@ -164,4 +169,5 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
         pick = better[np.lexsort((better, excesses[better], counts[better]))[0]]
         order, u95 = trials[pick], rows[pick]
         best = u95.min(axis=0, initial=np.inf)
+        states = kept_prefix_states(states, kept, int(pick)) if states is not None else None
     return order

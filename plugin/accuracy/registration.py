@@ -265,13 +265,15 @@ def _take(st: _State, rows: IntArray) -> _State:
 
 
 def chain_continued(centres: FloatArray, states: list[_State], start: IntArray, spheres: IntArray,
-                    sphere_cov: FloatArray) -> Registrations:
+                    sphere_cov: FloatArray, after: list[_State] | None = None) -> Registrations:
     """The ``chain`` registrations of B programs of m stations that share their first
     ``start[b]`` stations with the program whose :func:`chain_prefix_states` are ``states``:
     program b is propagated from ``states[start[b]]`` on, its stations t ≥ start[b] only (a
     station's registration depends only on the stations before it; exactly what
     :func:`registrations` gives them). Rows t < start[b] are not computed (cov6 +inf,
-    broken): the caller has them from the shared program."""
+    broken): the caller has them from the shared program. ``after`` (a list) receives the m
+    states (batch B) after each station: with ``states[0]``, program b's own prefix states
+    (:func:`kept_prefix_states`)."""
     b_n, m, n = spheres.shape
     start = np.asarray(start, dtype=np.int64)
     valid = spheres >= 0
@@ -286,15 +288,29 @@ def chain_continued(centres: FloatArray, states: list[_State], start: IntArray, 
     out = Registrations(np.full((b_n, m, 6, 6), np.inf), np.zeros((b_n, m, 3)), np.full((b_n, m), np.inf),
                         np.ones((b_n, m), dtype=bool), np.zeros((b_n, m, n), dtype=bool),
                         np.zeros((b_n, m, n)), np.zeros((b_n, m, n)))
-    for t in range(int(start.min(initial=m)), m):
+    for t in range(m):
         rows = np.flatnonzero(start <= t)
-        sub = _take(st, rows)
-        got = _station(sub, centres, t, js[rows, t], valid[rows, t], cov[rows, t])
-        st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows] = sub.p, sub.sum_w, sub.known, sub.bad
-        for name, x in zip(("cov6", "centroid", "condition", "broken", "registered", "weights",
-                            "est_weights"), got, strict=True):
-            getattr(out, name)[rows, t] = x
+        if rows.size:
+            sub = _take(st, rows)
+            got = _station(sub, centres, t, js[rows, t], valid[rows, t], cov[rows, t])
+            st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows] = sub.p, sub.sum_w, sub.known, sub.bad
+            for name, x in zip(("cov6", "centroid", "condition", "broken", "registered", "weights",
+                                "est_weights"), got, strict=True):
+                getattr(out, name)[rows, t] = x
+        if after is not None:  # the shared prefix's states where program b has not started
+            snap = _take(st, np.arange(b_n))
+            shared = np.flatnonzero(start > t)
+            if shared.size:
+                base = states[t + 1]
+                snap.p[shared], snap.sum_w[shared], snap.known[shared], snap.bad[shared] = \
+                    base.p[0], base.sum_w[0], base.known[0], base.bad[0]
+            after.append(snap)
     return out
+
+
+def kept_prefix_states(states: list[_State], after: list[_State], b: int) -> list[_State]:
+    """Program b's :func:`chain_prefix_states` from what :func:`chain_continued` kept."""
+    return [states[0]] + [_take(x, np.array([b])) for x in after]
 
 
 def _registrations_other(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray, strategy: str,
