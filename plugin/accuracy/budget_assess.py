@@ -237,7 +237,8 @@ class _Problem:
             prefix = np.arange(m)[None, :] < start[:, None]
             bp, tp = np.nonzero(prefix)
             out[bp, tp] = base[tp]
-        if states is not None and first is not None and (strategy or self.cell.registration.strategy) == "chain":
+        chain = (strategy or self.cell.registration.strategy) == "chain"
+        if states is not None and first is not None and chain:
             regs = chain_continued(self.centres, states, start, *self.padded(orders), after=after)
         else:
             regs = self.registrations(orders, strategy)

@@ -251,7 +251,8 @@ def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, sphe
 
 
 def first_stations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray,
-                   calibration_mm: FloatArray | None = None) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+                   calibration_mm: FloatArray | None = None
+                   ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """The ``chain`` registration (cov6 (B, 6, 6), centroid (B, 3), broken (B,)) of B first
     stations measuring ``spheres`` (B, n) (−1 padding), covariances (B, n, 3, 3): each fitted
     on its own readings and the calibrated spheres (:func:`chain_inserted` at position 0 of
