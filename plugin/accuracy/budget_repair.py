@@ -154,6 +154,8 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
                 order, u95 = moved[j], rows_m[j]
                 best = u95.min(axis=0, initial=np.inf)
                 states = kept_prefix_states(states, kept, j) if states is not None else None
+                log.debug("repair step: %d failing; a station moved to position %d leaves %d", count,
+                          int(moved_at[j]), int(counts_m[j]))
                 continue
         trials, at = _screen(prob, order, allowed, best, states)
         if len(trials) == 0:
