@@ -256,7 +256,7 @@ def measure_budget(cell_path: Path, runs: int, budget_mm: float, strategy: str |
     possible = np.isfinite(b.best_achievable_mm) & (b.best_achievable_mm <= b.target_mm)
     reasons: dict[str, int] = {}
     for why in b.over_budget.values():
-        key = why.split(":")[0]
+        key = why.split(":")[0].split(";")[0]  # the reason, without its figures
         reasons[key] = reasons.get(key, 0) + 1
     return {
         "cell": planned.cell.name, "budget_mm": budget_mm, "runs": runs,
