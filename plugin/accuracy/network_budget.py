@@ -33,7 +33,7 @@ from ..solve.sequence import orders_feasible
 from .budget_assess import _pair_u95, _Problem
 from .budget_floor import TABLE_SLACK, _pair_figures, configuration_sphere_covariances
 from .chain import ILL_CONDITIONED
-from .network import StationTerms, _calibration_weights, _pinv_sym, reduced_matrix, station_terms
+from .network import DATUM_RTOL, StationTerms, _calibration_weights, _pinv_sym, reduced_matrix, station_terms
 from .registration import _fit_operator
 
 log = logging.getLogger(__name__)
@@ -155,9 +155,10 @@ class _Screen:
 def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
                      allowed: BoolArray) -> FloatArray:
     """(B, F) the best u95 of the features ``feats`` (+inf elsewhere) in the program ``order``
-    with one of ``cands`` (B,) added: N_red plus the candidate's cached block, one batched
-    3S × 3S pseudo-inverse, then Cov ξ_t = N_ξξ⁻¹ + K_t Q K_tᵀ at the stations (and the
-    candidate) that may measure them (``allowed`` pairs). Counted in the plan's work."""
+    with one of ``cands`` (B,) added: N_red plus the candidate's block, one batched 3S × 3S
+    inverse (a pseudo-inverse where the candidate adds a sphere), then Cov ξ_t = N_ξξ⁻¹ + K_t Q K_tᵀ at the
+    stations (and the candidate) that may measure them (``allowed`` pairs). Counted in the
+    plan's work."""
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
@@ -167,7 +168,19 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     rows_c = (3 * net.js[cands][..., None] + np.arange(3)).reshape(len(cands), -1)   # (B, 3n)
     lin = np.arange(len(cands))[:, None, None] * dim * dim + rows_c[:, :, None] * dim + rows_c[:, None, :]
     add = np.bincount(lin.ravel(), weights=net.red[cands].ravel(), minlength=len(cands) * dim * dim)
-    q = _pinv_sym(m0 + add.reshape(len(cands), dim, dim))                        # (B, 3S, 3S)
+    # a candidate adding no sphere has a block vanishing on the base's datum directions Z, so
+    # Q = (N_red + α Z Zᵀ)⁻¹ − Z Zᵀ / α (α the largest eigenvalue: rounding in Z stays small),
+    # an inverse instead of an eigendecomposition per candidate
+    lam, vec = np.linalg.eigh(m0[0])
+    alpha = max(float(lam[-1]), 1e-300)
+    z = vec[:, lam <= DATUM_RTOL * alpha]
+    zz = z @ z.T
+    mat = m0 + add.reshape(len(cands), dim, dim)
+    q = np.linalg.inv(mat + alpha * zz) - zz / alpha                            # (B, 3S, 3S)
+    measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
+    adds = (prob.vis.spheres[cands] & ~measured[None]).any(axis=1)
+    if adds.any():  # a sphere the program did not measure: another datum, the pseudo-inverse
+        q[adds] = _pinv_sym(mat[adds])
     stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
     confs = np.concatenate([np.broadcast_to(stations, (len(cands), len(stations))), cands[:, None]], 1)
     rows = (3 * net.js[confs][..., None] + np.arange(3)).reshape(*confs.shape, -1)   # (B, m', 3n)
@@ -175,7 +188,9 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     kk = net.k[confs]
     cov6 = net.n_inv[confs] + kk @ qs @ np.swapaxes(kk, -1, -2)                  # (B, m', 6, 6)
     only = allowed & feats[None]
-    bi, ti = np.nonzero(~net.broken[confs])
+    use = ~net.broken[confs]
+    use[:, -1] &= allowed[cands][:, feats].any(axis=1)                          # the candidate's own pairs
+    bi, ti = np.nonzero(use)
     st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
     prob.work += u.size
     out = np.full((len(cands), len(feats)), np.inf)
