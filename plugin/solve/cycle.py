@@ -51,6 +51,7 @@ from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
 from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
+from .coverrows import minimal_cover_rows
 from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
@@ -732,7 +733,8 @@ def shortest_cycle(cov: BoolArray, sph: BoolArray, conf: IntArray, n_s: int, mot
         check()
         _final_order(r, state, n_s, orderer)
     if not quick and not _met(state):
-        _chain_bound(r, n_s, state, measuring_s, calib_lb, check)
+        known = [r.rows_of(state.best.stations)] + ([] if calib_set is None else [calib_set])
+        _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
     if r.conf.size <= MAX_ENUM_ROWS and r.sph.shape[1] <= 64 and not _met(state):
         _exact_small(r, n_s, m, state, orderer, measuring_s, check)
     state.lower_bound_s = min(state.lower_bound_s, state.best.cycle_s)
@@ -755,10 +757,12 @@ def _final_order(r: _Rows, state: CycleResult, n_s: int, orderer: Orderer) -> No
 
 
 def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
-                 check: Check) -> None:
+                 check: Check, known: list[IntArray]) -> None:
     """Raise the bound with the N_s-rule tour bound (:mod:`lrplan.solve.chainfloor`), run only
-    while the gap is open; each bound it proves goes into ``state`` at once (a stop keeps
-    it), its wall time into ``state.timings_s["chain_floor"]``."""
+    while the gap is open, on the rows that can be a station of a minimal program
+    (:mod:`lrplan.solve.coverrows`; ``known``: covering sets of m rows); each bound it proves
+    goes into ``state`` at once (a stop keeps it), its wall time into
+    ``state.timings_s["chain_floor"]``."""
     t0 = time.perf_counter()
     state.stats.update({"chain_floor": "size", "chain_floor_s": 0.0})
 
@@ -769,11 +773,14 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     try:
         if r.z.size <= MAX_BLOCK_NODES and r.sph.shape[1] <= MAX_SPHERES:
             state.stats["chain_floor"] = "stopped"       # until it ends by itself
-            rows = np.arange(r.z.size, dtype=np.int64)
+            can = minimal_cover_rows(r.cov, len(state.best.stations), known)
+            rows = np.flatnonzero(can.keep).astype(np.int64)
+            state.stats.update({"chain_floor_rows": int(rows.size), "cover_row_tests": can.tests})
             upper = state.best.cycle_s - measuring_s - calib_lb   # a travel that proves the best
             # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
-            d = r.dist(rows, rows) if r.z.size <= MAX_CHAIN_NODES else r.dist
-            found = chain_floor(r.cov, r.sph_words[:, 0].astype(np.int64), d,
+            d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
+                (lambda a, b: r.dist(rows[a], rows[b]))
+            found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})

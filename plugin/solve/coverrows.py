@@ -1,0 +1,142 @@
+"""Which candidate configurations can be a station of a minimal program.
+
+A program with the minimal station count m is a covering set X of m configurations. A
+configuration c is in such a set only if the features c does not see can be covered by
+m − 1 others: when the set cover number of F ∖ F(c) is ≥ m, no minimal program has c,
+and a bound over minimal programs (the N_s-rule tour bound of
+:mod:`lrplan.solve.chainfloor`) may leave c out. Rows of few features (bridges of the
+sphere chain, rows that see nothing to cover) are the ones this drops when the plain set
+cover already needs m stations; a tour through them is shorter than any minimal program's.
+
+The test runs per distinct feature set (a "type") and propagates both ways:
+
+* a type that holds the private features of a station of a known m-set (the features
+  only that station sees there) can replace it: it is in, and so is every superset;
+* a type whose remainder needs ≥ m rows (a set-cover MIP on the remainder, dominated rows
+  dropped, solved to optimality) is out, and so is every subset (a subset's remainder
+  is larger).
+
+Effort is counted: at most ``max_tests`` MIPs (default :func:`test_limit`), each with a
+node limit; a type left untested, or a MIP that stops on its node limit, stays in (only
+leaving a row in can lower the bound, so the bound stays valid). Same input, same rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..arrays import BoolArray, IntArray
+from .bits import pack_rows
+from .bounds import greedy_cover
+from .mip import Mip
+
+TESTS_PER_STATION = 8     # set-cover MIPs per station of the minimal program (see test_limit)
+MIP_NODES = 200           # branch-and-bound nodes of one test
+
+
+def test_limit(m: int) -> int:
+    """Set-cover MIPs the filter may solve for m stations: TESTS_PER_STATION · m."""
+    return TESTS_PER_STATION * max(1, m)
+
+
+@dataclass
+class CoverRows:
+    """``keep`` (n,): rows that may be a station of a minimal program; the counts."""
+
+    keep: BoolArray
+    types: int
+    tests: int
+    dropped: int
+
+
+def _contains(words: NDArray[np.uint64], need: NDArray[np.uint64]) -> BoolArray:
+    """(k, n) bool: row j of ``words`` (n, W) holds every bit of need[t] (k, W)."""
+    ok = np.ones((need.shape[0], words.shape[0]), dtype=bool)
+    for w in range(words.shape[1]):
+        ok &= (need[:, w, None] & ~words[None, :, w]) == 0
+    return ok
+
+
+def _replaceable(words: NDArray[np.uint64], types: BoolArray, x: IntArray) -> BoolArray:
+    """(k,) bool: the types that hold the private features (those no other member sees)
+    of some member of the covering set ``x`` (type indices, ≤ m of them): swapped in for
+    that member they keep the cover, so each is in a covering set of ≤ m rows."""
+    sub = types[x]
+    private = sub & (sub.sum(axis=0) == 1)[None, :]
+    return np.asarray(_contains(words, pack_rows(private)).any(axis=0), dtype=bool)
+
+
+def cover_within(cov: BoolArray, size: int) -> tuple[bool | None, IntArray | None]:
+    """Whether the columns of ``cov`` (each seen by some row) have a cover of ≤ ``size``
+    rows: (True, such a cover) / (False, None) when none exists (proven) / (None, None)
+    when the MIP stopped on its node limit first."""
+    if cov.shape[1] == 0:
+        return True, np.zeros(0, dtype=np.int64)
+    if size <= 0 or not cov.any(axis=0).all():
+        return False, None
+    rows = np.flatnonzero(cov.any(axis=1))    # HiGHS's presolve drops dominated, equal ones
+    n = rows.size
+    mip = Mip(np.ones(n), np.zeros(n), np.ones(n), np.ones(n, dtype=bool))
+    mip.add_bool_rows(np.ascontiguousarray(cov[rows].T), 1.0, np.inf)
+    mip.add_bool_rows(np.ones((1, n), dtype=bool), 0.0, float(size))
+    mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
+    mip.h.setOptionValue("mip_max_improving_sols", 1)     # any cover within size will do
+    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    if res.x is not None and res.value <= size + 0.5:
+        return True, rows[res.x > 0.5]
+    if res.status == "infeasible":
+        return False, None
+    return None, None
+
+
+def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
+                       max_tests: int | None = None) -> CoverRows:
+    """The rows of ``cov`` (n, F) that may be a station of a covering set of m rows.
+
+    ``known``: covering sets of m rows (row indices), each a certificate that the rows
+    able to replace one of its stations are in. ``max_tests``: set-cover MIPs at most
+    (default :func:`test_limit`).
+    """
+    n = cov.shape[0]
+    limit = test_limit(m) if max_tests is None else int(max_tests)
+    words, first, inv = np.unique(pack_rows(cov), axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    types = cov[first]
+    k = types.shape[0]
+    state = np.zeros(k, dtype=np.int8)         # 0 untested, 1 in, -1 out
+    for x in known:
+        x = np.unique(inv[np.asarray(x, dtype=np.int64)])
+        if x.size <= m and types[x].any(axis=0).all():
+            state[_replaceable(words, types, x)] = 1
+    inside = _contains(words, words)           # inside[a, b]: type b holds type a
+    tests = 0
+    # the fewest features first (the row that sees nothing decides everything when the
+    # plain set cover needs fewer than m rows), then the most
+    order = np.argsort(types.sum(axis=1), kind="stable")
+    for t in np.concatenate([order[:1], order[1:][::-1]]).tolist():
+        if state[t] != 0:
+            continue
+        rest = ~types[t]
+        cover = greedy_cover(types[:, rest])           # a quick certificate that it is in
+        if cover.size <= m - 1:
+            out: bool | None = False
+            found = np.union1d(cover, [t])
+        elif tests < limit:
+            tests += 1
+            within, found = cover_within(types[:, rest], m - 1)   # distinct rows: the same
+            out = None if within is None else not within
+            if found is not None:
+                found = np.union1d(found, [t])
+        else:
+            continue
+        if out is True:
+            state[inside[:, t] & (state == 0)] = -1        # its subsets: out too
+        elif out is False:
+            state[inside[t] & (state == 0)] = 1            # its supersets: in
+            if found is not None:
+                state[_replaceable(words, types, found) & (state == 0)] = 1
+    keep = (state >= 0)[inv]
+    return CoverRows(keep, int(k), tests, int(n - keep.sum()))
