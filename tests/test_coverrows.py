@@ -1,0 +1,137 @@
+"""The rows that can be a station of a minimal program (lrplan.solve.coverrows) against
+brute force over every set of m rows, and the N_s-rule tour bound on them against the
+shortest minimal program found by trying every set and order."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from _brute import coverable_target, min_cycle, min_stations, random_instance
+from lrplan.model.kinematics import Motion
+from lrplan.solve.bits import pack_rows
+from lrplan.solve.chainfloor import chain_floor
+from lrplan.solve.coverrows import cover_within, minimal_cover_rows
+from lrplan.solve.flow import solve
+
+
+def _in_some_cover(cov: np.ndarray, m: int) -> np.ndarray:
+    """(n,) bool: row c belongs to some set of exactly m rows covering every column."""
+    n = cov.shape[0]
+    out = np.zeros(n, dtype=bool)
+    for sub in itertools.combinations(range(n), m):
+        if cov[list(sub)].any(axis=0).all():
+            out[list(sub)] = True
+    return out
+
+
+def _cover_number(cov: np.ndarray) -> int:
+    n = cov.shape[0]
+    for k in range(n + 1):
+        if any(cov[list(s)].any(axis=0).all() for s in itertools.combinations(range(n), k)):
+            return k
+    raise AssertionError("uncoverable")
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_rows_kept_are_exactly_those_in_some_minimal_cover(seed: int) -> None:
+    """With tests enough, the rows kept are exactly those brute force puts in some cover of
+    m rows (m the cover number, and one more); with no tests, every such row is still
+    kept (a row is only left out on a proof)."""
+    rng = np.random.default_rng(seed)
+    checked = dropped = 0
+    for _ in range(12):
+        n, f = int(rng.integers(5, 11)), int(rng.integers(3, 9))
+        cov = rng.random((n, f)) < rng.uniform(0.15, 0.45)
+        cov[rng.integers(0, n, 2)] = False                  # rows that see nothing
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1] == 0:
+            continue
+        k = _cover_number(cov)
+        known: list[np.ndarray] = []                         # no certificate: all by tests
+        for m in (k, k + 1):
+            if m > n:
+                continue
+            brute = _in_some_cover(cov, m)
+            got = minimal_cover_rows(cov, m, known, max_tests=10_000)
+            assert np.array_equal(got.keep, brute), (cov.astype(int), m)
+            none = minimal_cover_rows(cov, m, known, max_tests=0)
+            assert (none.keep | ~brute).all()
+            dropped += int((~brute).sum())
+            checked += 1
+    assert checked >= 10 and dropped > 0
+
+
+def test_a_known_cover_certifies_its_replacements_without_a_test() -> None:
+    """Rows holding the private features of a station of a known m-cover are kept without
+    a test; the two others (one feature, none) need one test each and go."""
+    cov = np.array([[1, 1, 0, 0], [0, 0, 1, 1], [1, 1, 1, 0], [1, 0, 0, 0], [0, 0, 0, 0]], dtype=bool)
+    got = minimal_cover_rows(cov, 2, [np.array([0, 1])], max_tests=10)
+    assert got.keep.tolist() == [True, True, True, False, False] and got.tests == 2
+    assert _in_some_cover(cov, 2).tolist() == got.keep.tolist()
+
+
+def test_cover_within_against_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        cov = rng.random((int(rng.integers(3, 10)), int(rng.integers(2, 8)))) < 0.35
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1] == 0:
+            continue
+        k = _cover_number(cov)
+        for size in (k - 1, k):
+            found, rows = cover_within(cov, size)
+            assert found is (size >= k)
+            if found:
+                assert rows is not None and rows.size <= size and cov[rows].any(axis=0).all()
+
+
+def test_tour_bound_on_kept_rows_never_above_a_minimal_program() -> None:
+    """The N_s-rule tour bound on the rows kept never exceeds the shortest tour of any
+    minimal program (every covering, rule-abiding set of m stations, every order)."""
+    rng = np.random.default_rng(11)
+    checked = raised = 0
+    for _ in range(60):
+        cov, sph, n_s, motion = random_instance(rng, n_max=8)
+        target = coverable_target(cov, sph, n_s)
+        m = min_stations(cov, sph, n_s, target)
+        if not m:
+            continue
+        cov = cov[:, target]
+        plain = Motion(motion.z_mm, motion.theta_deg, speed_mm_s=motion.speed_mm_s,
+                       speed_deg_s=motion.speed_deg_s)          # travel only
+        exact = min_cycle(cov, sph, n_s, np.ones(cov.shape[1], dtype=bool), m, plain)
+        rows = np.flatnonzero(minimal_cover_rows(cov, m, [], max_tests=10_000).keep)
+        t = plain.travel(rows)
+        masks = pack_rows(sph[rows])[:, 0].astype(np.int64)
+        got = chain_floor(cov[rows], masks, t[1:, 1:], t[0, 1:], n_s, np.inf, lambda: None)
+        assert got.travel_s <= exact + 1e-9
+        t_all = plain.travel(np.arange(cov.shape[0]))
+        full = chain_floor(cov, pack_rows(sph)[:, 0].astype(np.int64), t_all[1:, 1:], t_all[0, 1:],
+                           n_s, np.inf, lambda: None)
+        raised += int(got.travel_s > full.travel_s + 1e-9)
+        checked += 1
+    assert checked >= 20 and raised >= 1
+
+
+def test_a_shortcut_no_minimal_program_can_take_is_left_out() -> None:
+    """One far row sees both features (m = 1); two near rows see one each, and 20 rows
+    see nothing (> 16 candidates: no enumeration). The tour bound through the near rows
+    would be 2.2 s; on the rows a one-station program can have it is the 20 s round trip,
+    which proves the program."""
+    n = 23
+    cov = np.zeros((n, 2), dtype=bool)
+    cov[0] = True
+    cov[1, 0] = cov[2, 1] = True
+    sph = np.ones((n, 5), dtype=bool)
+    z = np.concatenate([[1000.0, 100.0, 100.0], np.full(n - 3, 3000.0)])
+    theta = np.concatenate([[0.0, 0.0, 1.0], np.linspace(-170.0, 170.0, n - 3)])
+    motion = Motion(z, theta, speed_mm_s=100.0, speed_deg_s=10.0, time_per_point_s=0.5)
+    sol = solve(cov, sph, 3, motion, time_limit_s=60.0)
+    assert sol.n_stations == 1 and sol.stations_proven
+    assert sol.travel_time_s == pytest.approx(20.0)
+    cyc = sol.stats["cycle"]
+    assert cyc["candidate_configurations"] > 16
+    assert cyc["travel_floor_s"] == pytest.approx(2.1) and cyc["chain_floor_rows"] == 1
+    assert sol.cycle_time_proven and sol.cycle_lower_bound_s == pytest.approx(sol.cycle_time_s)
