@@ -112,6 +112,8 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
         if x.size <= m and types[x].any(axis=0).all():
             state[_replaceable(words, types, x)] = 1
     inside = _contains(words, words)           # inside[a, b]: type b holds type a
+    # a cover may take maximal types only (a row inside another is replaceable by it)
+    maximal = np.flatnonzero(inside.sum(axis=1) == 1)
     tests = 0
     # the fewest features first (the row that sees nothing decides everything when the
     # plain set cover needs fewer than m rows), then the most
@@ -120,16 +122,15 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
         if state[t] != 0:
             continue
         rest = ~types[t]
-        cover = greedy_cover(types[:, rest])           # a quick certificate that it is in
+        cover = maximal[greedy_cover(types[maximal][:, rest])]   # a quick certificate: in
         if cover.size <= m - 1:
             out: bool | None = False
             found = np.union1d(cover, [t])
         elif tests < limit:
             tests += 1
-            within, found = cover_within(types[:, rest], m - 1)   # distinct rows: the same
+            within, got = cover_within(types[maximal][:, rest], m - 1)
             out = None if within is None else not within
-            if found is not None:
-                found = np.union1d(found, [t])
+            found = None if got is None else np.union1d(maximal[got], [t])
         else:
             continue
         if out is True:
