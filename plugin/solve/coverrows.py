@@ -33,7 +33,7 @@ from .bits import pack_rows
 from .bounds import greedy_cover
 from .mip import Mip
 
-TESTS_PER_STATION = 8     # set-cover MIPs per station of the minimal program (see test_limit)
+TESTS_PER_STATION = 3     # set-cover MIPs per station of the minimal program (see test_limit)
 MIP_NODES = 200           # branch-and-bound nodes of one test
 
 
@@ -85,6 +85,8 @@ def cover_within(cov: BoolArray, size: int) -> tuple[bool | None, IntArray | Non
     mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
     mip.h.setOptionValue("mip_max_improving_sols", 1)     # any cover within size will do
     res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    if res.status == "interrupted":      # Ctrl-C inside HiGHS: the caller stops with its bound
+        raise KeyboardInterrupt
     if res.x is not None and res.value <= size + 0.5:
         return True, rows[res.x > 0.5]
     if res.status == "infeasible":
@@ -123,6 +125,7 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
             continue
         rest = ~types[t]
         cover = maximal[greedy_cover(types[maximal][:, rest])]   # a quick certificate: in
+        found: IntArray | None = None
         if cover.size <= m - 1:
             out: bool | None = False
             found = np.union1d(cover, [t])
@@ -130,7 +133,8 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
             tests += 1
             within, got = cover_within(types[maximal][:, rest], m - 1)
             out = None if within is None else not within
-            found = None if got is None else np.union1d(maximal[got], [t])
+            if got is not None:
+                found = np.union1d(maximal[got], [t])
         else:
             continue
         if out is True:

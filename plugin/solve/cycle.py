@@ -17,7 +17,8 @@ Lower bound, valid for every minimal program (``cycle_lower_bound_s``):
   its axis times. Also ≥ the round trip to the farthest feature's nearest station,
   ≥ an exact tour through one configuration for each of six remote features, and —
   while the gap is open, on ≤ 20,000 candidates — ≥ the shortest tour that obeys the
-  N_s rule through up to 10 tracked features (:mod:`lrplan.solve.chainfloor`).
+  N_s rule through up to 10 tracked features (:mod:`lrplan.solve.chainfloor`), on the
+  candidates that can be a station of a minimal program (:mod:`lrplan.solve.coverrows`).
 
 Upper bound: each candidate set is ordered exactly (Held-Karp, :mod:`lrplan.solve.sequence`),
 then improved: for that order, each station may be replaced by a configuration that sees
