@@ -70,6 +70,7 @@ def test_a_known_cover_certifies_its_replacements_without_a_test() -> None:
     got = minimal_cover_rows(cov, 2, [np.array([0, 1])], max_tests=10)
     assert got.keep.tolist() == [True, True, True, False, False] and got.tests == 2
     assert _in_some_cover(cov, 2).tolist() == got.keep.tolist()
+    assert minimal_cover_rows(np.zeros((3, 0), dtype=bool), 2, []).keep.all()   # nothing to cover
 
 
 def test_cover_within_against_brute_force() -> None:

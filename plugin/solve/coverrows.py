@@ -103,6 +103,8 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
     (default :func:`test_limit`).
     """
     n = cov.shape[0]
+    if cov.shape[1] == 0 or n == 0:              # nothing to cover: any row may be a station
+        return CoverRows(np.ones(n, dtype=bool), int(n > 0), 0, 0)
     limit = test_limit(m) if max_tests is None else int(max_tests)
     words, first, inv = np.unique(pack_rows(cov), axis=0, return_index=True, return_inverse=True)
     inv = inv.reshape(-1)
