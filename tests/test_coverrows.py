@@ -8,11 +8,11 @@ import itertools
 
 import numpy as np
 import pytest
-from _brute import coverable_target, min_cycle, min_stations, random_instance
+from _brute import coverable_target, feasible_set, min_cycle, min_stations, random_instance
 from lrplan.model.kinematics import Motion
 from lrplan.solve.bits import pack_rows
 from lrplan.solve.chainfloor import chain_floor
-from lrplan.solve.coverrows import cover_within, minimal_cover_rows
+from lrplan.solve.coverrows import cover_within, fewest_spheres, minimal_cover_rows
 from lrplan.solve.flow import solve
 
 
@@ -136,3 +136,82 @@ def test_a_shortcut_no_minimal_program_can_take_is_left_out() -> None:
     assert cyc["candidate_configurations"] > 16
     assert cyc["travel_floor_s"] == pytest.approx(2.1) and cyc["chain_floor_rows"] == 1
     assert sol.cycle_time_proven and sol.cycle_lower_bound_s == pytest.approx(sol.cycle_time_s)
+
+
+def _fewest_brute(cov: np.ndarray, ns: np.ndarray, m: int) -> np.ndarray:
+    """(n,): the fewest spheres of a covering set of m rows holding each row (∞: none)."""
+    n = cov.shape[0]
+    out = np.full(n, np.inf)
+    for sub in itertools.combinations(range(n), m):
+        if cov[list(sub)].any(axis=0).all():
+            out[list(sub)] = np.minimum(out[list(sub)], ns[list(sub)].sum())
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_fewest_spheres_never_above_brute_force(seed: int) -> None:
+    """Per row, the bound on the spheres of covering m-sets that hold it never exceeds
+    the fewest brute force finds (∞ exactly for the rows no such set holds)."""
+    rng = np.random.default_rng(40 + seed)
+    checked = exact = 0
+    for _ in range(12):
+        n, f = int(rng.integers(5, 10)), int(rng.integers(3, 8))
+        cov = rng.random((n, f)) < rng.uniform(0.2, 0.5)
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1] == 0:
+            continue
+        ns = rng.integers(3, 6, n)
+        k = _cover_number(cov)
+        for m in (k, k + 1):
+            if m > n:
+                continue
+            keep = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
+            got, _ = fewest_spheres(cov, ns, keep, m)
+            brute = _fewest_brute(cov, ns, m)
+            assert np.array_equal(np.isinf(got), np.isinf(brute))
+            assert (got <= brute + 1e-9).all()
+            exact += int(np.allclose(got[keep], brute[keep]))
+            checked += 1
+    assert checked >= 10 and exact >= 3
+
+
+def _floor(cov: np.ndarray, sph: np.ndarray, n_s: int, mo: Motion, sel: np.ndarray) -> float:
+    """The N_s-rule tour bound on the rows ``sel`` (∞ on none)."""
+    rows = np.flatnonzero(sel)
+    if rows.size == 0:
+        return np.inf
+    t = mo.travel(rows)
+    return chain_floor(cov[rows], pack_rows(sph[rows])[:, 0].astype(np.int64), t[1:, 1:], t[0, 1:],
+                       n_s, np.inf, lambda: None).travel_s
+
+
+def test_level_bound_never_above_the_shortest_minimal_cycle() -> None:
+    """The bound split by calibration (exactly the fewest spheres, or one more), computed
+    as the cycle phase does, never exceeds brute force's shortest travel + calibration of a
+    minimal program, and rises above the plain sum of the two bounds on some instances."""
+    rng = np.random.default_rng(17)
+    checked = raised = 0
+    for _ in range(80):
+        cov, sph, n_s, motion = random_instance(rng, n_max=8)
+        target = coverable_target(cov, sph, n_s)
+        m = min_stations(cov, sph, n_s, target)
+        if not m:
+            continue
+        cov = cov[:, target]
+        per = 2.0
+        mo = Motion(motion.z_mm, motion.theta_deg, speed_mm_s=motion.speed_mm_s,
+                    speed_deg_s=motion.speed_deg_s, time_per_sphere_s=per)
+        exact = min_cycle(cov, sph, n_s, np.ones(cov.shape[1], dtype=bool), m, mo)
+        # the fewest spheres of a minimal program (what the calibration model proves)
+        k = min(int(sph[list(s)].sum()) for s in itertools.combinations(range(cov.shape[0]), m)
+                if cov[list(s)].any(axis=0).all() and feasible_set(sph, s, n_s))
+        keep = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
+
+        travel = _floor(cov, sph, n_s, mo, keep)
+        fewest, _ = fewest_spheres(cov, sph.sum(axis=1), keep, m)
+        level = max(_floor(cov, sph, n_s, mo, fewest <= k), travel)
+        bound = min(k * per + level, (k + 1) * per + travel)
+        assert bound <= exact + 1e-9
+        raised += int(bound > k * per + travel + 1e-9)
+        checked += 1
+    assert checked >= 20 and raised >= 1

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..arrays import BoolArray, IntArray
+from ..arrays import BoolArray, FloatArray, IntArray
 from .bits import pack_rows
 from .bounds import greedy_cover
 from .mip import Mip
@@ -147,3 +147,63 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
                 state[_replaceable(words, types, found) & (state == 0)] = 1
     keep = (state >= 0)[inv]
     return CoverRows(keep, int(k), tests, int(n - keep.sum()))
+
+
+def fewest_spheres(cov: BoolArray, spheres: IntArray, keep: BoolArray, m: int,
+                   max_tests: int | None = None) -> tuple[FloatArray, int]:
+    """(n,): per row kept, a lower bound on the spheres of every covering set of m rows
+    that holds it (∞ for rows not kept), and the MIPs solved.
+
+    A row c of such a set X leaves X ∖ {c}: m − 1 rows covering F ∖ F(c), each seeing at
+    least as many spheres as the fewest of its feature set's rows. Solved exactly (min
+    spheres over covers of ≤ m − 1 rows, the rows short of m − 1 counted at the fewest
+    spheres of any row) for the maximal feature sets among the rows kept (at most
+    ``max_tests``, default :func:`test_limit`, by most features); a row inside one gets
+    that value, which its own set can only exceed; a row inside none solved, (m − 1) times
+    the fewest spheres of any row.
+    """
+    n = cov.shape[0]
+    out = np.full(n, np.inf)
+    if n == 0 or not keep.any():
+        return out, 0
+    limit = test_limit(m) if max_tests is None else int(max_tests)
+    words, first, inv = np.unique(pack_rows(cov), axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    types = cov[first]
+    fewest = np.full(types.shape[0], np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(fewest, inv, np.asarray(spheres, dtype=np.int64))
+    low = int(np.min(spheres))
+    kept_types = np.unique(inv[keep])
+    inside = _contains(words[kept_types], words[kept_types])      # among the kept types
+    top = kept_types[inside.sum(axis=1) == 1]
+    top = top[np.argsort(-types[top].sum(axis=1), kind="stable")][:limit]
+    rest_value = np.full(types.shape[0], float(low * max(0, m - 1)))
+    hold = _contains(words, words[top])                           # (top, all types): holds
+    for i, t in enumerate(top.tolist()):
+        value = _fewest_cover(types, fewest, ~types[t], m - 1, low)
+        ok = hold[i]
+        rest_value[ok] = np.maximum(rest_value[ok], value)
+    out[keep] = np.asarray(spheres, dtype=np.float64)[keep] + rest_value[inv[keep]]
+    return out, int(top.size)
+
+
+def _fewest_cover(types: BoolArray, fewest: IntArray, rest: BoolArray, size: int, low: int) -> float:
+    """A lower bound on Σ spheres of ``size`` rows covering the columns ``rest`` (the
+    rows' fewest spheres per feature set; rows short of ``size`` at ``low`` each)."""
+    if size < 0:
+        return np.inf
+    if not rest.any():
+        return float(low * size)
+    rows = np.flatnonzero(types[:, rest].any(axis=1))
+    k = rows.size
+    mip = Mip((fewest[rows] - low).astype(np.float64), np.zeros(k), np.ones(k), np.ones(k, dtype=bool))
+    mip.add_bool_rows(np.ascontiguousarray(types[rows][:, rest].T), 1.0, np.inf)
+    mip.add_bool_rows(np.ones((1, k), dtype=bool), 0.0, float(size))
+    mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
+    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    if res.status == "interrupted":
+        raise KeyboardInterrupt
+    if res.status == "infeasible":
+        return np.inf
+    bound = res.value if res.status == "optimal" else res.bound
+    return float(max(0.0, bound) + low * size) if np.isfinite(bound) else float(low * size)

@@ -52,7 +52,7 @@ from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
 from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
-from .coverrows import minimal_cover_rows
+from .coverrows import fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
@@ -785,8 +785,39 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
+            if rows.size <= MAX_CHAIN_NODES and not _met(state):
+                _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
+
+
+def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
+                 travel_s: float, keep: BoolArray, check: Check) -> None:
+    """The bound split by calibration: a program's calibration is a whole number of spheres
+    × the time per sphere, at least K of them (the calibration model's bound). A program
+    with exactly K has only rows whose covering m-sets can see K spheres
+    (:func:`lrplan.solve.coverrows.fewest_spheres`), so its travel is at least the tour
+    bound on those rows; one with more pays another sphere. The bound is the lesser of the
+    two cases (≥ calibration bound + tour bound, since K spheres cost ≥ ``calib_lb``)."""
+    per = r.motion.time_per_sphere_s
+    if per <= 0.0:
+        return
+    m = len(state.best.stations)
+    k = int(np.ceil(calib_lb / per - 1e-9))
+    fewest, tests = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
+    rows = np.flatnonzero(fewest <= k + 1e-9).astype(np.int64)
+    state.stats.update({"level_spheres": k, "level_rows": int(rows.size), "level_tests": tests})
+    if rows.size == 0:
+        level = np.inf
+    else:
+        check()
+        upper = state.best.cycle_s - measuring_s - k * per
+        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.dist(rows, rows),
+                            r.home_dist(rows), n_s, upper, check)
+        level = max(found.travel_s, travel_s)
+        state.stats["level_chain_floor_s"] = found.travel_s
+    bound = min(k * per + level, (k + 1) * per + travel_s) + measuring_s
+    state.lower_bound_s = max(state.lower_bound_s, bound)
 
 
 def _met(state: CycleResult) -> bool:
