@@ -37,6 +37,11 @@ TESTS_PER_STATION = 3     # set-cover MIPs per station of the minimal program (s
 MIP_NODES = 200           # branch-and-bound nodes of one test
 
 
+def level_limit(m: int) -> int:
+    """Fewest-spheres MIPs (:func:`fewest_spheres`) for m stations: m // 2 + 1."""
+    return max(1, m) // 2 + 1
+
+
 def test_limit(m: int) -> int:
     """Set-cover MIPs the filter may solve for m stations: TESTS_PER_STATION · m."""
     return TESTS_PER_STATION * max(1, m)
@@ -158,7 +163,8 @@ def fewest_spheres(cov: BoolArray, spheres: IntArray, keep: BoolArray, m: int,
     least as many spheres as the fewest of its feature set's rows. Solved exactly (min
     spheres over covers of ≤ m − 1 rows, the rows short of m − 1 counted at the fewest
     spheres of any row) for the maximal feature sets among the rows kept (at most
-    ``max_tests``, default :func:`test_limit`, by most features); a row inside one gets
+    ``max_tests``, default :func:`level_limit`, fewest features first: their rest is the
+    largest, so they exclude most); a row inside one gets
     that value, which its own set can only exceed; a row inside none solved, (m − 1) times
     the fewest spheres of any row.
     """
@@ -166,7 +172,7 @@ def fewest_spheres(cov: BoolArray, spheres: IntArray, keep: BoolArray, m: int,
     out = np.full(n, np.inf)
     if n == 0 or not keep.any():
         return out, 0
-    limit = test_limit(m) if max_tests is None else int(max_tests)
+    limit = level_limit(m) if max_tests is None else int(max_tests)
     words, first, inv = np.unique(pack_rows(cov), axis=0, return_index=True, return_inverse=True)
     inv = inv.reshape(-1)
     types = cov[first]
@@ -176,7 +182,7 @@ def fewest_spheres(cov: BoolArray, spheres: IntArray, keep: BoolArray, m: int,
     kept_types = np.unique(inv[keep])
     inside = _contains(words[kept_types], words[kept_types])      # among the kept types
     top = kept_types[inside.sum(axis=1) == 1]
-    top = top[np.argsort(-types[top].sum(axis=1), kind="stable")][:limit]
+    top = top[np.argsort(types[top].sum(axis=1), kind="stable")][:limit]
     rest_value = np.full(types.shape[0], float(low * max(0, m - 1)))
     hold = _contains(words, words[top])                           # (top, all types): holds
     for i, t in enumerate(top.tolist()):

@@ -785,7 +785,9 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
-            if rows.size <= MAX_CHAIN_NODES and not _met(state):
+            # split by calibration where the plain set cover needs m rows too (elsewhere a
+            # covering m-set has room, and the split raised no bound on the family)
+            if can.dropped > 0 and rows.size <= MAX_CHAIN_NODES and not _met(state):
                 _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
@@ -809,6 +811,8 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     state.stats.update({"level_spheres": k, "level_rows": int(rows.size), "level_tests": tests})
     if rows.size == 0:
         level = np.inf
+    elif rows.size == int(keep.sum()):      # the same rows: the same tour bound
+        level = travel_s
     else:
         check()
         upper = state.best.cycle_s - measuring_s - k * per
