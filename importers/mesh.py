@@ -69,8 +69,6 @@ def read_meshes(path: str | os.PathLike[str], *, units: str | None = None,
     frame). ``name`` defaults to the file stem; with several meshes in one file each
     part is named ``name/node``.
     """
-    import trimesh
-
     p = Path(path)
     where = str(p)
     if not is_file(p):
@@ -84,30 +82,15 @@ def read_meshes(path: str | os.PathLike[str], *, units: str | None = None,
         factor = unit_scale_mm(units, where)
     else:
         factor = None
-    try:
-        scene = trimesh.load_scene(str(p), process=False)
-    except FormatError:
-        raise
-    except Exception as exc:  # trimesh raises many types on corrupt files
-        raise FormatError(f"cannot read mesh file: {type(exc).__name__}: {exc}", where=where,
-                          hint="export it again as binary STL, PLY or GLB") from exc
+    meshes, declared = _file_meshes(p, where)
     if factor is None:
-        declared = _declared_scale(getattr(scene, "units", None))
         factor = declared if declared is not None else 1.0
 
     base = name or p.stem
-    meshes = []
-    for node in scene.graph.nodes_geometry:
-        transform, geom_name = scene.graph[node]
-        geom = scene.geometry.get(geom_name)
-        if not isinstance(geom, trimesh.Trimesh):
-            log.info("%s: skipping non-mesh geometry %r (%s)", where, geom_name, type(geom).__name__)
-        elif len(geom.faces):
-            meshes.append((node, transform, geom))
     parts: list[MeshPart] = []
-    for node, transform, geom in meshes:
-        faces = np.asarray(geom.faces, dtype=np.int64)
-        v = np.asarray(geom.vertices, dtype=np.float64)
+    for node, transform, vertices, faces in meshes:
+        faces = np.asarray(faces, dtype=np.int64)
+        v = np.asarray(vertices, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
             raise FormatError(f"mesh {node!r} has vertices of shape {v.shape} and faces of shape "
                               f"{faces.shape}; expected (V, 3) and (F, 3)", where=where,
@@ -129,6 +112,36 @@ def read_meshes(path: str | os.PathLike[str], *, units: str | None = None,
     log.debug("%s: %d parts, %d triangles, ×%g to mm", where, len(parts),
               sum(x.n_triangles for x in parts), factor)
     return parts
+
+
+def _file_meshes(p: Path, where: str) -> tuple[list[tuple[str, Any, Any, Any]], float | None]:
+    """The file's meshes as (node, 4 × 4 transform, vertices, faces) and its declared mm per
+    unit (None: undeclared). PLY triangle meshes are read by :mod:`.ply` (no trimesh import);
+    every other file, and PLY polygons, through trimesh."""
+    if p.suffix.lower() == ".ply":
+        from .ply import read_ply
+
+        read = read_ply(p)
+        if read is not None:
+            return ([(p.name, np.eye(4), *read)] if len(read[1]) else []), None
+    import trimesh
+
+    try:
+        scene = trimesh.load_scene(str(p), process=False)
+    except FormatError:
+        raise
+    except Exception as exc:  # trimesh raises many types on corrupt files
+        raise FormatError(f"cannot read mesh file: {type(exc).__name__}: {exc}", where=where,
+                          hint="export it again as binary STL, PLY or GLB") from exc
+    meshes = []
+    for node in scene.graph.nodes_geometry:
+        transform, geom_name = scene.graph[node]
+        geom = scene.geometry.get(geom_name)
+        if not isinstance(geom, trimesh.Trimesh):
+            log.info("%s: skipping non-mesh geometry %r (%s)", where, geom_name, type(geom).__name__)
+        elif len(geom.faces):
+            meshes.append((node, transform, geom.vertices, geom.faces))
+    return meshes, _declared_scale(getattr(scene, "units", None))
 
 
 def _ply_bytes(vertices: np.ndarray, faces: np.ndarray, comment: str) -> bytes:

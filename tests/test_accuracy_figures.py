@@ -25,6 +25,26 @@ from lrplan.visibility.engine import compute_visibility
 # ----------------------------------------------------------------------------- the 95 % radius
 
 
+def test_the_packaged_table_is_the_computed_one(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """data/r95_table.npy is what compute_table gives (written by ``python -m
+    lrplan.accuracy.quantile --write-table``); a missing or damaged file is computed instead."""
+    from lrplan.accuracy import quantile
+
+    packaged = np.load(quantile.TABLE_FILE, allow_pickle=False)
+    np.testing.assert_allclose(packaged, quantile.compute_table(), rtol=1e-13, atol=0)
+    assert packaged.shape == (quantile.TABLE_N, quantile.TABLE_N) and quantile._table() is not None
+    quantile._table.cache_clear()
+    try:
+        bad = tmp_path / "r95_table.npy"
+        bad.write_bytes(b"not a table")
+        quantile.TABLE_FILE, kept = bad, quantile.TABLE_FILE
+        np.testing.assert_array_equal(quantile._table(), quantile.compute_table())
+    finally:
+        quantile.TABLE_FILE = kept
+        quantile._table.cache_clear()
+
+
+
 @pytest.mark.parametrize(("lam", "want"), [((1.0, 0.0, 0.0), 1.959963984540054),    # √χ²₁(0.95)
                                            ((1.0, 1.0, 0.0), 2.447746830680816),    # √χ²₂(0.95)
                                            ((1.0, 1.0, 1.0), 2.795483482915108)])   # √χ²₃(0.95)

@@ -21,9 +21,10 @@ from cells import simple_cell
 #: modules that cost tenths of a second to import, each needed by some commands only
 HEAVY = ("numpy", "scipy", "trimesh", "pxr", "highspy", "matplotlib", "dask", "distributed", "plotly",
          "embreex", "cascadio", "lxml", "PIL")
-#: what neither checking a YAML cell nor planning it to JSON uses: the solver, USD, the figures, dask
-NOT_FOR_CHECK = ("highspy", "pxr", "matplotlib", "dask", "distributed", "plotly")
-NOT_FOR_A_JSON_PLAN = ("pxr", "matplotlib", "dask", "distributed", "plotly")
+#: what neither checking a YAML cell nor planning it to JSON uses: the solver, USD, the figures, dask,
+#: trimesh (the cell's PLY meshes are read and probed with numpy and embreex)
+NOT_FOR_CHECK = ("highspy", "pxr", "matplotlib", "dask", "distributed", "plotly", "trimesh", "PIL")
+NOT_FOR_A_JSON_PLAN = ("pxr", "matplotlib", "dask", "distributed", "plotly", "trimesh", "PIL")
 
 
 @pytest.fixture
@@ -71,7 +72,7 @@ def test_lrplan_help_loads_no_heavy_module() -> None:
 
 def test_lrplan_check_and_plan_load_only_what_they_use(cell_yaml: Path, tmp_path: Path) -> None:
     check = _imported(COMMAND, "check", str(cell_yaml), "--json")
-    assert {"numpy", "trimesh", "embreex"} <= check          # the meshes and the visibility pass
+    assert {"numpy", "embreex"} <= check                     # the meshes and the visibility pass
     assert not check & set(NOT_FOR_CHECK), sorted(check & set(NOT_FOR_CHECK))
     plan = _imported(COMMAND, "plan", str(cell_yaml), "-o", str(tmp_path / "p.json"), "--json")
     assert "highspy" in plan and (tmp_path / "p.json").is_file()

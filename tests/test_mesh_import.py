@@ -170,3 +170,75 @@ def test_real_step_part_through_trimesh_skips_point_cloud() -> None:
     assert parts[0].name == "nist_ctc_01_asme1_ap242-e1"
     assert np.allclose(parts[0].vertices_mm.min(axis=0), [-400, -225, -100], atol=1e-3)
     assert np.allclose(parts[0].vertices_mm.max(axis=0), [400, 225, 50], atol=1e-3)
+
+
+def _ply_variants(m: trimesh.Trimesh) -> dict[str, bytes]:
+    """One mesh as PLY files of every encoding: trimesh's ascii and binary (float32), big-endian
+    float32 with a vertex colour and a face flag around the list (uint count, 'vertex_index'),
+    an element before the vertices and one after the faces."""
+    v, f = m.vertices, m.faces
+    out = {"ascii": trimesh.exchange.ply.export_ply(m, encoding="ascii"),
+           "binary": trimesh.exchange.ply.export_ply(m, encoding="binary")}
+    head = (f"ply\nformat binary_big_endian 1.0\ncomment units ignored\nelement camera 1\nproperty float t\n"
+            f"element vertex {len(v)}\nproperty float x\nproperty float y\nproperty float z\n"
+            f"property uchar red\nelement face {len(f)}\nproperty uchar before\n"
+            f"property list uint int vertex_index\nproperty uchar flag\nelement edge 1\n"
+            f"property int vertex1\nproperty int vertex2\nend_header\n").encode()
+    vr = np.zeros(len(v), dtype=[("x", ">f4"), ("y", ">f4"), ("z", ">f4"), ("r", "u1")])
+    vr["x"], vr["y"], vr["z"], vr["r"] = *v.T, 7
+    fr = np.zeros(len(f), dtype=[("b", "u1"), ("n", ">u4"), ("i", ">i4", (3,)), ("fl", "u1")])
+    fr["n"], fr["i"] = 3, f
+    out["big_endian"] = head + np.float32(1).byteswap().tobytes() + vr.tobytes() + fr.tobytes() + bytes(8)
+    rows = "\n".join(f"{a!r} {b!r} {c!r}" for a, b, c in v.tolist())
+    faces = "\n".join(f"3 {a} {b} {c}" for a, b, c in f.tolist())
+    out["ascii_double"] = (f"ply\nformat ascii 1.0\nelement vertex {len(v)}\nproperty double x\n"
+                           f"property double y\nproperty double z\nelement face {len(f)}\n"
+                           f"property list uchar int vertex_indices\nend_header\n{rows}\n{faces}\n").encode()
+    return out
+
+
+def test_ply_reader_gives_what_trimesh_reads(tmp_path: Path) -> None:
+    """The numpy PLY reader (no trimesh import) against trimesh's loader, bit for bit, on
+    every encoding; polygons still go through trimesh (triangulated as before)."""
+    from lrplan.importers.ply import read_ply
+
+    m = trimesh.creation.icosphere(2)
+    m.vertices = m.vertices * 123.456789 + [1e3, -2e3, 0.5]
+    for name, data in _ply_variants(m).items():
+        path = tmp_path / f"{name}.ply"
+        path.write_bytes(data)
+        read = read_ply(path)
+        assert read is not None, name
+        ref = next(iter(trimesh.load_scene(str(path), process=False).geometry.values()))
+        assert np.array_equal(np.asarray(read[0], dtype=np.float64), ref.vertices), name
+        assert np.array_equal(read[1], ref.faces) and read[1].dtype == np.int64, name
+        (part,) = read_meshes(path)
+        assert np.array_equal(part.vertices_mm, ref.vertices) and np.array_equal(part.faces, ref.faces)
+    quad = tmp_path / "quad.ply"
+    quad.write_text("ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+                    "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                    "0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    assert read_ply(quad) is None
+    (part,) = read_meshes(quad)
+    assert part.n_triangles == 2
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    (b"solid x\n", "not a PLY file"),
+    (b"ply\nformat ascii 1.0\nelement vertex x\nend_header\n", "header line 3 is not valid"),
+    (b"ply\nformat binary_middle_endian 1.0\nend_header\n", "header line 2 is not valid"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float128 x\nend_header\n", "line 4 is not valid"),
+    (b"ply\nelement vertex 0\nend_header\n", "no 'format' line"),
+    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nend_header\n1 2\n3 4\n",
+     "need the properties x, y and z"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+     b"end_header\n1 2 zz\n", "not numeric"),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty double x\nproperty double y\n"
+     b"property double z\nend_header\n" + bytes(40), "ends inside the vertex element"),
+])
+def test_a_bad_ply_file_is_a_clear_error(tmp_path: Path, content: bytes, message: str) -> None:
+    path = tmp_path / "bad.ply"
+    path.write_bytes(content)
+    with pytest.raises(FormatError, match=message) as info:
+        read_meshes(path)
+    assert str(info.value).startswith(str(path))

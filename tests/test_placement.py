@@ -120,3 +120,28 @@ def test_the_cell_files_placement_block_places_the_part(tmp_path: Path) -> None:
     lo = np.min([m.vertices_mm.min(axis=0) for m in cell.meshes], axis=0)
     assert lo[2] == pytest.approx(40.0, abs=1e-3) and any("placement" in s for s in said)
     assert _on_part(cell) == 1.0
+
+
+def test_the_on_part_test_without_trimesh_is_bit_identical_to_trimeshs() -> None:
+    """surface_of's meshes (numpy + embreex, no trimesh import) give the distances, angles,
+    face normals and areas trimesh's Trimesh and embreex intersector give, bit for bit: on
+    the demo cell's targets, the targets moved off the part and with tilted normals."""
+    import trimesh
+    from lrplan.app.example import example_cell
+
+    cell = example_cell()
+    pts = np.concatenate([f.points_mm for f in cell.features])
+    nrm = np.concatenate([f.normals for f in cell.features])
+    rng = np.random.default_rng(3)
+    p = np.concatenate([pts, pts + rng.normal(0, 0.3, pts.shape), pts + rng.normal(0, 2, pts.shape)])
+    n = np.concatenate([nrm, nrm, nrm + rng.normal(0, 0.3, nrm.shape)])
+    ours = surface_of(cell.meshes)
+    assert isinstance(ours, list) and "trimesh" not in type(ours[0]).__module__
+    theirs = [trimesh.Trimesh(m.vertices, m.faces, process=False) for m in ours]
+    a, b = probe_points(ours, p, n, 0.1), probe_points(theirs, p, n, 0.1)
+    assert 0 < a.ok.sum() < len(p)
+    for name in ("ok", "distance_mm", "angle_deg"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for x, y in zip(ours, theirs, strict=True):
+        assert np.array_equal(x.face_normals, y.face_normals) and np.array_equal(x.area_faces, y.area_faces)
+        assert x.scale == y.scale

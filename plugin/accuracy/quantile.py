@@ -15,8 +15,10 @@
   an isotropic 2-D error and 73.9 % for an isotropic 3-D error.
 
 Speed: the figure depends on Σ only through √λ_max and the two ratios λ₂/λ_max, λ₃/λ_max,
-so a table of r95/√λ_max over the ratios (65 × 65, computed once per process on first use,
-bilinear interpolation, relative error < 2·10⁻⁵; eigenvalues in closed form) serves the
+so a table of r95/√λ_max over the ratios (65 × 65, bilinear interpolation, relative error
+< 2·10⁻⁵; eigenvalues in closed form; :func:`compute_table` computes it, ~0.3 s CPU, so it is
+read from the package's ``data/r95_table.npy``, written by ``python -m lrplan.accuracy.quantile
+--write-table`` and checked against :func:`compute_table` by the tests) serves the
 planner's millions of candidate pairs (``exact=False``); ``exact=True`` (what programs report) polishes the
 tabulated value by two Newton steps of the quadrature, to ~1e-9 (the quadrature's own
 error, 16 × 16 nodes: < 1e-7 relative even for ratios of 10⁻⁶).
@@ -24,11 +26,13 @@ error, 16 × 16 nodes: < 1e-7 relative even for ratios of 10⁻⁶).
 
 from __future__ import annotations
 
+import argparse
 import functools
+import io
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import erf
 
 from ..arrays import FloatArray
 
@@ -38,6 +42,8 @@ P95 = 0.95
 NODES = 16
 #: ratio grid of the table (λ₂/λ_max and λ₃/λ_max each on TABLE_N points in [0, 1])
 TABLE_N = 65
+#: the table as :func:`compute_table` gives it (float64, .npy)
+TABLE_FILE = Path(__file__).resolve().parents[1] / "data" / "r95_table.npy"
 
 
 @functools.cache
@@ -55,6 +61,8 @@ def _octant() -> tuple[FloatArray, FloatArray]:
 
 def _chi2_3_cdf(y: FloatArray) -> FloatArray:
     """F₃(y) = erf(√(y/2)) − √(2y/π)·e^(−y/2), the χ²₃ distribution function in closed form."""
+    from scipy.special import erf  # here: its import costs a command ~0.2 s, the table needs none
+
     h = np.sqrt(0.5 * np.maximum(y, 0.0))
     out: FloatArray = erf(h) - (2.0 / np.sqrt(np.pi)) * h * np.exp(-h * h)
     return out
@@ -90,6 +98,19 @@ def _start(lam: FloatArray) -> FloatArray:
 
 @functools.cache
 def _table() -> FloatArray:
+    """The table of :func:`compute_table`, read from ``TABLE_FILE`` (computed when the file
+    is missing or not a finite float64 table of TABLE_N × TABLE_N)."""
+    try:
+        table = np.load(TABLE_FILE, allow_pickle=False)
+    except (OSError, ValueError):
+        return compute_table()
+    if table.shape != (TABLE_N, TABLE_N) or table.dtype != np.float64 or not np.isfinite(table).all():
+        return compute_table()
+    out: FloatArray = table
+    return out
+
+
+def compute_table() -> FloatArray:
     """r95/√λ_max on the grid (a, b) ∈ [0, 1]², a = λ₂/λ_max, b = λ₃/λ_max (symmetric: the
     half a ≥ b is computed, then mirrored)."""
     g = np.linspace(0.0, 1.0, TABLE_N)
@@ -174,4 +195,19 @@ def coverage_of_radius(cov: FloatArray, r: FloatArray) -> FloatArray:
     return out
 
 
+def main(argv: list[str] | None = None) -> None:
+    """``python -m lrplan.accuracy.quantile --write-table``: write ``TABLE_FILE`` again."""
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--write-table", action="store_true", help=f"write {TABLE_FILE.name} from compute_table()")
+    if ap.parse_args(argv).write_table:
+        from ..files.io import write_bytes_atomic
+
+        buf = io.BytesIO()
+        np.save(buf, compute_table(), allow_pickle=False)
+        write_bytes_atomic(TABLE_FILE, buf.getvalue())
+
+
 __all__ = ["P95", "coverage_of_radius", "k2_worst", "radius95"]
+
+if __name__ == "__main__":
+    main()

@@ -8,8 +8,9 @@ the visibility tests allow at a target) whose normal is within ``max_angle_deg``
 part's face lying on its fixture's coincides with it). A target in the air meets nothing there (or a
 surface farther down); a target inside the material meets the surface before it, or
 from inside (a triangle facing away). Vectorised: one batch of rays for all targets
-(trimesh's ray intersector, Embree when embreex is installed; trimesh's own in a process
-that carries another Embree).
+(Embree through embreex, :mod:`.surface`: what trimesh's embreex intersector computes,
+without importing trimesh; trimesh's own triangle intersector without embreex or in a
+process that carries another Embree).
 
 :func:`place_on_part` applies it to a cell: a point the input gave is an error naming
 the feature, the distance and the fix; a point lrplan derived from a nominal is
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..arrays import FloatArray
 from ..errors import CellError
@@ -48,15 +50,16 @@ class OnPart:
 
 
 def surface_of(meshes: list[MeshPart]) -> object | None:
-    """The rotating meshes (the part and the fixture, table frame), one trimesh each: a
-    part's face lying on its fixture's coincides with it, and one ray query would meet
-    only one of the two."""
-    import trimesh
+    """The rotating meshes (the part and the fixture, table frame), one
+    :class:`~.surface.MeshSurface` each (trimesh's arrays and first hits without importing
+    trimesh): a part's face lying on its fixture's coincides with it, and one ray query
+    would meet only one of the two."""
+    from .surface import MeshSurface
 
     parts = [m for m in meshes if m.rotating and m.n_triangles]
     if not parts:
         return None
-    return [trimesh.Trimesh(m.vertices_mm, m.faces, process=False) for m in parts]
+    return [MeshSurface(m.vertices_mm, m.faces) for m in parts]
 
 
 def probe_points(
@@ -80,18 +83,32 @@ def probe_points(
     return best
 
 
-def _intersector(mesh: Any) -> Any:
-    """trimesh's ray intersector for ``mesh``: its default (Embree through embreex when
-    installed), except in a process that already carries another Embree (a host such as
-    Debian's Blender, :func:`lrplan.visibility.raycast.foreign_embree`), where embreex's
-    calls would bind to that library and crash: there trimesh's own triangle intersector."""
-    from .raycast import foreign_embree
+def _first_hits(mesh: Any, origins: FloatArray,
+                directions: FloatArray) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """(locations, ray index, triangle index) of each ray's first hit on ``mesh`` (a
+    MeshSurface or a trimesh): Embree through embreex (a MeshSurface's own, or trimesh's
+    default intersector), except in a process that already carries another Embree (a host
+    such as Debian's Blender, :func:`lrplan.visibility.raycast.foreign_embree`), where
+    embreex's calls would bind to that library and crash: there trimesh's own triangle
+    intersector."""
+    from .raycast import embree_available, foreign_embree
+    from .surface import MeshSurface
 
-    if foreign_embree() is None:
-        return mesh.ray
-    from trimesh.ray.ray_triangle import RayMeshIntersector
+    native = foreign_embree() is None and embree_available()
+    if isinstance(mesh, MeshSurface) and native:
+        return mesh.first_hits(origins, directions)
+    if isinstance(mesh, MeshSurface):
+        import trimesh
 
-    return RayMeshIntersector(mesh)
+        mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    if native:
+        ray = mesh.ray
+    else:
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+
+        ray = RayMeshIntersector(mesh)
+    locs, rays, tris = ray.intersects_location(origins, directions, multiple_hits=False)
+    return locs, rays, tris
 
 
 def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: float,
@@ -101,7 +118,7 @@ def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: floa
     ok = np.zeros(len(p), dtype=bool)
     if len(p):
         origins = p + PROBE_HEIGHT_MM * n
-        locs, rays, tris = _intersector(surface).intersects_location(origins, -n, multiple_hits=False)
+        locs, rays, tris = _first_hits(surface, origins, -n)
         locs = np.asarray(locs, dtype=np.float64).reshape(-1, 3)  # trimesh's own gives (0,) for no hit
         rays, tris = np.asarray(rays, dtype=np.int64), np.asarray(tris, dtype=np.int64)
         t = np.linalg.norm(locs - origins[rays], axis=1)
