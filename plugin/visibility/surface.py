@@ -24,6 +24,8 @@ from numpy.typing import NDArray
 
 from ..arrays import FloatArray
 
+#: Embree's default build quality (RTC_BUILD_QUALITY_MEDIUM), what embreex's scenes get
+EMBREE_DEFAULT_QUALITY = 1
 #: trimesh's zero (``trimesh.util.TOL_ZERO``): shorter vectors are not unitized
 TOL_ZERO = float(np.finfo(np.float64).resolution * 100)
 
@@ -48,6 +50,7 @@ class MeshSurface:
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self._scene: Any = None
+        self._buffers: tuple[Any, ...] = ()
 
     @cached_property
     def triangles(self) -> FloatArray:
@@ -89,17 +92,35 @@ class MeshSurface:
         return 1.0 if scale < TOL_ZERO else scale
 
     def _embree(self) -> tuple[Any, FloatArray, float]:
+        """(embreex scene, origin, factor): the mesh shifted and scaled as trimesh does, in
+        float32, on a scene of default flags and build quality. Its buffers are shared
+        with Embree through ctypes (:class:`~.raycast._EmbreeC`: embreex's own copy takes
+        ~0.55 s CPU for 700k triangles), else copied by embreex."""
         if self._scene is None:
-            from embreex import rtcore_scene
-            from embreex.mesh_construction import TriangleMesh
+            from embreex import rtcore, rtcore_scene
+
+            from .raycast import _embree_c
 
             origin = self.vertices.min(axis=0)
             factor = 100.0 / self.scale
-            scene = rtcore_scene.EmbreeScene()
-            TriangleMesh(scene=scene, vertices=((self.vertices - origin) * factor).astype(np.float32),
-                         indices=self.faces.astype(np.int32))
-            self._scene = (scene, origin, factor)
-        return self._scene  # type: ignore[no-any-return]
+            scaled = ((self.vertices - origin) * factor).astype(np.float32)
+            device = rtcore.EmbreeDevice()
+            scene = rtcore_scene.EmbreeScene(device)
+            lib = _embree_c()
+            handles = lib.handles(scene, device) if lib is not None else None
+            if handles is not None and lib is not None:
+                buffer = np.zeros(3 * len(scaled) + 4, np.float32)   # Embree reads 16 bytes a vertex
+                buffer[:3 * len(scaled)] = scaled.reshape(-1)
+                index = np.ascontiguousarray(self.faces, dtype=np.uint32)
+                lib.build(handles[0], handles[1], buffer, len(scaled), index, EMBREE_DEFAULT_QUALITY)
+                scene.is_committed = 1
+                self._buffers = (buffer, index)  # kept alive with the scene: Embree reads them
+            else:
+                from embreex.mesh_construction import TriangleMesh
+
+                TriangleMesh(scene=scene, vertices=scaled, indices=self.faces.astype(np.int32))
+            self._scene = (scene, origin, factor, device)
+        return self._scene[:3]  # type: ignore[no-any-return]
 
     def first_hits(self, origins: FloatArray,
                    directions: FloatArray) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
