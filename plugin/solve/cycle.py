@@ -552,7 +552,9 @@ def _insert_feasibly(r: _Rows, rest: IntArray, j: int, n_s: int) -> IntArray | N
     from .sequence import orders_feasible
 
     m = rest.size
-    orders = np.array([np.insert(rest, p, j) for p in range(m + 1)], dtype=np.int64)
+    p, c = np.arange(m + 1)[:, None], np.arange(m + 1)[None, :]      # row p: j at position p
+    padded = np.concatenate([np.asarray(rest, dtype=np.int64), [j]])
+    orders = np.where(c < p, padded[np.minimum(c, m)], np.where(c == p, j, padded[c - 1]))
     ok = orders_feasible(orders, r.sph_words, n_s)
     if not ok.any():
         return None
