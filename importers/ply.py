@@ -86,7 +86,7 @@ def _header(data: bytes, where: str) -> tuple[str, list[_Element], int]:
 def _dtype(element: _Element, order: str, corners: int) -> np.dtype[Any]:
     """The record of one element in a binary file, each list with ``corners`` entries."""
     fields: list[tuple[str, str] | tuple[str, str, tuple[int]]] = []
-    for k, (name, kind, count) in enumerate(element.properties):
+    for k, (_, kind, count) in enumerate(element.properties):
         if count is None:
             fields.append((f"p{k}", order + kind))
         else:
@@ -100,11 +100,12 @@ def _columns(element: _Element, names: tuple[str, ...]) -> list[int]:
     return [index[n] for n in names if n in index]
 
 
-def _vertices(element: _Element, get: Any, where: str) -> np.ndarray:
+def _xyz(element: _Element, where: str) -> list[int]:
+    """The property indices of x, y and z."""
     cols = _columns(element, ("x", "y", "z"))
     if len(cols) != 3:
         raise FormatError("PLY vertices need the properties x, y and z", where=where, hint=HINT)
-    return np.column_stack([get(k) for k in cols])
+    return cols
 
 
 def _face_column(element: _Element, where: str) -> int | None:
@@ -136,7 +137,7 @@ def _binary(data: bytes, offset: int, order: str, elements: list[_Element],
         rec = np.frombuffer(data, dtype=dtype, count=element.count, offset=offset)
         offset += size
         if element.name == "vertex":
-            vertices = _vertices(element, lambda k: rec[f"p{k}"], where)
+            vertices = np.column_stack([rec[f"p{k}"] for k in _xyz(element, where)])
             continue
         column = _face_column(element, where)
         if column is None or element.count == 0:
@@ -167,8 +168,8 @@ def _ascii(data: bytes, offset: int, elements: list[_Element],
         start += size
         first = np.cumsum([0, *widths])
         if element.name == "vertex":
-            vertices = _vertices(element, lambda k: table[:, first[k]].astype(element.properties[k][1]),
-                                 where)
+            kinds = [p[1] for p in element.properties]
+            vertices = np.column_stack([table[:, first[k]].astype(kinds[k]) for k in _xyz(element, where)])
         elif element.name == "face" and element.count:
             column = _face_column(element, where)
             if column is None or sum(p[2] is not None for p in element.properties) != 1:

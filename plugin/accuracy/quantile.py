@@ -198,7 +198,8 @@ def coverage_of_radius(cov: FloatArray, r: FloatArray) -> FloatArray:
 def main(argv: list[str] | None = None) -> None:
     """``python -m lrplan.accuracy.quantile --write-table``: write ``TABLE_FILE`` again."""
     ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("--write-table", action="store_true", help=f"write {TABLE_FILE.name} from compute_table()")
+    ap.add_argument("--write-table", action="store_true",
+                    help=f"write {TABLE_FILE.name} from compute_table()")
     if ap.parse_args(argv).write_table:
         from ..files.io import write_bytes_atomic
 

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..errors import SolverError
-from .bits import bit_count, pack_rows, popcount, subset_or
+from .bits import pack_rows, popcount, subset_or
 from .feasibility import is_feasible
 
 log = logging.getLogger(__name__)
@@ -124,6 +124,17 @@ def _rest(back: FloatArray, twice_far: FloatArray) -> FloatArray:
     return out
 
 
+def _farthest(back: FloatArray) -> FloatArray:
+    """far[S] = max over r ∈ S of d(r, home), for every subset S of the n stations (held_karp's
+    bound: from (B, k) the rest of a tour reaches the farthest r ∉ B and comes home,
+    ≥ d(k, r) + d(r, home) ≥ max(d(k, home), 2 · far[B̄] − d(k, home)); a metric:
+    d(k, r) ≥ d(r, home) − d(k, home))."""
+    far = np.zeros(1 << back.size)
+    for b in range(back.size):
+        np.maximum(far[:1 << b], back[b], out=far[1 << b:1 << (b + 1)])
+    return far
+
+
 def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
               deadline: float | None = None, upper_s: float = np.inf) -> tuple[IntArray, float] | None:
     """Algorithm 1: the shortest order under the N_s rule, exactly.
@@ -151,13 +162,7 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
     back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
     limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) if np.isfinite(upper_s) and is_metric(d) else np.inf
-    if np.isfinite(limit):
-        # far[S] = max over r ∈ S of d(r, home): from (B, k) the rest of a tour reaches the
-        # farthest r ∉ B and comes home, ≥ d(k, r) + d(r, home) ≥ max(d(k, home),
-        # 2 · far[B̄] − d(k, home)) (a metric: d(k, r) ≥ d(r, home) − d(k, home))
-        far = np.zeros(n_states)
-        for b in range(n):
-            np.maximum(far[:1 << b], back[b], out=far[1 << b:1 << (b + 1)])
+    far = _farthest(back) if np.isfinite(limit) else np.zeros(0)
 
     # Sphere union of every subset: union[B + 2^b] = union[B] | S(b) for B < 2^b.
     union = subset_or(masks)

@@ -120,7 +120,7 @@ class MeshSurface:
 
                 TriangleMesh(scene=scene, vertices=scaled, indices=self.faces.astype(np.int32))
             self._scene = (scene, origin, factor, device)
-        return self._scene[:3]  # type: ignore[no-any-return]
+        return self._scene[:3]
 
     def first_hits(self, origins: FloatArray,
                    directions: FloatArray) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
