@@ -342,14 +342,17 @@ def validate(d: dict[str, Any], where: str = "program") -> None:
 _IDENTITIES: dict[int, tuple[Program, str]] = {}
 
 
-def run_identity(program: Program) -> str:
+def run_identity(program: Program, body: dict[str, Any] | None = None) -> str:
     """The run identity every output of one run carries (lrplan.exporters.identity): the
     first 16 hex digits of the SHA-256 of the program's lossless JSON without it, one line.
-    The same for equal programs; no time in it."""
+    The same for equal programs; no time in it. ``body``: ``to_dict(program)`` when the
+    caller has it already (the JSON writer), not computed a second time."""
     hit = _IDENTITIES.get(id(program))
     if hit is not None and hit[0] is program:
         return hit[1]
-    text = _json.dumps(to_dict(program), ensure_ascii=False, allow_nan=False, separators=(",", ":"))
+    if body is None:
+        body = to_dict(program)
+    text = _json.dumps(body, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
     # surrogatepass: a name that is not valid Unicode is the writer's clear error, not the hash's
     value = hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest()[:16]
     if len(_IDENTITIES) >= 16:
@@ -361,8 +364,8 @@ def run_identity(program: Program) -> str:
 def dumps(program: Program, indent: int | None = 1, *, exact: bool = False) -> str:
     body = to_dict(program, exact=exact)
     if not exact:  # the run identity (lrplan.exporters.identity) after the format's name and version
-        body = {"format": body.pop("format"), "version": body.pop("version"), "run": run_identity(program),
-                **body}
+        run = run_identity(program, body)      # before the keys move: the identity is of to_dict's JSON
+        body = {"format": body.pop("format"), "version": body.pop("version"), "run": run, **body}
     return _json.dumps(body, indent=indent, ensure_ascii=False, allow_nan=False) + "\n"
 
 
