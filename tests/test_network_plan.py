@@ -194,3 +194,27 @@ def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple)
     order = network_complete(prob, start, vis.coverage)
     after = prob.u95(order[None], vis.coverage)[0].min(axis=0, initial=np.inf)
     assert len(order) > 1 and not prob.failing(after).any()
+
+
+def test_completion_appends_at_most_its_limit_and_only_stations_that_meet_a_feature(small: tuple) -> None:
+    """With ``max_added`` the completion stops there; the last station it keeps met at least
+    one more feature (those appended after it only for a smaller excess are dropped again);
+    and the budget's limit grows with the program (a quarter of its stations, at least two)."""
+    from lrplan.accuracy.network_budget import completion_limit, network_complete
+
+    cell, conf, vis = small
+    cell, floor, prob = _problem(cell, conf, vis, None)
+    bound = network_floor(cell, INST, conf, vis.spheres, vis.coverage, floor, np.full(floor.shape[1], np.inf))
+    start = np.array([int(np.argmax(vis.spheres.sum(axis=1)))])
+    now = prob.u95(start[None], vis.coverage)[0].min(axis=0, initial=np.inf)
+    seen = np.isfinite(now)
+    prob.budget = np.where(seen, 0.5 * (now + bound.min(axis=0, initial=np.inf)), 1e9)
+    prob.work_limit = 10**9
+    full = network_complete(prob, start, vis.coverage)
+    assert len(full) > 2
+    capped = network_complete(prob, start, vis.coverage, max_added=1)
+    assert len(capped) <= 2 and np.array_equal(capped, full[:len(capped)])
+    failing = [int(prob.failing(prob.u95(full[None, :k], vis.coverage)[0].min(axis=0, initial=np.inf)).sum())
+               for k in range(1, len(full) + 1)]
+    assert failing[-1] < failing[-2] and all(b <= a for a, b in zip(failing[:-1], failing[1:], strict=True))
+    assert [completion_limit(n) for n in (1, 8, 25, 40)] == [2, 2, 6, 10]

@@ -92,7 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
-from .network_budget import network_complete, network_floor
+from .network_budget import COMPLETION_MIN_ADDED, completion_limit, network_complete, network_floor
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +138,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
             bound, proven = sol.station_lower_bound, sol.stations_proven
         order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed)
         if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
-            order = network_complete(prob, order, allowed)
+            order = network_complete(prob, order, allowed, completion_limit(len(order)))
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
@@ -251,6 +251,12 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
                 where = "within" if first[k] <= prob.budget[k] else "over"
                 lines[int(k)].append(f"under chain its best u95 as the first station is {first[k]:.4f} mm, "
                                      f"{where} the target; later stations carry the earlier ones' errors")
+    if prob.cell.registration.strategy == "network":
+        best = prob.lower.min(axis=0, initial=np.inf)
+        for k in ks:
+            lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
+                                 f"{best[k]:.4f} mm; the completion appends at most a quarter of the program's stations "
+                                 f"(at least {COMPLETION_MIN_ADDED}) and did not reach it")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]

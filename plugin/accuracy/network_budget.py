@@ -128,6 +128,16 @@ COMPLETION_POOL = 128
 COMPLETION_REFRESH = 8
 #: candidates evaluated at once by :func:`network_complete` (bounds the temporaries)
 CANDIDATE_CHUNK = 512
+#: the completion adds at most this fraction of the program's stations (at least
+#: COMPLETION_MIN_ADDED): a feature the network could meet only with many more stations
+#: is listed as not met rather than doubling the cycle time for it
+COMPLETION_ADDED_FRACTION = 0.25
+COMPLETION_MIN_ADDED = 2
+
+
+def completion_limit(stations: int) -> int:
+    """Stations :func:`network_complete` may append to a program of ``stations`` stations."""
+    return max(COMPLETION_MIN_ADDED, int(COMPLETION_ADDED_FRACTION * stations))
 
 
 class _Screen:
@@ -198,7 +208,8 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     return out
 
 
-def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> IntArray:
+def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
+                     max_added: int | None = None) -> IntArray:
     """``network``: stations appended greedily while features held to their target fail — each
     step the candidate (a configuration whose spheres the program already measures, so the
     datum stays, that keeps the N_s rule) leaving the fewest failing, then the least excess.
@@ -206,8 +217,9 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> Int
     failing features are evaluated (:func:`_with_candidates`), in chunks of CANDIDATE_CHUNK;
     every COMPLETION_REFRESH-th step screens every candidate, the others the COMPLETION_POOL
     best of the last such screening. Stops
-    when none fails, no candidate improves, or the plan's work limit is spent (counted work,
-    no clock); the program is then evaluated in full once."""
+    when none fails, no candidate improves, ``max_added`` stations were appended (None: no
+    limit), or the plan's work limit is spent (counted work, no clock); the stations appended
+    after the last one that met a feature are dropped again (they only lowered an excess)."""
     order = np.asarray(order, dtype=np.int64)
     best = prob.u95(order[None], allowed)[0].min(axis=0, initial=np.inf)
     fail = prob.failing(best)
@@ -218,7 +230,9 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> Int
     pool = pool[~np.isin(pool, order)]
     screen = _Screen(prob)
     every, step = pool, 0
-    while fail.any() and prob.work < prob.work_limit:
+    start, kept = len(order), len(order)
+    limit = np.inf if max_added is None else start + max_added
+    while fail.any() and prob.work < prob.work_limit and len(order) < limit:
         count, excess = prob.score(best)
         full = step % COMPLETION_REFRESH == 0                                     # every candidate again
         pool = every if full else pool
@@ -235,9 +249,16 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray) -> Int
         if not (counts[j] < count or excesses[j] < excess):
             break
         order, best = np.append(order, cands[j]), got[j]
+        if counts[j] < count:
+            kept = len(order)
         fail = prob.failing(best)
         every = every[every != cands[j]]
         pool = cands[rank[1:COMPLETION_POOL + 1]] if full else cands[cands != cands[j]]
         step += 1
         log.debug("network completion: %d stations, %d failing", len(order), int(fail.sum()))
+    if kept < len(order):
+        order = order[:kept]
+    if kept > start or fail.any():
+        log.info("network completion: %d stations appended%s", kept - start,
+                 "" if not fail.any() else f" (limit {max_added}); features still over are listed")
     return order
