@@ -255,8 +255,8 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
         best = prob.lower.min(axis=0, initial=np.inf)
         for k in ks:
             lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
-                                 f"{best[k]:.4f} mm; the completion appends at most a quarter of the program's stations "
-                                 f"(at least {COMPLETION_MIN_ADDED}) and did not reach it")
+                                 f"{best[k]:.4f} mm; the completion appends at most a quarter of the "
+                                 f"program's stations (at least {COMPLETION_MIN_ADDED}) and did not reach it")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]
