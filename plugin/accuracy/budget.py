@@ -92,6 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
+from .network_budget import COMPLETION_MIN_ADDED, completion_limit, network_complete, network_floor
 
 log = logging.getLogger(__name__)
 
@@ -114,12 +115,17 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     m = cell.budget.budget_margin if margin is None else float(margin)
     target = budget * (1.0 - m)
     lower = floor_u95(cell, inst, conf, vis.coverage, vis.spheres, cell.registration)
+    floor_best = lower.min(axis=0, initial=np.inf)
+    if cell.registration.strategy == "network":  # the network's own bound, tighter (.network_budget)
+        held = vis.coverage & (lower <= target[None]) & np.isfinite(target)[None]
+        lower = network_floor(cell, inst, conf, vis.spheres, held, lower, target)
     best_achievable = lower.min(axis=0, initial=np.inf)
     seen = vis.coverage.any(axis=0)
     impossible = seen & (best_achievable > target)
     allowed = vis.coverage & ((lower <= target[None]) | impossible[None])
     prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(), _NoiseCache(cell, inst, conf))
-    over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m)
+    over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m,
+                                                       float(floor_best[k]))
                             for k in np.flatnonzero(impossible)}
     unshown, unshown_why, first_best = _chain_witness(prob, allowed, impossible)
     prob.exempt |= unshown  # not held to the target: no program is known to meet it (listed if over)
@@ -131,6 +137,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         if rounds == 1:
             bound, proven = sol.station_lower_bound, sol.stations_proven
         order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed)
+        if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
+            order = network_complete(prob, order, allowed, completion_limit(len(order)))
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
@@ -243,6 +251,12 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
                 where = "within" if first[k] <= prob.budget[k] else "over"
                 lines[int(k)].append(f"under chain its best u95 as the first station is {first[k]:.4f} mm, "
                                      f"{where} the target; later stations carry the earlier ones' errors")
+    if prob.cell.registration.strategy == "network":
+        best = prob.lower.min(axis=0, initial=np.inf)
+        for k in ks:
+            lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
+                                 f"{best[k]:.4f} mm; the completion appends at most a quarter of the "
+                                 f"program's stations (at least {COMPLETION_MIN_ADDED}) and did not reach it")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]
@@ -255,8 +269,13 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
     return {k: "; " + "; ".join(v) for k, v in lines.items() if v}
 
 
-def _impossible_reason(best: float, budget: float, margin: float) -> str:
-    """Why a feature cannot be planned within its target."""
+def _impossible_reason(best: float, budget: float, margin: float, floor: float | None = None) -> str:
+    """Why a feature cannot be planned within its target (``floor`` under it: the network's bound is over)."""
+    if floor is not None and floor <= budget * (1.0 - margin) < best:
+        return (f"no program can meet it under network registration: even the network of every "
+                f"configuration gives it u95 {best:.6f} mm at best (a proven bound), over the target "
+                f"{budget * (1.0 - margin):.6f} mm; its floor, the station's own sphere readings alone, is "
+                f"{floor:.6f} mm")
     if best <= budget:
         return (f"within budget only without the {margin:.0%} margin: its best achievable u95 "
                 f"(instrument noise plus the station's own sphere readings, on the best registration) "
