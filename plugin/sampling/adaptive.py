@@ -78,7 +78,7 @@ from ..solve.feasibility import reachable_configurations
 from ..solve.flow import TIME_LIMIT, Solution, solve
 from ..solve.reduce import dominated_rows
 from ..visibility.engine import Visibility, VisibilityEngine
-from ..visibility.windows import WindowRuns, group_hull_runs, window_candidates
+from ..visibility.windows import WindowRuns, group_hull_runs, window_candidates, window_thetas
 from .lattice import (
     Counterexamples,
     Lattice,
@@ -91,10 +91,12 @@ from .lattice import (
 log = logging.getLogger(__name__)
 
 
-# Where a configuration came from (AdaptiveResult.origin).
-COARSE, STENCIL, WINDOW, SPHERE_BOUNDARY, CERTIFICATE = 0, 1, 2, 3, 4
+# Where a configuration came from (AdaptiveResult.origin); a round takes its candidates in
+# descending order of these codes (certificate first, stencil last) when the budget binds.
+COARSE, STENCIL, STATION_LINE, WINDOW, SPHERE_BOUNDARY, RANGE_END, CERTIFICATE = 0, 1, 2, 3, 4, 5, 6
 ORIGINS = {COARSE: "coarse grid", STENCIL: "stencil", WINDOW: "visibility window",
-           SPHERE_BOUNDARY: "sphere boundary", CERTIFICATE: "lattice certificate"}
+           SPHERE_BOUNDARY: "sphere boundary", CERTIFICATE: "lattice certificate", RANGE_END: "range ends",
+           STATION_LINE: "station line"}
 # Coordinates are compared after rounding to 0.001 mm / 0.001°.
 _KEY_SCALE = 1000.0
 
@@ -134,6 +136,9 @@ class AdaptiveOptions:
     certify_attempts: int = 3
     configurations_per_coarse: float = 16.0
     min_configurations: int = 2048
+    range_end_division: int = 8
+    station_line_division: int = 8
+    station_z_lines: bool = False
 
     def configuration_budget(self, coarse: int) -> int:
         """The configurations the rounds may add over the ``coarse`` grid's: that many
@@ -267,6 +272,43 @@ def _fresh(keys_old: IntArray, z: FloatArray, t: FloatArray) -> IntArray:
 # Refinement generators (pure functions of arrays)
 
 
+def _line_step(coarse: float, division: int, finest: float) -> float:
+    """``coarse`` / ``division`` rounded to a multiple of ``finest`` (at least ``finest``)."""
+    return finest * max(1.0, float(np.round(coarse / division / finest)))
+
+
+def range_ends(cell: Cell, coarse_step: tuple[float, float], division: int, finest_z_mm: float,
+               finest_theta_deg: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The ends of the axes' ranges sampled densely: the track's ends z_min and z_max at
+    every θ of ``coarse θ step / division`` (rounded to the finest step), and on a limited
+    table θ_min and θ_max at every z of ``coarse z step / division``.
+
+    Stations gather at the ends of the ranges (the track's top sees down into the part,
+    its bottom up under it), where the coarse grid's last row may stop short of z_max and a
+    stencil reaches only at half its centre's spacing. These lines are 1-D, so cheap.
+    Returns z, θ and their spacing (z, θ): the line's step along it, the coarse step across.
+    Ranges are applied by the caller (:func:`on_lattice`).
+    """
+    tt, tr = cell.turntable, cell.track
+    cz, ct = coarse_step
+    step_t = _line_step(ct, division, finest_theta_deg)
+    thetas = window_thetas(cell, step_t)
+    z_ends = np.unique([tr.z_min_mm, tr.z_max_mm])
+    z = np.repeat(z_ends, len(thetas))
+    t = np.tile(thetas, len(z_ends))
+    sz, st = np.full(len(z), cz), np.full(len(z), step_t)
+    if not _full_circle(cell):
+        step_z = _line_step(cz, division, finest_z_mm)
+        zs = np.append(tr.z_min_mm + step_z * np.arange(int(np.floor((tr.z_max_mm - tr.z_min_mm) / step_z))
+                                                         + 1), tr.z_max_mm)
+        t_ends = np.unique([tt.theta_min_deg, tt.theta_max_deg])
+        z = np.concatenate([z, np.tile(zs, len(t_ends))])
+        t = np.concatenate([t, np.repeat(t_ends, len(zs))])
+        sz = np.concatenate([sz, np.full(len(zs) * len(t_ends), step_z)])
+        st = np.concatenate([st, np.full(len(zs) * len(t_ends), ct)])
+    return z, t, sz, st
+
+
 def stencil(z_mm: FloatArray, theta_deg: FloatArray, spacing_z_mm: FloatArray,
             spacing_theta_deg: FloatArray, finest_z_mm: float, finest_theta_deg: float
             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -377,6 +419,8 @@ class _Samples:
     coarse_step: tuple[float, float]  # the coarse grid's step (mm, degrees)
     attempts: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # per feature
     merge_attempts: dict[tuple[int, int], int] = field(default_factory=dict)  # per station pair
+    swept: set[tuple[int, int]] = field(default_factory=set)  # station lines swept: (axis, key)
+    ends_sampled: bool = False  # the ranges' ends (range_ends), proposed once, in the first round
 
     @property
     def z(self) -> FloatArray:
@@ -456,12 +500,62 @@ def _merge_candidates(s: _Samples, stations: IntArray, opt: AdaptiveOptions
     return z, t
 
 
+def _station_lines(s: _Samples, stations: IntArray, opt: AdaptiveOptions
+                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The turntable swept at each station's height (every θ of coarse θ step / division),
+    and with ``station_z_lines`` the track swept at its θ; each line once."""
+    if opt.station_line_division <= 0 or len(stations) == 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+    cz, ct = s.coarse_step
+    step_t = _line_step(ct, opt.station_line_division, opt.finest_theta_deg)
+    thetas = window_thetas(s.cell, step_t)
+    zs, ts = [], []
+    for z in np.unique(s.z[stations]):
+        key = (0, int(np.round(z * _KEY_SCALE)))
+        if key not in s.swept:
+            s.swept.add(key)
+            zs.append(np.full(len(thetas), z))
+            ts.append(thetas)
+    if opt.station_z_lines:
+        tr = s.cell.track
+        step_z = _line_step(cz, opt.station_line_division, opt.finest_z_mm)
+        heights = np.append(tr.z_min_mm + step_z * np.arange(int((tr.z_max_mm - tr.z_min_mm) / step_z) + 1),
+                            tr.z_max_mm)
+        for t in np.unique(s.t[stations]):
+            key = (1, int(np.round(t * _KEY_SCALE)))
+            if key not in s.swept:
+                s.swept.add(key)
+                zs.append(heights)
+                ts.append(np.full(len(heights), t))
+    if not zs:
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+    z, t = np.concatenate(zs), np.concatenate(ts)
+    return z, t, np.full(len(z), max(opt.finest_z_mm, 0.25 * cz)), np.full(len(z), step_t)
+
+
+def _range_end_round(s: _Samples, opt: AdaptiveOptions
+                     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.uint8]]:
+    """The first round's configurations: the ranges' ends (:func:`range_ends`) not sampled yet."""
+    if opt.range_end_division <= 0:
+        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.uint8)
+    z, t, sz, st = range_ends(s.cell, s.coarse_step, opt.range_end_division, opt.finest_z_mm,
+                              opt.finest_theta_deg)
+    z, t = on_lattice(s.cell, z, t, opt.finest_z_mm, opt.finest_theta_deg)
+    new = _fresh(_keys(s.z, s.t), z, t)
+    return z[new], t[new], sz[new], st[new], np.full(len(new), RANGE_END, dtype=np.uint8)
+
+
 def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
              found: tuple[FloatArray, FloatArray] = (np.zeros(0), np.zeros(0))
              ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.uint8]]:
     """One round's new configurations (in range, not yet sampled): z, θ, spacing z/θ, origin;
     ``found``: lattice configurations refuted certificates found (each sees two witnesses)."""
     cell = s.cell
+    if not s.ends_sampled:  # the first round: the ranges' ends alone
+        s.ends_sampled = True
+        ends = _range_end_round(s, opt)
+        if len(ends[0]):
+            return ends
     stations = np.asarray(stations, dtype=np.int64)
     hard, reach = _hard_features(s, opt.hard_count)
     covers_hard = s.vis.coverage[:, hard].any(axis=1)
@@ -479,6 +573,7 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
     s.spacing_t[centre] = np.maximum(0.5 * s.spacing_t[centre], opt.finest_theta_deg)
     zh, th = _hard_window_candidates(s, hard, opt)
     zm, tm = _merge_candidates(s, stations, opt)
+    zl, tl, szl, stl = _station_lines(s, stations, opt)
     n_w = len(found[0]) + len(zh) + len(zm)  # certificate and window candidates: 1/4 coarse step
     szw = np.full(n_w, max(opt.finest_z_mm, 0.25 * cz))
     stw = np.full(n_w, max(opt.finest_theta_deg, 0.25 * ct))
@@ -488,6 +583,7 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
              (zb, tb, szb, stb, SPHERE_BOUNDARY),
              (np.concatenate([zh, zm]), np.concatenate([th, tm]), szw[len(found[0]):], stw[len(found[0]):],
               WINDOW),
+             (zl, tl, szl, stl, STATION_LINE),
              (zs, ts, szs, sts, STENCIL)]
     z, t, sz, st = (np.concatenate([part[k] for part in parts]) for k in range(4))
     origin = np.concatenate([np.full(len(part[0]), part[4], dtype=np.uint8) for part in parts])
@@ -562,10 +658,10 @@ def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | Non
     limit = _Limit(clock, clock() + float(time_limit_s))
     t0 = time.perf_counter()
     eng = VisibilityEngine.of(cell, engine)
-    vis = eng.compute(coarse)
     runs, lattice = finest_lattice(cell, opt.finest_z_mm, opt.finest_theta_deg)
     hz, ht = coarse_spacing(cell, coarse)
     n, f = len(coarse), len(cell.features)
+    vis = eng.compute(coarse)
     s = _Samples(cell, vis, np.full(n, hz), np.full(n, ht), np.full(n, COARSE, dtype=np.uint8),
                  np.zeros(n, dtype=bool), runs, lattice, (hz, ht), np.zeros(f, dtype=np.int64))
     s.maximal = ~dominated_rows(s.rows(vis))
