@@ -6,12 +6,13 @@ triangles, 800 features). Each is planned end to end (``lrplan.app.pipeline.run`
 visibility, solve with the cycle-time search) on uniform grids of 60 mm × 15°,
 10 mm × 5°, 10 mm × 2° and 2 mm × 1°, and adaptively from the 60 mm × 15° grid.
 ``--family`` adds the many-station family (``benchmarks/family.py``: nacelle skin, wing-rib
-bay, door surround; 900 features and 13–26 stations by default, ``--family-features N``)
-beside them.
+bay, door surround; 900 features and 13–26 stations by default, ``--family-features N``,
+another of the family's seeds with ``--family-seed N``) beside them.
 
     python benchmarks/adaptive.py [--json] [--runs 3] [--quick] [--max-configurations N]
                                   [--cells NAME …] [--grids 60x15 10x5 10x2 2x1] [--jsonl FILE]
-                                  [--certify] [--family] [--family-features N] [--no-scattered]
+                                  [--certify] [--family] [--family-features N] [--family-seed N]
+                                  [--no-scattered]
                                   [--scattered-only]
 
 Each adaptive row also gives the lower bound on the station count over the whole finest
@@ -163,17 +164,18 @@ def scattered_visibility(cell: Cell, runs: int) -> dict[str, Any]:
             "meets_target": med["adaptive"] <= 2.0 * med["uniform"]}
 
 
-def cells(quick: bool, family: bool = False, family_features: int = FAMILY_FEATURES
+def cells(quick: bool, family: bool = False, family_features: int = FAMILY_FEATURES, family_seed: int = 0
           ) -> list[tuple[str, Callable[[], Cell]]]:
     """(label, builder) of the benchmark cells: the example cells, and with ``family``
-    the many-station family's (benchmarks/family.py, ``family_features`` features)."""
+    the many-station family's (benchmarks/family.py, ``family_features`` features, seed
+    ``family_seed``)."""
     def example(**kw: Any) -> Callable[[], Cell]:
         return lambda: generate_cell(**kw)
 
     def fam(shape: str) -> Callable[[], Cell]:
         from family import family_cell  # benchmarks/family.py
 
-        return lambda: family_cell(shape, 0, features=family_features, z_step_mm=COARSE[0],
+        return lambda: family_cell(shape, family_seed, features=family_features, z_step_mm=COARSE[0],
                                    theta_step_deg=COARSE[1])
 
     extra = [(f"family-{shape}", fam(shape)) for shape in ("nacelle", "rib_bay", "door")] if family else []
@@ -279,6 +281,8 @@ def main() -> None:
                     help="also the many-station family's cells (benchmarks/family.py)")
     ap.add_argument("--family-features", type=int, default=FAMILY_FEATURES,
                     help=f"features of each family cell (default {FAMILY_FEATURES})")
+    ap.add_argument("--family-seed", type=int, default=0,
+                    help="the family's seed (default 0; another shows what is not tuned to seed 0)")
     ap.add_argument("--jsonl", help="also append each cell's result to this file as it finishes")
     ap.add_argument("--certify", action="store_true",
                     help="adaptive with the exact lattice certificate (lrplan.sampling.lattice.certify): "
@@ -294,7 +298,7 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     runs = 1 if args.quick else args.runs
     rows = []
-    for label, build in cells(args.quick, args.family, args.family_features):
+    for label, build in cells(args.quick, args.family, args.family_features, args.family_seed):
         if args.cells and label not in args.cells:
             continue
         cell = build()
@@ -315,6 +319,7 @@ def main() -> None:
         return
     summary = {
         "cells": len(rows), "runs": runs, "coarse_grid": "60x15", "certify": args.certify,
+        "family_seed": args.family_seed, "family_features": args.family_features,
         "meets_target": sum(r["meets_target"] for r in rows),
         "beats_every_uniform": [r["cell"] for r in rows if r["beats_every_uniform"]],
         "max_time_ratio_vs_10x5": max(r["time_ratio_vs_10x5"] for r in rows),

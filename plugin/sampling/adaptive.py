@@ -138,7 +138,6 @@ class AdaptiveOptions:
     min_configurations: int = 2048
     range_end_division: int = 8
     station_line_division: int = 8
-    station_z_lines: bool = False
 
     def configuration_budget(self, coarse: int) -> int:
         """The configurations the rounds may add over the ``coarse`` grid's: that many
@@ -299,8 +298,8 @@ def range_ends(cell: Cell, coarse_step: tuple[float, float], division: int, fine
     sz, st = np.full(len(z), cz), np.full(len(z), step_t)
     if not _full_circle(cell):
         step_z = _line_step(cz, division, finest_z_mm)
-        zs = np.append(tr.z_min_mm + step_z * np.arange(int(np.floor((tr.z_max_mm - tr.z_min_mm) / step_z))
-                                                         + 1), tr.z_max_mm)
+        n = int(np.floor((tr.z_max_mm - tr.z_min_mm) / step_z + 1e-9)) + 1
+        zs = np.unique(np.append(tr.z_min_mm + step_z * np.arange(n), tr.z_max_mm))
         t_ends = np.unique([tt.theta_min_deg, tt.theta_max_deg])
         z = np.concatenate([z, np.tile(zs, len(t_ends))])
         t = np.concatenate([t, np.repeat(t_ends, len(zs))])
@@ -419,7 +418,7 @@ class _Samples:
     coarse_step: tuple[float, float]  # the coarse grid's step (mm, degrees)
     attempts: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # per feature
     merge_attempts: dict[tuple[int, int], int] = field(default_factory=dict)  # per station pair
-    swept: set[tuple[int, int]] = field(default_factory=set)  # station lines swept: (axis, key)
+    swept_heights: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # station lines
     ends_sampled: bool = False  # the ranges' ends (range_ends), proposed once, in the first round
 
     @property
@@ -500,36 +499,32 @@ def _merge_candidates(s: _Samples, stations: IntArray, opt: AdaptiveOptions
     return z, t
 
 
-def _station_lines(s: _Samples, stations: IntArray, opt: AdaptiveOptions
-                   ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """The turntable swept at each station's height (every θ of coarse θ step / division),
-    and with ``station_z_lines`` the track swept at its θ; each line once."""
-    if opt.station_line_division <= 0 or len(stations) == 0:
-        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+def station_lines(cell: Cell, heights_mm: FloatArray, coarse_theta_deg: float, division: int,
+                  finest_theta_deg: float) -> tuple[FloatArray, FloatArray]:
+    """The turntable swept at each height: every θ of ``coarse θ step / division`` (rounded
+    to the finest step) from θ_min, at each z of ``heights_mm``. Returns z, θ.
+
+    A station's height is one from which the radar looks into the part past the fixture and
+    the frames; a minimal program's other stations often share it at another θ, beyond the
+    reach of any stencil (on the family's door the 13-station program was found on the line
+    of a 14-station program's station, 66° round the table from it). The lines share their
+    θ samples, so a round's lines are cast as a few z on each of those θ."""
+    thetas = window_thetas(cell, _line_step(coarse_theta_deg, division, finest_theta_deg))
+    z = np.repeat(np.asarray(heights_mm, dtype=np.float64), len(thetas))
+    return z, np.tile(thetas, len(heights_mm))
+
+
+def _new_station_lines(s: _Samples, stations: IntArray, opt: AdaptiveOptions
+                       ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`station_lines` at the stations' heights not swept yet (each height once).
+    Spacing: a quarter of the coarse z step across the line, its θ step along it."""
+    heights = np.unique(s.z[stations]) if opt.station_line_division > 0 else np.zeros(0)
+    keys = np.round(heights * _KEY_SCALE).astype(np.int64)
+    fresh = ~np.isin(keys, s.swept_heights)
+    s.swept_heights = np.union1d(s.swept_heights, keys)
     cz, ct = s.coarse_step
-    step_t = _line_step(ct, opt.station_line_division, opt.finest_theta_deg)
-    thetas = window_thetas(s.cell, step_t)
-    zs, ts = [], []
-    for z in np.unique(s.z[stations]):
-        key = (0, int(np.round(z * _KEY_SCALE)))
-        if key not in s.swept:
-            s.swept.add(key)
-            zs.append(np.full(len(thetas), z))
-            ts.append(thetas)
-    if opt.station_z_lines:
-        tr = s.cell.track
-        step_z = _line_step(cz, opt.station_line_division, opt.finest_z_mm)
-        heights = np.append(tr.z_min_mm + step_z * np.arange(int((tr.z_max_mm - tr.z_min_mm) / step_z) + 1),
-                            tr.z_max_mm)
-        for t in np.unique(s.t[stations]):
-            key = (1, int(np.round(t * _KEY_SCALE)))
-            if key not in s.swept:
-                s.swept.add(key)
-                zs.append(heights)
-                ts.append(np.full(len(heights), t))
-    if not zs:
-        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
-    z, t = np.concatenate(zs), np.concatenate(ts)
+    z, t = station_lines(s.cell, heights[fresh], ct, max(opt.station_line_division, 1), opt.finest_theta_deg)
+    step_t = _line_step(ct, max(opt.station_line_division, 1), opt.finest_theta_deg)
     return z, t, np.full(len(z), max(opt.finest_z_mm, 0.25 * cz)), np.full(len(z), step_t)
 
 
@@ -573,7 +568,7 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
     s.spacing_t[centre] = np.maximum(0.5 * s.spacing_t[centre], opt.finest_theta_deg)
     zh, th = _hard_window_candidates(s, hard, opt)
     zm, tm = _merge_candidates(s, stations, opt)
-    zl, tl, szl, stl = _station_lines(s, stations, opt)
+    zl, tl, szl, stl = _new_station_lines(s, stations, opt)
     n_w = len(found[0]) + len(zh) + len(zm)  # certificate and window candidates: 1/4 coarse step
     szw = np.full(n_w, max(opt.finest_z_mm, 0.25 * cz))
     stw = np.full(n_w, max(opt.finest_theta_deg, 0.25 * ct))
