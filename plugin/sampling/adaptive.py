@@ -3,6 +3,12 @@
 Starts from a coarse uniform grid and adds configurations in rounds, each followed by a
 re-solve (station count only; the cycle time is optimised once, on the final set):
 
+* **the ranges' ends** (the first round, alone; :func:`range_ends`): the track's ends at
+  every θ of the coarse θ step / ``range_end_division``, and on a limited table the θ
+  limits at every z of the coarse z step / that — stations gather at the ends, where the
+  coarse grid's last row may stop short and a stencil reaches only from a centre near them;
+* **station lines** (:func:`station_lines`): the turntable swept at each station's height,
+  at the coarse θ step / ``station_line_division``, each height once;
 * **stencil**: the 8 neighbours at half the local spacing of every chosen station, of
   every configuration that covers a *hard* feature (one that at most ``hard_count``
   chain-reachable configurations cover) but is not chain-reachable, and of every maximal
@@ -121,7 +127,9 @@ class AdaptiveOptions:
     The rounds' work is counted, never timed: at most ``max_rounds`` rounds, and at most
     :meth:`configuration_budget` new configurations over all of them (a round that would
     pass it takes its candidates in the generators' order — certificate, sphere boundary,
-    window, stencil — up to the budget, and is the last).
+    window, station line, stencil — up to the budget, and is the last).
+    range_end_division / station_line_division: the ranges' ends and the station lines are
+    sampled at the coarse step / this (rounded to the finest step; 0: not at all).
     """
 
     finest_z_mm: float = 1.0
@@ -528,16 +536,22 @@ def _new_station_lines(s: _Samples, stations: IntArray, opt: AdaptiveOptions
     return z, t, np.full(len(z), max(opt.finest_z_mm, 0.25 * cz)), np.full(len(z), step_t)
 
 
-def _range_end_round(s: _Samples, opt: AdaptiveOptions
+def _range_end_round(s: _Samples, opt: AdaptiveOptions, found: tuple[FloatArray, FloatArray]
                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.uint8]]:
-    """The first round's configurations: the ranges' ends (:func:`range_ends`) not sampled yet."""
-    if opt.range_end_division <= 0:
-        return np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.uint8)
+    """The first round's configurations: what a refuted certificate ``found``, and the
+    ranges' ends (:func:`range_ends`), not sampled yet."""
+    cz, ct = s.coarse_step
     z, t, sz, st = range_ends(s.cell, s.coarse_step, opt.range_end_division, opt.finest_z_mm,
-                              opt.finest_theta_deg)
-    z, t = on_lattice(s.cell, z, t, opt.finest_z_mm, opt.finest_theta_deg)
+                              opt.finest_theta_deg) if opt.range_end_division > 0 else (np.zeros(0),) * 4
+    n = len(found[0])
+    z, t = on_lattice(s.cell, np.concatenate([found[0], z]), np.concatenate([found[1], t]), opt.finest_z_mm,
+                      opt.finest_theta_deg)
+    sz = np.concatenate([np.full(n, max(opt.finest_z_mm, 0.25 * cz)), sz])
+    st = np.concatenate([np.full(n, max(opt.finest_theta_deg, 0.25 * ct)), st])
+    origin = np.concatenate([np.full(n, CERTIFICATE, dtype=np.uint8), np.full(len(z) - n, RANGE_END,
+                                                                               dtype=np.uint8)])
     new = _fresh(_keys(s.z, s.t), z, t)
-    return z[new], t[new], sz[new], st[new], np.full(len(new), RANGE_END, dtype=np.uint8)
+    return z[new], t[new], sz[new], st[new], origin[new]
 
 
 def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
@@ -548,9 +562,9 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
     cell = s.cell
     if not s.ends_sampled:  # the first round: the ranges' ends alone
         s.ends_sampled = True
-        ends = _range_end_round(s, opt)
-        if len(ends[0]):
-            return ends
+        first = _range_end_round(s, opt, found)
+        if len(first[0]):
+            return first
     stations = np.asarray(stations, dtype=np.int64)
     hard, reach = _hard_features(s, opt.hard_count)
     covers_hard = s.vis.coverage[:, hard].any(axis=1)
@@ -573,7 +587,7 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
     szw = np.full(n_w, max(opt.finest_z_mm, 0.25 * cz))
     stw = np.full(n_w, max(opt.finest_theta_deg, 0.25 * ct))
     # a point several generators propose is credited to the first: certificate, boundary,
-    # window, stencil
+    # window, station line, stencil
     parts = [(found[0], found[1], szw[:len(found[0])], stw[:len(found[0])], CERTIFICATE),
              (zb, tb, szb, stb, SPHERE_BOUNDARY),
              (np.concatenate([zh, zm]), np.concatenate([th, tm]), szw[len(found[0]):], stw[len(found[0]):],
