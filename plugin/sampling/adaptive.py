@@ -51,7 +51,7 @@ Rounds stop when
   count, with the count equal to the set-cover lower bound of the enlarged set. This one
   is a heuristic over the lattice: the lattice bound and the gap to it are reported
   (``adaptive_lattice_lower_bound``, ``adaptive_proven_over_lattice``), or
-* the counted work is done: ``max_rounds`` rounds, or the configuration budget (16 × the
+* the counted work is done: ``max_rounds`` rounds, or the configuration budget (12 × the
   coarse grid's configurations, at least 2,048, over all rounds).
 
 No clock sizes a round: each re-solve runs to its own end (its effort is counted), and the
@@ -142,15 +142,15 @@ class AdaptiveOptions:
     maximal_depth: int = 4
     certify: bool = False
     certify_attempts: int = 3
-    configurations_per_coarse: float = 16.0
+    configurations_per_coarse: float = 12.0
     min_configurations: int = 2048
     range_end_division: int = 8
     station_line_division: int = 8
 
     def configuration_budget(self, coarse: int) -> int:
         """The configurations the rounds may add over the ``coarse`` grid's: that many
-        times ``configurations_per_coarse`` (a quarter of its step on both axes), at least
-        ``min_configurations``."""
+        times ``configurations_per_coarse`` (16 would be as many as a grid at a quarter of
+        its step on both axes), at least ``min_configurations``."""
         return max(int(self.min_configurations), int(np.ceil(self.configurations_per_coarse * coarse)))
 
     @classmethod
