@@ -96,9 +96,10 @@ def _reading_cov(gy: FloatArray, cov: FloatArray) -> FloatArray:
 
 
 def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, ok: NDArray[np.bool_],
-             cov: FloatArray) -> tuple[Any, ...]:
+             cov: FloatArray, update: bool = True) -> tuple[Any, ...]:
     """One station of B chains (at position ``t``, per chain or for all): its fit and
-    transform covariance, then the state update.
+    transform covariance, then (``update``) the state update; without it the estimate
+    weights returned are zero and ``st`` is left as it was.
 
     Every quantity is linear in (the station's readings y, the state X): the transform
     ξ = [ω; τ] = Gʸ y + Gˣ X, each sphere's new estimate y_q − [r_q]×ω + τ = Eʸ y + Eˣ X;
@@ -123,6 +124,8 @@ def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, o
         gx[bi, 3:, jt[bi, qi]] = (w[bi, qi] / (wsum[bi, 0] * sw[bi, qi]))[:, None, None] * eye
     cov6 = _reading_cov(gy, cov) + st.cov_of(gx)
     broken = (st.bad[rows, jt] & reg).any(1) | ~np.isfinite(cond) | (cond > ILL_CONDITIONED)
+    if not update:
+        return cov6, c, cond, broken, reg, w, np.zeros_like(w)
     # every sphere measured here gets a new estimate: reading + ω × (s − c) + τ
     k = _skew(centres[jt] - c[:, None])                                       # (B, n, 3, 3)
     ey = np.zeros((b_n, n, 3, n, 3))
@@ -243,8 +246,72 @@ def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, sphe
                 np.concatenate([x.known for x in pick]), np.concatenate([x.bad for x in pick]))
     valid = spheres >= 0
     cov6, c, _cond, broken, *_ = _station(st, centres, np.asarray(at), np.where(valid, spheres, 0), valid,
-                                          np.where(valid[..., None, None], sphere_cov, 0.0))
+                                          np.where(valid[..., None, None], sphere_cov, 0.0), update=False)
     return cov6, c, broken
+
+
+def first_stations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray,
+                   calibration_mm: FloatArray | None = None
+                   ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    """The ``chain`` registration (cov6 (B, 6, 6), centroid (B, 3), broken (B,)) of B first
+    stations measuring ``spheres`` (B, n) (−1 padding), covariances (B, n, 3, 3): each fitted
+    on its own readings and the calibrated spheres (:func:`chain_inserted` at position 0 of
+    the empty program)."""
+    return chain_inserted(centres, [_initial_state(1, len(centres), calibration_mm)],
+                          np.zeros(len(spheres), dtype=np.int64), spheres, sphere_cov)
+
+
+def _take(st: _State, rows: IntArray) -> _State:
+    return _State(st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows])
+
+
+def chain_continued(centres: FloatArray, states: list[_State], start: IntArray, spheres: IntArray,
+                    sphere_cov: FloatArray, after: list[_State] | None = None) -> Registrations:
+    """The ``chain`` registrations of B programs of m stations that share their first
+    ``start[b]`` stations with the program whose :func:`chain_prefix_states` are ``states``:
+    program b is propagated from ``states[start[b]]`` on, its stations t ≥ start[b] only (a
+    station's registration depends only on the stations before it; exactly what
+    :func:`registrations` gives them). Rows t < start[b] are not computed (cov6 +inf,
+    broken): the caller has them from the shared program. ``after`` (a list) receives the m
+    states (batch B) after each station: with ``states[0]``, program b's own prefix states
+    (:func:`kept_prefix_states`)."""
+    b_n, m, n = spheres.shape
+    start = np.asarray(start, dtype=np.int64)
+    valid = spheres >= 0
+    js = np.where(valid, spheres, 0)
+    cov = np.where(valid[..., None, None], sphere_cov, 0.0)
+    n_s = len(centres)
+    st = _State(np.empty((b_n, n_s, 3, n_s, 3)), np.empty((b_n, n_s)), np.empty((b_n, n_s), dtype=bool),
+                np.empty((b_n, n_s), dtype=bool))
+    for b, a in enumerate(start):
+        src = states[int(a)]
+        st.p[b], st.sum_w[b], st.known[b], st.bad[b] = src.p[0], src.sum_w[0], src.known[0], src.bad[0]
+    out = Registrations(np.full((b_n, m, 6, 6), np.inf), np.zeros((b_n, m, 3)), np.full((b_n, m), np.inf),
+                        np.ones((b_n, m), dtype=bool), np.zeros((b_n, m, n), dtype=bool),
+                        np.zeros((b_n, m, n)), np.zeros((b_n, m, n)))
+    for t in range(m):
+        rows = np.flatnonzero(start <= t)
+        if rows.size:
+            sub = _take(st, rows)
+            got = _station(sub, centres, t, js[rows, t], valid[rows, t], cov[rows, t])
+            st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows] = sub.p, sub.sum_w, sub.known, sub.bad
+            for name, x in zip(("cov6", "centroid", "condition", "broken", "registered", "weights",
+                                "est_weights"), got, strict=True):
+                getattr(out, name)[rows, t] = x
+        if after is not None:  # the shared prefix's states where program b has not started
+            snap = _take(st, np.arange(b_n))
+            shared = np.flatnonzero(start > t)
+            if shared.size:
+                base = states[t + 1]
+                snap.p[shared], snap.sum_w[shared], snap.known[shared], snap.bad[shared] = \
+                    base.p[0], base.sum_w[0], base.known[0], base.bad[0]
+            after.append(snap)
+    return out
+
+
+def kept_prefix_states(states: list[_State], after: list[_State], b: int) -> list[_State]:
+    """Program b's :func:`chain_prefix_states` from what :func:`chain_continued` kept."""
+    return [states[0]] + [_take(x, np.array([b])) for x in after]
 
 
 def _registrations_other(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray, strategy: str,

@@ -1,0 +1,215 @@
+"""Which candidate configurations can be a station of a minimal program.
+
+A program with the minimal station count m is a covering set X of m configurations. A
+configuration c is in such a set only if the features c does not see can be covered by
+m − 1 others: when the set cover number of F ∖ F(c) is ≥ m, no minimal program has c,
+and a bound over minimal programs (the N_s-rule tour bound of
+:mod:`lrplan.solve.chainfloor`) may leave c out. Rows of few features (bridges of the
+sphere chain, rows that see nothing to cover) are the ones this drops when the plain set
+cover already needs m stations; a tour through them is shorter than any minimal program's.
+
+The test runs per distinct feature set (a "type") and propagates both ways:
+
+* a type that holds the private features of a station of a known m-set (the features
+  only that station sees there) can replace it: it is in, and so is every superset;
+* a type whose remainder needs ≥ m rows (a set-cover MIP on the remainder, dominated rows
+  dropped, solved to optimality) is out, and so is every subset (a subset's remainder
+  is larger).
+
+Effort is counted: at most ``max_tests`` MIPs (default :func:`test_limit`), each with a
+node limit; a type left untested, or a MIP that stops on its node limit, stays in (only
+leaving a row in can lower the bound, so the bound stays valid). Same input, same rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..arrays import BoolArray, FloatArray, IntArray
+from .bits import pack_rows
+from .bounds import greedy_cover
+from .mip import Mip
+
+TESTS_PER_STATION = 3     # set-cover MIPs per station of the minimal program (see test_limit)
+MIP_NODES = 200           # branch-and-bound nodes of one test
+
+
+def level_limit(m: int) -> int:
+    """Fewest-spheres MIPs (:func:`fewest_spheres`) for m stations: m // 2 + 1."""
+    return max(1, m) // 2 + 1
+
+
+def test_limit(m: int) -> int:
+    """Set-cover MIPs the filter may solve for m stations: TESTS_PER_STATION · m."""
+    return TESTS_PER_STATION * max(1, m)
+
+
+@dataclass
+class CoverRows:
+    """``keep`` (n,): rows that may be a station of a minimal program; the counts."""
+
+    keep: BoolArray
+    types: int
+    tests: int
+    dropped: int
+
+
+def _contains(words: NDArray[np.uint64], need: NDArray[np.uint64]) -> BoolArray:
+    """(k, n) bool: row j of ``words`` (n, W) holds every bit of need[t] (k, W)."""
+    ok = np.ones((need.shape[0], words.shape[0]), dtype=bool)
+    for w in range(words.shape[1]):
+        ok &= (need[:, w, None] & ~words[None, :, w]) == 0
+    return ok
+
+
+def _replaceable(words: NDArray[np.uint64], types: BoolArray, x: IntArray) -> BoolArray:
+    """(k,) bool: the types that hold the private features (those no other member sees)
+    of some member of the covering set ``x`` (type indices, ≤ m of them): swapped in for
+    that member they keep the cover, so each is in a covering set of ≤ m rows."""
+    sub = types[x]
+    private = sub & (sub.sum(axis=0) == 1)[None, :]
+    return np.asarray(_contains(words, pack_rows(private)).any(axis=0), dtype=bool)
+
+
+def cover_within(cov: BoolArray, size: int) -> tuple[bool | None, IntArray | None]:
+    """Whether the columns of ``cov`` (each seen by some row) have a cover of ≤ ``size``
+    rows: (True, such a cover) / (False, None) when none exists (proven) / (None, None)
+    when the MIP stopped on its node limit first."""
+    if cov.shape[1] == 0:
+        return True, np.zeros(0, dtype=np.int64)
+    if size <= 0 or not cov.any(axis=0).all():
+        return False, None
+    rows = np.flatnonzero(cov.any(axis=1))    # HiGHS's presolve drops dominated, equal ones
+    n = rows.size
+    mip = Mip(np.ones(n), np.zeros(n), np.ones(n), np.ones(n, dtype=bool))
+    mip.add_bool_rows(np.ascontiguousarray(cov[rows].T), 1.0, np.inf)
+    mip.add_bool_rows(np.ones((1, n), dtype=bool), 0.0, float(size))
+    mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
+    mip.h.setOptionValue("mip_max_improving_sols", 1)     # any cover within size will do
+    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    if res.status == "interrupted":      # Ctrl-C inside HiGHS: the caller stops with its bound
+        raise KeyboardInterrupt
+    if res.x is not None and res.value <= size + 0.5:
+        return True, rows[res.x > 0.5]
+    if res.status == "infeasible":
+        return False, None
+    return None, None
+
+
+def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
+                       max_tests: int | None = None) -> CoverRows:
+    """The rows of ``cov`` (n, F) that may be a station of a covering set of m rows.
+
+    ``known``: covering sets of m rows (row indices), each a certificate that the rows
+    able to replace one of its stations are in. ``max_tests``: set-cover MIPs at most
+    (default :func:`test_limit`).
+    """
+    n = cov.shape[0]
+    if cov.shape[1] == 0 or n == 0:              # nothing to cover: any row may be a station
+        return CoverRows(np.ones(n, dtype=bool), int(n > 0), 0, 0)
+    limit = test_limit(m) if max_tests is None else int(max_tests)
+    words, first, inv = np.unique(pack_rows(cov), axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    types = cov[first]
+    k = types.shape[0]
+    state = np.zeros(k, dtype=np.int8)         # 0 untested, 1 in, -1 out
+    for x in known:
+        x = np.unique(inv[np.asarray(x, dtype=np.int64)])
+        if x.size <= m and types[x].any(axis=0).all():
+            state[_replaceable(words, types, x)] = 1
+    inside = _contains(words, words)           # inside[a, b]: type b holds type a
+    # a cover may take maximal types only (a row inside another is replaceable by it)
+    maximal = np.flatnonzero(inside.sum(axis=1) == 1)
+    tests = 0
+    # the fewest features first (the row that sees nothing decides everything when the
+    # plain set cover needs fewer than m rows), then the most
+    order = np.argsort(types.sum(axis=1), kind="stable")
+    for t in np.concatenate([order[:1], order[1:][::-1]]).tolist():
+        if state[t] != 0:
+            continue
+        rest = ~types[t]
+        cover = maximal[greedy_cover(types[maximal][:, rest])]   # a quick certificate: in
+        found: IntArray | None = None
+        if cover.size <= m - 1:
+            out: bool | None = False
+            found = np.union1d(cover, [t])
+        elif tests < limit:
+            tests += 1
+            within, got = cover_within(types[maximal][:, rest], m - 1)
+            out = None if within is None else not within
+            if got is not None:
+                found = np.union1d(maximal[got], [t])
+        else:
+            continue
+        if out is True:
+            state[inside[:, t] & (state == 0)] = -1        # its subsets: out too
+        elif out is False:
+            state[inside[t] & (state == 0)] = 1            # its supersets: in
+            if found is not None:
+                state[_replaceable(words, types, found) & (state == 0)] = 1
+    keep = (state >= 0)[inv]
+    return CoverRows(keep, int(k), tests, int(n - keep.sum()))
+
+
+def fewest_spheres(cov: BoolArray, spheres: IntArray, keep: BoolArray, m: int,
+                   max_tests: int | None = None) -> tuple[FloatArray, int]:
+    """(n,): per row kept, a lower bound on the spheres of every covering set of m rows
+    that holds it (∞ for rows not kept), and the MIPs solved.
+
+    A row c of such a set X leaves X ∖ {c}: m − 1 rows covering F ∖ F(c), each seeing at
+    least as many spheres as the fewest of its feature set's rows. Solved exactly (min
+    spheres over covers of ≤ m − 1 rows, the rows short of m − 1 counted at the fewest
+    spheres of any row) for the maximal feature sets among the rows kept (at most
+    ``max_tests``, default :func:`level_limit`, fewest features first: their rest is the
+    largest, so they exclude most); a row inside one gets
+    that value, which its own set can only exceed; a row inside none solved, (m − 1) times
+    the fewest spheres of any row.
+    """
+    n = cov.shape[0]
+    out = np.full(n, np.inf)
+    if n == 0 or not keep.any():
+        return out, 0
+    limit = level_limit(m) if max_tests is None else int(max_tests)
+    words, first, inv = np.unique(pack_rows(cov), axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    types = cov[first]
+    fewest = np.full(types.shape[0], np.iinfo(np.int64).max, dtype=np.int64)
+    np.minimum.at(fewest, inv, np.asarray(spheres, dtype=np.int64))
+    low = int(np.min(spheres))
+    kept_types = np.unique(inv[keep])
+    inside = _contains(words[kept_types], words[kept_types])      # among the kept types
+    top = kept_types[inside.sum(axis=1) == 1]
+    top = top[np.argsort(types[top].sum(axis=1), kind="stable")][:limit]
+    rest_value = np.full(types.shape[0], float(low * max(0, m - 1)))
+    hold = _contains(words, words[top])                           # (top, all types): holds
+    for i, t in enumerate(top.tolist()):
+        value = _fewest_cover(types, fewest, ~types[t], m - 1, low)
+        ok = hold[i]
+        rest_value[ok] = np.maximum(rest_value[ok], value)
+    out[keep] = np.asarray(spheres, dtype=np.float64)[keep] + rest_value[inv[keep]]
+    return out, int(top.size)
+
+
+def _fewest_cover(types: BoolArray, fewest: IntArray, rest: BoolArray, size: int, low: int) -> float:
+    """A lower bound on Σ spheres of ``size`` rows covering the columns ``rest`` (the
+    rows' fewest spheres per feature set; rows short of ``size`` at ``low`` each)."""
+    if size < 0:
+        return np.inf
+    if not rest.any():
+        return float(low * size)
+    rows = np.flatnonzero(types[:, rest].any(axis=1))
+    k = rows.size
+    mip = Mip((fewest[rows] - low).astype(np.float64), np.zeros(k), np.ones(k), np.ones(k, dtype=bool))
+    mip.add_bool_rows(np.ascontiguousarray(types[rows][:, rest].T), 1.0, np.inf)
+    mip.add_bool_rows(np.ones((1, k), dtype=bool), 0.0, float(size))
+    mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
+    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    if res.status == "interrupted":
+        raise KeyboardInterrupt
+    if res.status == "infeasible":
+        return np.inf
+    bound = res.value if res.status == "optimal" else res.bound
+    return float(max(0.0, bound) + low * size) if np.isfinite(bound) else float(low * size)
