@@ -200,9 +200,11 @@ def test_lazy_chain_cuts_match_brute_force(seed: int, monkeypatch: pytest.Monkey
                                            frozen_deadlines: None) -> None:
     """The lazy cut loop (used with many spheres) alone, without the up-front cuts."""
     import lrplan.solve.methods.chains as chains_mod
+    import lrplan.solve.methods.spines as spines_mod
 
     monkeypatch.setattr(chains_mod, "MAX_UPFRONT_CUTS", 0)
     monkeypatch.setattr(chains_mod, "MAX_ENUM_FREE", -1)   # the MIP path, not enumeration
+    monkeypatch.setattr(spines_mod, "MAX_SPINES", -1)      # the chain cuts, not the spines
     rng = np.random.default_rng(4000 + seed)
     rounds = 0
     for c, s, n_s, m in _one_chain_instances(rng, 15):

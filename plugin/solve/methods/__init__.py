@@ -7,8 +7,9 @@ row indices:
            cover: CoverResult | None, incumbent: int array | None, progress) -> MethodResult
 
 ``incumbent`` is a known feasible program (rows), ``cover`` the set-cover bound.
-Methods: "chains" (default: exact enumeration when small after forcing, else set cover
-with sphere-chain cuts), "active_after" and "active_once"
+Methods: "chains" (default: exact enumeration when small after forcing, else one set
+cover per minimal sphere chain, else set cover with sphere-chain cuts), "active_after" and
+"active_once"
 (the paper's slot models).
 """
 

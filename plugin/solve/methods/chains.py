@@ -6,7 +6,10 @@ configuration alone covers forces it; every subset of the remaining useful confi
 is then checked at once with numpy (covering by bit words; feasibility by a table over
 the sets of distinct sphere sets, since feasibility depends only on those: 2^u entries for
 u distinct sets). Bounded by MAX_ENUM_FREE / MAX_ENUM_TYPES (a few ms at most), no MIP.
-Unpruned input is pruned first (dominance keeps the optimum). Otherwise the MIP below.
+Unpruned input is pruned first (dominance keeps the optimum). Otherwise, when at most
+spines.MAX_SPINES minimal sphere chains ("spines") can cover every feature, one set cover
+per spine with the spine's types forced (spines.py: exact, and a far tighter LP than the
+cuts below; the harder benchmark family has one spine). Otherwise the MIP below.
 
 No slots. Variables x_i (station), y_i (first station), and one z_W ∈ [0, 1] per cut.
 For a sphere set W let In(W) = {i : S(i) ⊆ W} and B(W) = {i : S(i) ⊄ W, |S(i) ∩ W| ≥ N_s}.
@@ -327,6 +330,9 @@ def chains(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
             stats["proof"] = "incumbent meets the set-cover bound"
             return MethodResult(best, len(best), lb, True, "optimal", stats)
         init = list(closure_unions(sph[cover.chosen], n_s)) if len(cover.chosen) else []
+    spun = _by_spines(cov, sph, n_s, deadline, best, lb, stats)
+    if spun is not None:
+        return spun
     every = all_sphere_sets(sph, n_s, max_sets=MAX_UPFRONT_CUTS)
     if every is not None:  # few spheres: all cuts at once, one MIP round
         init = list(every)
@@ -345,3 +351,28 @@ def chains(coverage: BoolArray, spheres: BoolArray, n_s: int, *,
     stats["proof"] = "MIP optimal with chain cuts" if proven else "none"
     return MethodResult(best, len(best), len(best) if proven else min(lower, len(best)), proven,
                         "optimal" if proven else status, stats)
+
+
+def _by_spines(cov: BoolArray, sph: BoolArray, n_s: int, deadline: Deadline,
+               best: IntArray | None, lb: int, stats: dict[str, Any]) -> MethodResult | None:
+    """The spine decomposition (methods/spines.py) when there are few covering spines,
+    else None (the chain-cut MIP then)."""
+    from . import spines
+
+    found = spines.covering_spines(cov, sph, n_s)
+    if found is None or len(found[0]) > spines.MAX_SPINES:
+        stats["spines"] = None if found is None else len(found[0])
+        return None
+    res = spines.solve_spines(cov, sph, n_s, found, time_limit_s=deadline.left(), incumbent=best)
+    stats.update(res.stats)
+    if res.chosen is None:
+        if not found[0]:
+            return MethodResult(np.zeros(0, dtype=np.int64), -1, lb, False, "infeasible", stats)
+        return MethodResult(np.zeros(0, dtype=np.int64), -1, max(lb, res.bound), False,
+                            res.status, stats)
+    chosen = res.chosen
+    lower = max(lb, res.bound)
+    proven = lower >= len(chosen)
+    stats["proof"] = "set cover per minimal sphere chain" if proven else "none"
+    return MethodResult(chosen, len(chosen), len(chosen) if proven else min(lower, len(chosen)),
+                        proven, "optimal" if proven else res.status, stats)
