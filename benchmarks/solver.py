@@ -283,6 +283,7 @@ def study(args: argparse.Namespace, kind: str) -> dict[str, Any]:
                 sec, res = timed(m, c, s, n_s, args.limit, args.runs, args.start)
                 rec = {"seconds": sec, "stations": res.value, "bound": res.bound,
                        "proven": res.proven, "status": res.status,
+                       "proof": res.stats.get("proof", ""),
                        # no program at all: the whole gap (100 %)
                        "gap": 0.0 if res.proven else 1.0 if res.value <= 0 else
                        max(0.0, (res.value - res.bound) / res.value)}
