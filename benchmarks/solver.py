@@ -239,13 +239,14 @@ def run_method(name: str, c: np.ndarray, s: np.ndarray, n_s: int, limit_s: float
     its bound and cuts). start "greedy": the set cover and the greedy program are computed
     inside the clock and handed to the method (the same start for every method).
     """
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     cover, inc = None, None
     if start == "greedy":
         cover = set_cover(c, time_limit_s=limit_s)
         inc = methods.initial_program(c, s, n_s, cover)
     left = max(limit_s - (time.perf_counter() - t), 0.01)
     res = methods.get(name)(c, s, n_s, time_limit_s=left, cover=cover, incumbent=inc)
+    res.stats["cpu_s"] = time.process_time() - cpu   # HiGHS's threads included (one process)
     return time.perf_counter() - t, res
 
 
@@ -284,6 +285,8 @@ def study(args: argparse.Namespace, kind: str) -> dict[str, Any]:
                 rec = {"seconds": sec, "stations": res.value, "bound": res.bound,
                        "proven": res.proven, "status": res.status,
                        "proof": res.stats.get("proof", ""),
+                       # CPU seconds of the last run (the wall time above suffers the load)
+                       "cpu_s": res.stats.get("cpu_s", 0.0),
                        # no program at all: the whole gap (100 %)
                        "gap": 0.0 if res.proven else 1.0 if res.value <= 0 else
                        max(0.0, (res.value - res.bound) / res.value)}
