@@ -15,15 +15,18 @@ stations every other one shares all its spheres with the union. Hence
 and only spines minimal by inclusion among those of the same union are needed (a larger
 one only adds rows). A spine adds a sphere at each step, so it has at most
 |S| − N_s + 1 types. Each such problem is a set cover with |P| extra rows: its LP
-relaxation is the set cover's with the spine forced, far tighter than the chain cuts'
-(whose z_W columns the LP sets fractionally).
+relaxation is the set cover's with the spine forced, tighter than the chain cuts' (whose
+z_W columns the LP sets fractionally): 29.09 against 28.86 on the harder benchmark
+family's first instance (the plain set cover's: 28.84), where HiGHS then proves the
+optimum that the chain-cut MIP did not reach in 300 s.
 
 :func:`spines` enumerates the minimal spines breadth-first (an extension of a non-minimal
 spine is never minimal, so those are not extended), bounded by a count of states
 (``max_states``, work, not time). :func:`solve_spines` drops the spines whose allowed
 configurations cannot cover every feature, orders the rest by LP bound, and solves them
 one after the other, each from the best program so far when that is a point of its model
-(a cutoff row Σ x ≤ best − 1 instead was measured to slow HiGHS's proof several-fold): a
+(a cutoff row Σ x ≤ best − 1 instead was measured slower: 200 s of CPU without closing
+the bound, against 79 s to the proof without it): a
 spine whose LP bound reaches the best is closed without a MIP. The proven lower bound is
 the least over the spines of what each proved.
 """
