@@ -17,7 +17,8 @@ Lower bound, valid for every minimal program (``cycle_lower_bound_s``):
   its axis times. Also ≥ the round trip to the farthest feature's nearest station,
   ≥ an exact tour through one configuration for each of six remote features, and —
   while the gap is open, on ≤ 20,000 candidates — ≥ the shortest tour that obeys the
-  N_s rule through up to 10 tracked features (:mod:`lrplan.solve.chainfloor`).
+  N_s rule through up to 10 tracked features (:mod:`lrplan.solve.chainfloor`), on the
+  candidates that can be a station of a minimal program (:mod:`lrplan.solve.coverrows`).
 
 Upper bound: each candidate set is ordered exactly (Held-Karp, :mod:`lrplan.solve.sequence`),
 then improved: for that order, each station may be replaced by a configuration that sees
@@ -51,6 +52,7 @@ from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
 from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
+from .coverrows import fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
@@ -552,7 +554,9 @@ def _insert_feasibly(r: _Rows, rest: IntArray, j: int, n_s: int) -> IntArray | N
     from .sequence import orders_feasible
 
     m = rest.size
-    orders = np.array([np.insert(rest, p, j) for p in range(m + 1)], dtype=np.int64)
+    p, c = np.arange(m + 1)[:, None], np.arange(m + 1)[None, :]      # row p: j at position p
+    padded = np.concatenate([np.asarray(rest, dtype=np.int64), [j]])
+    orders = np.where(c < p, padded[np.minimum(c, m)], np.where(c == p, j, padded[c - 1]))
     ok = orders_feasible(orders, r.sph_words, n_s)
     if not ok.any():
         return None
@@ -732,7 +736,8 @@ def shortest_cycle(cov: BoolArray, sph: BoolArray, conf: IntArray, n_s: int, mot
         check()
         _final_order(r, state, n_s, orderer)
     if not quick and not _met(state):
-        _chain_bound(r, n_s, state, measuring_s, calib_lb, check)
+        known = [r.rows_of(state.best.stations)] + ([] if calib_set is None else [calib_set])
+        _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
     if r.conf.size <= MAX_ENUM_ROWS and r.sph.shape[1] <= 64 and not _met(state):
         _exact_small(r, n_s, m, state, orderer, measuring_s, check)
     state.lower_bound_s = min(state.lower_bound_s, state.best.cycle_s)
@@ -755,10 +760,12 @@ def _final_order(r: _Rows, state: CycleResult, n_s: int, orderer: Orderer) -> No
 
 
 def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
-                 check: Check) -> None:
+                 check: Check, known: list[IntArray]) -> None:
     """Raise the bound with the N_s-rule tour bound (:mod:`lrplan.solve.chainfloor`), run only
-    while the gap is open; each bound it proves goes into ``state`` at once (a stop keeps
-    it), its wall time into ``state.timings_s["chain_floor"]``."""
+    while the gap is open, on the rows that can be a station of a minimal program
+    (:mod:`lrplan.solve.coverrows`; ``known``: covering sets of m rows); each bound it proves
+    goes into ``state`` at once (a stop keeps it), its wall time into
+    ``state.timings_s["chain_floor"]``."""
     t0 = time.perf_counter()
     state.stats.update({"chain_floor": "size", "chain_floor_s": 0.0})
 
@@ -769,16 +776,54 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     try:
         if r.z.size <= MAX_BLOCK_NODES and r.sph.shape[1] <= MAX_SPHERES:
             state.stats["chain_floor"] = "stopped"       # until it ends by itself
-            rows = np.arange(r.z.size, dtype=np.int64)
+            can = minimal_cover_rows(r.cov, len(state.best.stations), known)
+            rows = np.flatnonzero(can.keep).astype(np.int64)
+            state.stats.update({"chain_floor_rows": int(rows.size), "cover_row_tests": can.tests})
             upper = state.best.cycle_s - measuring_s - calib_lb   # a travel that proves the best
             # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
-            d = r.dist(rows, rows) if r.z.size <= MAX_CHAIN_NODES else r.dist
-            found = chain_floor(r.cov, r.sph_words[:, 0].astype(np.int64), d,
+            d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
+                (lambda a, b: r.dist(rows[a], rows[b]))
+            found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
+            # split by calibration where the plain set cover needs m rows too (elsewhere a
+            # covering m-set has room, and the split raised no bound on the family)
+            if can.dropped > 0 and rows.size <= MAX_CHAIN_NODES and not _met(state):
+                _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
+
+
+def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
+                 travel_s: float, keep: BoolArray, check: Check) -> None:
+    """The bound split by calibration: a program's calibration is a whole number of spheres
+    × the time per sphere, at least K of them (the calibration model's bound). A program
+    with exactly K has only rows whose covering m-sets can see K spheres
+    (:func:`lrplan.solve.coverrows.fewest_spheres`), so its travel is at least the tour
+    bound on those rows; one with more pays another sphere. The bound is the lesser of the
+    two cases (≥ calibration bound + tour bound, since K spheres cost ≥ ``calib_lb``)."""
+    per = r.motion.time_per_sphere_s
+    if per <= 0.0:
+        return
+    m = len(state.best.stations)
+    k = int(np.ceil(calib_lb / per - 1e-9))
+    fewest, tests = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
+    rows = np.flatnonzero(fewest <= k + 1e-9).astype(np.int64)
+    state.stats.update({"level_spheres": k, "level_rows": int(rows.size), "level_tests": tests})
+    if rows.size == 0:
+        level = np.inf
+    elif rows.size == int(keep.sum()):      # the same rows: the same tour bound
+        level = travel_s
+    else:
+        check()
+        upper = state.best.cycle_s - measuring_s - k * per
+        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.dist(rows, rows),
+                            r.home_dist(rows), n_s, upper, check)
+        level = max(found.travel_s, travel_s)
+        state.stats["level_chain_floor_s"] = found.travel_s
+    bound = min(k * per + level, (k + 1) * per + travel_s) + measuring_s
+    state.lower_bound_s = max(state.lower_bound_s, bound)
 
 
 def _met(state: CycleResult) -> bool:
