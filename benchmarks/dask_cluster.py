@@ -47,7 +47,7 @@ import time
 from typing import Any
 
 import numpy as np
-from lrplan.app.batch import BatchJob, plan_cell
+from lrplan.app.batch import BatchJob, plan_cell, planning_work
 from lrplan.app.distributed import client_for, compute_visibility_distributed, run_auto, run_tasks
 from lrplan.app.example import example_cell
 from lrplan.model.cell import Cell
@@ -76,11 +76,16 @@ def _jobs(cells: list[tuple[Cell, int]]) -> list[tuple[str, tuple[Any, ...]]]:
     return [(c.name, (c, {**OPTIONS, "n_z": n, "n_theta": n}, False)) for c, n in cells]
 
 
+def _costs(cells: list[tuple[Cell, int]]) -> list[float]:
+    """What ``lrplan batch`` gives the scheduler (largest cells first on workers)."""
+    return [planning_work(c, {"n_z": n, "n_theta": n}) for c, n in cells]
+
+
 def default_seconds(cells: list[tuple[Cell, int]]) -> tuple[float, list[str]]:
     """(batch s, lrplan's notes on where it ran) with the default place (no --workers)."""
     notes: list[str] = []
     t0 = time.perf_counter()
-    outcomes = run_auto(plan_cell, _jobs(cells), note=notes.append)
+    outcomes = run_auto(plan_cell, _jobs(cells), note=notes.append, cost=_costs(cells))
     if any(o.state != "done" for o in outcomes):
         raise SystemExit("cells failed")
     return time.perf_counter() - t0, notes
@@ -97,7 +102,7 @@ def batch_seconds(cells: list[tuple[Cell, int]], workers: int) -> tuple[float, f
             client.run(importlib.import_module, "lrplan.app.pipeline")
         t1, cpu1 = time.perf_counter(), time.process_time()
         outcomes = run_tasks(plan_cell, _jobs([(j.cell, n) for j, (_, n) in zip(jobs, cells, strict=True)]),
-                             client)
+                             client, cost=_costs(cells))
         t2, cpu2 = time.perf_counter(), time.process_time()
     failed = [o.key for o in outcomes if o.state != "done"]
     if failed:

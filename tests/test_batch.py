@@ -355,25 +355,120 @@ def test_a_cell_whose_outputs_cannot_be_written_is_that_cell_s_error(tmp_path: P
     assert exit_code(rows, False) == 1
 
 
-def test_each_mesh_goes_to_the_cluster_once_and_the_cells_arrive_whole(client: Any) -> None:
+def test_each_mesh_goes_to_every_worker_once_and_the_cells_arrive_whole(client: Any) -> None:
     """Three cells with the same box (equal content, separate arrays): the box is sent once,
-    each task carries its cell without meshes, and every worker plans the whole cell (the
+    to every worker before any task (no task waits for a fetch from another worker), each
+    task carries its cell without meshes, and every worker plans the whole cell (the
     programs equal the in-process ones)."""
     from lrplan.app.distributed import _MeshPost
 
+    client.wait_for_workers(2, timeout=240)  # a worker killed by an earlier test restarts
     cells = [variant(k) for k in range(3)]
     options = {"time_limit_s": 60.0}
     post = _MeshPost(client)
-    packed = [post.pack((c, options, False)) for c in cells]
+    packed = post.pack_all([(c, options, False) for c in cells])
     assert len(post.sent) == 1
     assert all(where == (0,) and len(futures) == 1 and light.meshes == []
                for where, futures, light, *_ in packed)
+    holders = client.who_has(list(post.sent.values()))
+    assert [len(h) for h in holders.values()] == [len(client.scheduler_info()["workers"])]
+    assert post.pack((cells[0], options, False))[1] == packed[0][1]  # sent already: not again
     assert all(c.meshes for c in cells)  # the client's own cells keep their meshes
     out = run_tasks(plan_cell, [(c.name, (c, options, False)) for c in cells], client)
     here = [plan_cell(c, options, False) for c in cells]
     assert [o.state for o in out] == ["done"] * 3
     # repr: NaN fields compare equal
     assert [repr(bare(o.result.program)) for o in out] == [repr(bare(h.program)) for h in here]
+
+
+STARTED: list[int] = []
+
+
+def _record(k: int) -> int:
+    STARTED.append(k)
+    return k
+
+
+def test_the_largest_jobs_start_first_and_the_outcomes_keep_the_jobs_order() -> None:
+    """On a worker of one thread (in this process: it records the order it ran them), the
+    jobs run by cost, largest first (ties in the given order); the outcomes come back in
+    the jobs' order, and without costs the jobs run as given."""
+    jobs = [(f"j{k}", (k,)) for k in range(5)]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  dashboard_address=":0") as c, distributed.Client(c) as client:
+        STARTED.clear()
+        got = run_tasks(_record, jobs, client, cost=[1.0, 5.0, 3.0, 5.0, 2.0])
+        assert STARTED == [1, 3, 2, 4, 0]
+        assert [o.key for o in got] == [k for k, _ in jobs] and [o.result for o in got] == list(range(5))
+        STARTED.clear()
+        run_tasks(_record, jobs, client)
+        assert STARTED == list(range(5))
+        with pytest.raises(ValueError, match="2 costs for 5 jobs"):
+            run_tasks(_record, jobs, client, cost=[1.0, 2.0])
+
+
+def _a_function_of(k: int) -> Any:
+    return lambda: k * 10
+
+
+def test_a_result_plain_pickle_cannot_carry_comes_back_by_value(client: Any) -> None:
+    """Results travel pickled in one piece; one that pickle refuses (a lambda) goes by value."""
+    got = run_tasks(_a_function_of, [("f", (4,))], client)
+    assert got[0].state == "done" and got[0].result() == 40
+
+
+def test_planning_work_counts_the_grid_the_plan_samples() -> None:
+    """The cost a batch orders its cells by: the rays of the very grid ``grid`` samples
+    (cross-checked on the cell's own sampling, on samples per axis and on steps); a finer
+    grid is more work; a refused sampling is 0 (the task fails at once)."""
+    from lrplan.app.batch import planning_work
+    from lrplan.model.kinematics import estimate_grid
+
+    cell = example_cell()
+    for options in ({}, {"n_z": 7, "n_theta": 9}, {"z_step_mm": 125.0, "theta_step_deg": 7.5},
+                    {"n_z": 5, "theta_step_deg": 20.0}, {"z_step_mm": 0.0}):  # 0: the cell's own step
+        conf = grid(cell, **options)
+        assert planning_work(cell, options) == estimate_grid(cell, conf.n_z, conf.n_theta).rays > 0
+    assert planning_work(cell, {"n_z": 70, "n_theta": 70}) > planning_work(cell, {"n_z": 40, "n_theta": 40})
+    assert planning_work(cell, {"z_step_mm": 1e-9}) == 0.0
+
+
+def test_the_local_cluster_s_workers_use_one_thread_each_and_keep_dask_quiet(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """lrplan's own cluster: two workers on the machine's cores get one ray-cast (and BLAS)
+    thread each, glibc's malloc tuning, and dask's housekeeping at the measured intervals."""
+    from lrplan.app.distributed import WORKER_CONFIG, client_for
+
+    def settings() -> dict[str, Any]:
+        import dask
+        from lrplan.visibility.raycast import worker_threads
+
+        return {"threads": worker_threads(), "blas": os.environ.get("OPENBLAS_NUM_THREADS"),
+                "malloc": os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+                **{k: dask.config.get(k) for k in WORKER_CONFIG if "environ" not in k}}
+
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)  # put here by the module's plain cluster
+    before = dict(os.environ)
+    with client_for(2) as client:
+        got = list(client.run(settings).values())
+        assert dict(os.environ) == before  # this process is no worker: its threads stay its own
+    assert dict(os.environ) == before and len(got) == 2
+    want = {k: v for k, v in WORKER_CONFIG.items() if "environ" not in k}
+    for g in got:
+        assert g == {"threads": max(1, cores // 2), "blas": "1", "malloc": None, **want}
+
+
+def test_lrplan_threads_caps_the_ray_cast_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    from lrplan.visibility.raycast import worker_threads
+
+    cores = len(os.sched_getaffinity(0))
+    monkeypatch.setenv("LRPLAN_THREADS", "1")
+    assert worker_threads() == 1
+    monkeypatch.setenv("LRPLAN_THREADS", "64")
+    assert worker_threads() == cores
+    monkeypatch.setenv("LRPLAN_THREADS", "many")
+    assert worker_threads() == cores
 
 
 def test_the_warm_up_plans_a_valid_tiny_cell_on_every_worker(client: Any) -> None:

@@ -95,6 +95,28 @@ def plan_cell(cell: Cell, options: dict[str, Any], keep_visibility: bool) -> Cel
                     time.perf_counter() - t0, time.thread_time() - cpu0, time.process_time() - all0)
 
 
+def planning_work(cell: Cell, options: dict[str, Any]) -> float:
+    """A cell's expected planning work with these options, to start a batch's largest cells
+    first: the rays of its grid (lrplan.model.kinematics.estimate_grid, the sampling as
+    ``grid`` takes it from the options and the cell); 0 for a sampling step that cannot be
+    counted (its task fails at once)."""
+    from ..model.kinematics import _axis_count, estimate_grid
+
+    s, tt, tr = cell.sampling, cell.turntable, cell.track
+    z_step, t_step = options.get("z_step_mm"), options.get("theta_step_deg")
+    n_z = options.get("n_z") if options.get("n_z") is not None else (s.n_z if z_step is None else None)
+    n_t = options.get("n_theta") if options.get("n_theta") is not None else (
+        s.n_theta if t_step is None else None)
+    full_circle = tt.theta_max_deg - tt.theta_min_deg >= 360.0 - 1e-9
+    try:  # the counts grid() samples, without allocating them
+        nz = _axis_count(tr.z_min_mm, tr.z_max_mm, z_step or s.z_step_mm, n_z, False, "sampling")
+        nt = _axis_count(tt.theta_min_deg, tt.theta_max_deg, t_step or s.theta_step_deg, n_t, full_circle,
+                         "sampling")
+    except (LrplanError, TypeError, ZeroDivisionError):  # no step, or a step of 0
+        return 0.0
+    return float(estimate_grid(cell, nz, nt).rays)
+
+
 @dataclass
 class BatchJob:
     """One cell of a batch: where it came from, its output stem, and the loaded cell (or why not)."""
@@ -233,7 +255,8 @@ def run_batch(jobs: Sequence[BatchJob], directory: Path, formats: Sequence[str],
     from .distributed import run_auto
 
     outcomes = run_auto(plan_cell, [(j.name, (j.cell, options, keep_vis)) for j in runnable],
-                        workers=workers, scheduler=scheduler, progress=progress, on_done=write, note=note)
+                        workers=workers, scheduler=scheduler, progress=progress, on_done=write, note=note,
+                        cost=[planning_work(j.cell, options) for j in runnable if j.cell is not None])
     interrupted = any(o.state == "cancelled" for o in outcomes)
     by_job = {o.key: o for o in outcomes}
     final = [summary_row(j, by_job.get(j.name)) for j in jobs]
@@ -357,12 +380,14 @@ def sweep_rows(cell: Cell, deltas_deg: Sequence[float | None], samples_per_axis:
     that fails is logged with its error and left out."""
     from .sweep import finish_rows, row_settings
 
+    settings = row_settings(deltas_deg, samples_per_axis, adaptive)
     jobs = [(f"delta={d} samples={n}{' adaptive' if a else ''}", (d, n, a, time_limit_s, method, engine))
-            for d, n, a in row_settings(deltas_deg, samples_per_axis, adaptive)]
+            for d, n, a in settings]
     from .distributed import run_auto
 
     outcomes = run_auto(_sweep_row, jobs, workers=workers, scheduler=scheduler, shared=(cell,),
-                        progress=progress, note=note)
+                        progress=progress, note=note,
+                        cost=[planning_work(cell, {"n_z": n, "n_theta": n}) for _d, n, _a in settings])
     for o in outcomes:
         if o.state == "failed":
             log.error("sweep row %s failed: %s", o.key, o.error)

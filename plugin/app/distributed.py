@@ -37,7 +37,6 @@ from numpy.typing import NDArray
 from ..model.cell import Cell, MeshPart, validate_cell
 from ..model.kinematics import Configurations
 from ..visibility.engine import VISIBLE, Visibility, compute_visibility
-from ..visibility.raycast import worker_threads
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +69,10 @@ CLUSTER_HINT = "pip install 'lrplan[cluster]'"
 
 def default_workers() -> int:
     """Worker processes for the embedded cluster: the cores this process may use."""
-    return worker_threads()
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def cluster_available() -> bool:
@@ -115,9 +117,18 @@ def _quiet_dask(level: int) -> None:
 #: the local cluster's settings that matter for lrplan's tasks (measured by benchmarks/dask_cluster.py):
 #: - glibc's own malloc tuning: dask's MALLOC_TRIM_THRESHOLD_ turns off the dynamic mmap
 #:   threshold, and numpy's temporaries then cost page faults (the cycle search ran 3-8 × slower);
-#: - no statistical profiler: every 10 ms it takes the GIL from the task's tight numpy loops.
+#: - no statistical profiler: every 10 ms it takes the GIL from the task's tight numpy loops;
+#: - dask's housekeeping less often: its event-loop health check every 20 ms, memory check every
+#:   100 ms and system monitor every 500 ms, in the scheduler, each nanny and each worker, took
+#:   0.075 core of an idle 2-worker cluster (0.010 with these), on the cores the tasks use;
+#: - no active memory manager: it would drop the copies of the cells' meshes that every worker
+#:   is sent (:class:`_MeshPost`), to send them again to the next task.
 WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
-                 "distributed.worker.profile.enabled": False}
+                 "distributed.worker.profile.enabled": False,
+                 "distributed.admin.tick.interval": "1s",
+                 "distributed.admin.system-monitor.interval": "5s",
+                 "distributed.worker.memory.monitor-interval": "500ms",
+                 "distributed.scheduler.active-memory-manager.start": False}
 
 
 @contextlib.contextmanager
@@ -151,13 +162,34 @@ def client_for(workers: int | None = None, scheduler: str | None = None) -> Iter
     log.info("starting a local dask cluster of %d worker processes", n)
     # The scheduler's HTTP endpoint moves to a free port when 8787 is taken: no news.
     warnings.filterwarnings("ignore", message="Port 8787 is already in use", category=UserWarning)
-    with dask.config.set(WORKER_CONFIG):
-        with _workers_ignore_sigint():
+    # One thread of everything per worker when they share the cores (dask sets numpy's
+    # BLAS/OpenMP threads to 1; lrplan's ray casts read LRPLAN_THREADS).
+    threads = {"distributed.nanny.pre-spawn-environ.LRPLAN_THREADS": str(max(1, default_workers() // n))}
+    with dask.config.set({**WORKER_CONFIG, **threads}):
+        spawn_env = [*dask.config.get("distributed.nanny.pre-spawn-environ"), "PYTHONHASHSEED"]
+        with _environ_kept(spawn_env), _workers_ignore_sigint():
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                    silence_logs=level)
-        with cluster, Client(cluster) as client:
+        with _environ_kept(spawn_env), cluster, Client(cluster) as client:
             _warm(client, n)
             yield client
+
+
+@contextlib.contextmanager
+def _environ_kept(keys: Sequence[str]) -> Iterator[None]:
+    """This process's environment variables ``keys`` as they were, after the block: a dask
+    nanny puts its workers' variables into its own process's environment to spawn them (and
+    again when it restarts one), and this process is not a worker (its ray casts would
+    take the workers' one thread, its later subprocesses their settings)."""
+    before = {k: os.environ.get(k) for k in keys}
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _warm(client: Any, n: int) -> None:
@@ -201,27 +233,56 @@ def _suspicious(keys: list[str], dask_scheduler: Any = None) -> dict[str, int]:
 
 def run_tasks(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]], client: Any = None, *,
               shared: tuple[Any, ...] = (), progress: Progress | None = None,
-              on_done: Callable[[Outcome], None] | None = None) -> list[Outcome]:
+              on_done: Callable[[Outcome], None] | None = None,
+              cost: Sequence[float] | None = None) -> list[Outcome]:
     """Run ``fn(*shared, *args)`` for every (key, args) job; outcomes in the jobs' order.
 
     ``fn`` must be a module-level function (worker processes import it). ``shared``
     values (a cell every task plans, say) go to each worker once, not with every task.
     ``on_done`` is called in this process as each task finishes (in completion order);
     ``progress(done, total)`` after it. Ctrl-C cancels the tasks not yet done (state
-    "cancelled").
+    "cancelled"). ``cost``: each job's expected work (any unit, :func:`planning_work`):
+    on a cluster the largest start first, so that the batch ends on short tasks and no
+    worker waits long for the last one (the order changes no result).
     """
     if client is None:
         return _run_here(fn, [(key, (*shared, *args)) for key, args in jobs], progress, on_done)
-    sent = tuple(client.scatter(list(shared), broadcast=True, hash=False)) if shared else ()
-    meshes = _MeshPost(client)
-    return _run_on_cluster(_with_meshes, [(key, (fn, *meshes.pack((*sent, *args)))) for key, args in jobs],
-                           client, progress, on_done)
+    sent = list(client.scatter(list(shared), broadcast=True, hash=False)) if shared else []
+    packed = _MeshPost(client).pack_all([args for _key, args in jobs])
+    tasks = [(key, (fn, sent, where, meshes, _blob(light)))
+             for (key, _args), (where, meshes, *light) in zip(jobs, packed, strict=True)]
+    return _run_on_cluster(_with_meshes, tasks, client, progress, on_done, _longest_first(cost, len(jobs)))
+
+
+def _blob(value: Any) -> bytes:
+    """``value`` pickled into one bytes object, its arrays inside it. A task's arguments and
+    result go between the processes so: dask would send each numpy array as a frame of its
+    own, and a program's ~600 small arrays then cost more to send and receive than to pickle."""
+    import pickle
+
+    try:
+        return pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    except (pickle.PicklingError, AttributeError, TypeError):  # a lambda, a local class: by value
+        import cloudpickle
+
+        return bytes(cloudpickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def _longest_first(cost: Sequence[float] | None, n: int) -> list[int]:
+    """The jobs' order of submission: by ``cost``, largest first (ties and no cost: as given)."""
+    if cost is None:
+        return list(range(n))
+    if len(cost) != n:
+        raise ValueError(f"{len(cost)} costs for {n} jobs")
+    return sorted(range(n), key=lambda i: -float(cost[i]))
 
 
 class _MeshPost:
     """The cells' meshes sent to the cluster once each (by content: two cells with the same
-    fixture share its arrays), each task carrying its cells without their meshes and the
-    meshes' futures (dask hands a task the data of the futures in its arguments)."""
+    fixture share its arrays), to every worker before the first task (a task then starts at
+    once, with no fetch from another worker), each task carrying its cells without their
+    meshes and the meshes' futures (dask hands a task the data of the futures in its
+    arguments)."""
 
     def __init__(self, client: Any):
         self.client = client
@@ -236,31 +297,40 @@ class _MeshPost:
             digest.update(arr.data)
         return digest.digest()
 
-    def future(self, mesh: MeshPart) -> Any:
-        k = self.key(mesh)
-        if k not in self.sent:
-            [self.sent[k]] = self.client.scatter([mesh], hash=False)
-        return self.sent[k]
-
     def pack(self, args: tuple[Any, ...]) -> tuple[Any, ...]:
         """(the positions of the cells, their meshes' futures, the arguments with light cells)."""
+        return self.pack_all([args])[0]
+
+    def pack_all(self, jobs: Sequence[tuple[Any, ...]]) -> list[tuple[Any, ...]]:
+        """:meth:`pack` of every job's arguments, the meshes not sent yet sent in one go."""
         from dataclasses import replace
 
-        where = [i for i, a in enumerate(args) if isinstance(a, Cell)]
-        futures = [[self.future(m) for m in args[i].meshes] for i in where]
-        light = tuple(replace(a, meshes=[]) if i in where else a for i, a in enumerate(args))
-        return (tuple(where), futures, *light)
+        wheres = [[i for i, a in enumerate(args) if isinstance(a, Cell)] for args in jobs]
+        keys = [[[self.key(m) for m in args[i].meshes] for i in where]
+                for args, where in zip(jobs, wheres, strict=True)]
+        new: dict[bytes, MeshPart] = {}
+        for args, where, cell_keys in zip(jobs, wheres, keys, strict=True):
+            for i, ks in zip(where, cell_keys, strict=True):
+                new.update((k, m) for k, m in zip(ks, args[i].meshes, strict=True) if k not in self.sent)
+        if new:
+            futures = self.client.scatter(list(new.values()), broadcast=True, hash=False)
+            self.sent.update(zip(new, futures, strict=True))
+        return [(tuple(where), [[self.sent[k] for k in ks] for ks in cell_keys],
+                 *(replace(a, meshes=[]) if i in where else a for i, a in enumerate(args)))
+                for args, where, cell_keys in zip(jobs, wheres, keys, strict=True)]
 
 
-def _with_meshes(fn: Callable[..., Any], where: tuple[int, ...], meshes: list[list[MeshPart]],
-                 *args: Any) -> Any:
-    """On a worker: the task's cells given their meshes back, then ``fn`` of the arguments."""
+def _with_meshes(fn: Callable[..., Any], shared: list[Any], where: tuple[int, ...],
+                 meshes: list[list[MeshPart]], blob: bytes) -> bytes:
+    """On a worker: the task's arguments unpickled (``blob``) after the ``shared`` values, its
+    cells given their meshes back, then ``fn`` of them; the result pickled (:func:`_blob`)."""
+    import pickle
     from dataclasses import replace
 
-    full = list(args)
+    args = list(pickle.loads(blob))
     for i, parts in zip(where, meshes, strict=True):
-        full[i] = replace(full[i], meshes=list(parts))
-    return fn(*full)
+        args[i] = replace(args[i], meshes=list(parts))
+    return _blob(fn(*shared, *args))
 
 
 def warm_up() -> float:
@@ -298,18 +368,19 @@ def _warm_up_cell() -> Cell:
 def run_auto(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]], *,
              workers: int | None = None, scheduler: str | None = None, shared: tuple[Any, ...] = (),
              progress: Progress | None = None, on_done: Callable[[Outcome], None] | None = None,
-             note: Callable[[str], None] | None = None) -> list[Outcome]:
+             note: Callable[[str], None] | None = None, cost: Sequence[float] | None = None) -> list[Outcome]:
     """:func:`run_tasks` where it pays: the given ``workers``/``scheduler``; by default the
     first task here, then the rest on a local cluster only if they would take at least
-    ``PAYOFF`` × ``CLUSTER_START_S`` here (judged by the first task's time: the place
-    changes how long the batch takes, never a result). ``note(text)``: where it ran and why."""
+    ``PAYOFF`` × ``CLUSTER_START_S`` here (judged by the first task's time, scaled by the
+    jobs' ``cost`` when given: the place changes how long the batch takes, never a
+    result). ``note(text)``: where it ran and why."""
     say = note or (lambda text: log.info("%s", text))
     reason = in_process_reason(workers, scheduler)
     if workers is not None or scheduler_address(scheduler) is not None or reason is not None:
         if reason is not None and reason != "--workers 1":
             say(f"planning in this process ({reason})")
         with client_for(1 if reason is not None else workers, scheduler) as client:
-            return run_tasks(fn, jobs, client, shared=shared, progress=progress, on_done=on_done)
+            return run_tasks(fn, jobs, client, shared=shared, progress=progress, on_done=on_done, cost=cost)
     t0, cpu0 = time.perf_counter(), time.thread_time()
     first = _run_here(fn, [(key, (*shared, *args)) for key, args in jobs[:1]],
                       (lambda d, _t: progress(d, len(jobs))) if progress else None, on_done)
@@ -317,7 +388,9 @@ def run_auto(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]]
     if not rest or any(o.state == "cancelled" for o in first):
         return first + [Outcome(key, "cancelled") for key, _ in rest]
     wall = time.perf_counter() - t0
-    estimate = wall * len(rest)
+    rest_cost = None if cost is None else list(cost[1:])
+    scale = len(rest) if cost is None or not cost[0] > 0 else sum(cost[1:]) / cost[0]
+    estimate = wall * scale
     n = min(default_workers(), len(rest))
 
     def later(done: int, _total: int) -> None:
@@ -330,7 +403,8 @@ def run_auto(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]]
         return first + run_tasks(fn, rest, None, shared=shared, progress=later, on_done=on_done)
     say(f"planning the other {len(rest)} on {n} worker processes")
     with client_for(n) as client:
-        return first + run_tasks(fn, rest, client, shared=shared, progress=later, on_done=on_done)
+        return first + run_tasks(fn, rest, client, shared=shared, progress=later, on_done=on_done,
+                                 cost=rest_cost)
 
 
 def _stay_here(estimate_s: float, workers: int, cpu_share: float) -> str | None:
@@ -374,12 +448,19 @@ def _run_here(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]
 
 
 def _run_on_cluster(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]], client: Any,
-                    progress: Progress | None, on_done: Callable[[Outcome], None] | None) -> list[Outcome]:
+                    progress: Progress | None, on_done: Callable[[Outcome], None] | None,
+                    order: Sequence[int]) -> list[Outcome]:
+    """The jobs as tasks, submitted in ``order`` and run in it (each a priority one below the
+    one before: a worker that is free takes the next in that order); their results are
+    pickled (:func:`_blob`)."""
+    import pickle
+
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # unique keys: the same job twice is two runs (pure=False)
-    futures = [client.submit(fn, *args, key=f"lrplan-{token}-{i}", pure=False)
-               for i, (_key, args) in enumerate(jobs)]
+    submitted = {i: client.submit(fn, *jobs[i][1], key=f"lrplan-{token}-{i}", pure=False,
+                                  priority=len(order) - rank) for rank, i in enumerate(order)}
+    futures = [submitted[i] for i in range(len(jobs))]
     position = {f.key: i for i, f in enumerate(futures)}
     outcomes = [Outcome(key, "cancelled") for key, _ in jobs]
     done = 0
@@ -387,7 +468,7 @@ def _run_on_cluster(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any,
         for future in as_completed(futures):
             i = position[future.key]
             if future.status == "finished":
-                outcomes[i] = Outcome(jobs[i][0], "done", result=future.result())
+                outcomes[i] = Outcome(jobs[i][0], "done", result=pickle.loads(future.result()))
             else:
                 outcomes[i] = Outcome(jobs[i][0], "failed", error=_error_text(future.exception()))
             done += 1

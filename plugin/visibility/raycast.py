@@ -101,11 +101,15 @@ def embree_available() -> bool:
 
 
 def worker_threads() -> int:
-    """CPU cores this process may use (for Embree's per-thread ray batches)."""
+    """Threads for Embree's ray batches: the CPU cores this process may use, at most
+    ``LRPLAN_THREADS`` when that is set (lrplan's local cluster sets it in its worker
+    processes: the workers share the cores, one each)."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
+        cores = max(1, os.cpu_count() or 1)
+    cap = os.environ.get("LRPLAN_THREADS", "").strip()
+    return max(1, min(cores, int(cap))) if cap.isdigit() else cores
 
 
 def default_edge_margin_mm(vertices: FloatArray) -> float:
