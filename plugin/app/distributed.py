@@ -371,9 +371,9 @@ def run_auto(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]]
              note: Callable[[str], None] | None = None, cost: Sequence[float] | None = None) -> list[Outcome]:
     """:func:`run_tasks` where it pays: the given ``workers``/``scheduler``; by default the
     first task here, then the rest on a local cluster only if they would take at least
-    ``PAYOFF`` × ``CLUSTER_START_S`` here (judged by the first task's time, scaled by the
-    jobs' ``cost`` when given: the place changes how long the batch takes, never a
-    result). ``note(text)``: where it ran and why."""
+    ``PAYOFF`` × ``CLUSTER_START_S`` here (judged by the first task's time: the place
+    changes how long the batch takes, never a result); ``cost`` orders the tasks on
+    workers (:func:`run_tasks`). ``note(text)``: where it ran and why."""
     say = note or (lambda text: log.info("%s", text))
     reason = in_process_reason(workers, scheduler)
     if workers is not None or scheduler_address(scheduler) is not None or reason is not None:
@@ -389,8 +389,7 @@ def run_auto(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]]
         return first + [Outcome(key, "cancelled") for key, _ in rest]
     wall = time.perf_counter() - t0
     rest_cost = None if cost is None else list(cost[1:])
-    scale = len(rest) if cost is None or not cost[0] > 0 else sum(cost[1:]) / cost[0]
-    estimate = wall * scale
+    estimate = wall * len(rest)  # not scaled by cost: rays overstate how a plan's time grows
     n = min(default_workers(), len(rest))
 
     def later(done: int, _total: int) -> None:
