@@ -249,9 +249,13 @@ def run_tasks(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]
         return _run_here(fn, [(key, (*shared, *args)) for key, args in jobs], progress, on_done)
     sent = list(client.scatter(list(shared), broadcast=True, hash=False)) if shared else []
     packed = _MeshPost(client).pack_all([args for _key, args in jobs])
-    tasks = [(key, (fn, sent, where, meshes, _blob(light)))
-             for (key, _args), (where, meshes, *light) in zip(jobs, packed, strict=True)]
-    return _run_on_cluster(_with_meshes, tasks, client, progress, on_done, _longest_first(cost, len(jobs)))
+
+    def task(i: int) -> tuple[Any, ...]:
+        where, meshes, *light = packed[i]
+        return (fn, sent, where, meshes, _blob(light))
+
+    return _run_on_cluster(_with_meshes, [key for key, _ in jobs], task, client, progress, on_done,
+                           _longest_first(cost, len(jobs)))
 
 
 def _blob(value: Any) -> bytes:
@@ -446,42 +450,44 @@ def _run_here(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]
     return outcomes
 
 
-def _run_on_cluster(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]], client: Any,
-                    progress: Progress | None, on_done: Callable[[Outcome], None] | None,
+def _run_on_cluster(fn: Callable[..., Any], keys: Sequence[str], task: Callable[[int], tuple[Any, ...]],
+                    client: Any, progress: Progress | None, on_done: Callable[[Outcome], None] | None,
                     order: Sequence[int]) -> list[Outcome]:
-    """The jobs as tasks, submitted in ``order`` and run in it (each a priority one below the
-    one before: a worker that is free takes the next in that order); their results are
-    pickled (:func:`_blob`)."""
+    """``fn(*task(i))`` for every job ``i`` as a task, submitted in ``order`` and run in it
+    (each a priority one below the one before: a worker that is free takes the next in
+    that order), each task's arguments made as it is submitted (the first starts while the
+    others are packed); the results are pickled (:func:`_blob`)."""
     import pickle
 
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]  # unique keys: the same job twice is two runs (pure=False)
-    submitted = {i: client.submit(fn, *jobs[i][1], key=f"lrplan-{token}-{i}", pure=False,
-                                  priority=len(order) - rank) for rank, i in enumerate(order)}
-    futures = [submitted[i] for i in range(len(jobs))]
-    position = {f.key: i for i, f in enumerate(futures)}
-    outcomes = [Outcome(key, "cancelled") for key, _ in jobs]
+    n = len(keys)
+    futures: dict[int, Any] = {}
+    outcomes = [Outcome(key, "cancelled") for key in keys]
     done = 0
     try:
-        for future in as_completed(futures):
+        for rank, i in enumerate(order):
+            futures[i] = client.submit(fn, *task(i), key=f"lrplan-{token}-{i}", pure=False, priority=n - rank)
+        position = {f.key: i for i, f in futures.items()}
+        for future in as_completed(list(futures.values())):
             i = position[future.key]
             if future.status == "finished":
-                outcomes[i] = Outcome(jobs[i][0], "done", result=pickle.loads(future.result()))
+                outcomes[i] = Outcome(keys[i], "done", result=pickle.loads(future.result()))
             else:
-                outcomes[i] = Outcome(jobs[i][0], "failed", error=_error_text(future.exception()))
+                outcomes[i] = Outcome(keys[i], "failed", error=_error_text(future.exception()))
             done += 1
             if on_done:
                 on_done(outcomes[i])
             if progress:
-                progress(done, len(jobs))
+                progress(done, n)
     except KeyboardInterrupt:
-        log.warning("interrupted: cancelling %d pending tasks", len(jobs) - done)
-        client.cancel([f for f in futures if not f.done()])
+        log.warning("interrupted: cancelling %d pending tasks", n - done)
+        client.cancel([f for f in futures.values() if not f.done()])
     with contextlib.suppress(Exception):  # a retry note is not worth failing the batch for
-        died = client.run_on_scheduler(_suspicious, [f.key for f in futures])
-        for f in futures:
-            outcomes[position[f.key]].retried = died.get(f.key, 0) > 0
+        died = client.run_on_scheduler(_suspicious, [f.key for f in futures.values()])
+        for i, f in futures.items():
+            outcomes[i].retried = died.get(f.key, 0) > 0
     return outcomes
 
 
