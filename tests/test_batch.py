@@ -403,8 +403,9 @@ def test_the_largest_jobs_start_first_and_the_outcomes_keep_the_jobs_order() -> 
         STARTED.clear()
         run_tasks(_record, jobs, client)
         assert STARTED == list(range(5))
-        with pytest.raises(ValueError, match="2 costs for 5 jobs"):
-            run_tasks(_record, jobs, client, cost=[1.0, 2.0])
+        for where in (client, None):
+            with pytest.raises(ValueError, match="2 costs for 5 jobs"):
+                run_tasks(_record, jobs, where, cost=[1.0, 2.0])
 
 
 def _a_function_of(k: int) -> Any:

@@ -245,6 +245,7 @@ def run_tasks(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]
     on a cluster the largest start first, so that the batch ends on short tasks and no
     worker waits long for the last one (the order changes no result).
     """
+    order = _longest_first(cost, len(jobs))
     if client is None:
         return _run_here(fn, [(key, (*shared, *args)) for key, args in jobs], progress, on_done)
     sent = list(client.scatter(list(shared), broadcast=True, hash=False)) if shared else []
@@ -254,8 +255,7 @@ def run_tasks(fn: Callable[..., Any], jobs: Sequence[tuple[str, tuple[Any, ...]]
         where, meshes, *light = packed[i]
         return (fn, sent, where, meshes, _blob(light))
 
-    return _run_on_cluster(_with_meshes, [key for key, _ in jobs], task, client, progress, on_done,
-                           _longest_first(cost, len(jobs)))
+    return _run_on_cluster(_with_meshes, [key for key, _ in jobs], task, client, progress, on_done, order)
 
 
 def _blob(value: Any) -> bytes:
