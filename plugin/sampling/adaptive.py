@@ -3,6 +3,12 @@
 Starts from a coarse uniform grid and adds configurations in rounds, each followed by a
 re-solve (station count only; the cycle time is optimised once, on the final set):
 
+* **the ranges' ends** (the first round, alone; :func:`range_ends`): the track's ends at
+  every θ of the coarse θ step / ``range_end_division``, and on a limited table the θ
+  limits at every z of the coarse z step / that — stations gather at the ends, where the
+  coarse grid's last row may stop short and a stencil reaches only from a centre near them;
+* **station lines** (:func:`station_lines`): the turntable swept at each station's height,
+  at the coarse θ step / ``station_line_division``, each height once;
 * **stencil**: the 8 neighbours at half the local spacing of every chosen station, of
   every configuration that covers a *hard* feature (one that at most ``hard_count``
   chain-reachable configurations cover) but is not chain-reachable, and of every maximal
@@ -45,7 +51,7 @@ Rounds stop when
   count, with the count equal to the set-cover lower bound of the enlarged set. This one
   is a heuristic over the lattice: the lattice bound and the gap to it are reported
   (``adaptive_lattice_lower_bound``, ``adaptive_proven_over_lattice``), or
-* the counted work is done: ``max_rounds`` rounds, or the configuration budget (16 × the
+* the counted work is done: ``max_rounds`` rounds, or the configuration budget (12 × the
   coarse grid's configurations, at least 2,048, over all rounds).
 
 No clock sizes a round: each re-solve runs to its own end (its effort is counted), and the
@@ -78,7 +84,7 @@ from ..solve.feasibility import reachable_configurations
 from ..solve.flow import TIME_LIMIT, Solution, solve
 from ..solve.reduce import dominated_rows
 from ..visibility.engine import Visibility, VisibilityEngine
-from ..visibility.windows import WindowRuns, group_hull_runs, window_candidates
+from ..visibility.windows import WindowRuns, group_hull_runs, window_candidates, window_thetas
 from .lattice import (
     Counterexamples,
     Lattice,
@@ -91,10 +97,12 @@ from .lattice import (
 log = logging.getLogger(__name__)
 
 
-# Where a configuration came from (AdaptiveResult.origin).
-COARSE, STENCIL, WINDOW, SPHERE_BOUNDARY, CERTIFICATE = 0, 1, 2, 3, 4
+# Where a configuration came from (AdaptiveResult.origin); a round takes its candidates in
+# descending order of these codes (certificate first, stencil last) when the budget binds.
+COARSE, STENCIL, STATION_LINE, WINDOW, SPHERE_BOUNDARY, RANGE_END, CERTIFICATE = 0, 1, 2, 3, 4, 5, 6
 ORIGINS = {COARSE: "coarse grid", STENCIL: "stencil", WINDOW: "visibility window",
-           SPHERE_BOUNDARY: "sphere boundary", CERTIFICATE: "lattice certificate"}
+           SPHERE_BOUNDARY: "sphere boundary", CERTIFICATE: "lattice certificate", RANGE_END: "range ends",
+           STATION_LINE: "station line"}
 # Coordinates are compared after rounding to 0.001 mm / 0.001°.
 _KEY_SCALE = 1000.0
 
@@ -119,7 +127,9 @@ class AdaptiveOptions:
     The rounds' work is counted, never timed: at most ``max_rounds`` rounds, and at most
     :meth:`configuration_budget` new configurations over all of them (a round that would
     pass it takes its candidates in the generators' order — certificate, sphere boundary,
-    window, stencil — up to the budget, and is the last).
+    window, station line, stencil — up to the budget, and is the last).
+    range_end_division / station_line_division: the ranges' ends and the station lines are
+    sampled at the coarse step / this (rounded to the finest step; 0: not at all).
     """
 
     finest_z_mm: float = 1.0
@@ -132,13 +142,15 @@ class AdaptiveOptions:
     maximal_depth: int = 4
     certify: bool = False
     certify_attempts: int = 3
-    configurations_per_coarse: float = 16.0
+    configurations_per_coarse: float = 12.0
     min_configurations: int = 2048
+    range_end_division: int = 8
+    station_line_division: int = 8
 
     def configuration_budget(self, coarse: int) -> int:
         """The configurations the rounds may add over the ``coarse`` grid's: that many
-        times ``configurations_per_coarse`` (a quarter of its step on both axes), at least
-        ``min_configurations``."""
+        times ``configurations_per_coarse`` (16 would be as many as a grid at a quarter of
+        its step on both axes), at least ``min_configurations``."""
         return max(int(self.min_configurations), int(np.ceil(self.configurations_per_coarse * coarse)))
 
     @classmethod
@@ -267,6 +279,43 @@ def _fresh(keys_old: IntArray, z: FloatArray, t: FloatArray) -> IntArray:
 # Refinement generators (pure functions of arrays)
 
 
+def _line_step(coarse: float, division: int, finest: float) -> float:
+    """``coarse`` / ``division`` rounded to a multiple of ``finest`` (at least ``finest``)."""
+    return finest * max(1.0, float(np.round(coarse / division / finest)))
+
+
+def range_ends(cell: Cell, coarse_step: tuple[float, float], division: int, finest_z_mm: float,
+               finest_theta_deg: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The ends of the axes' ranges sampled densely: the track's ends z_min and z_max at
+    every θ of ``coarse θ step / division`` (rounded to the finest step), and on a limited
+    table θ_min and θ_max at every z of ``coarse z step / division``.
+
+    Stations gather at the ends of the ranges (the track's top sees down into the part,
+    its bottom up under it), where the coarse grid's last row may stop short of z_max and a
+    stencil reaches only at half its centre's spacing. These lines are 1-D, so cheap.
+    Returns z, θ and their spacing (z, θ): the line's step along it, the coarse step across.
+    Ranges are applied by the caller (:func:`on_lattice`).
+    """
+    tt, tr = cell.turntable, cell.track
+    cz, ct = coarse_step
+    step_t = _line_step(ct, division, finest_theta_deg)
+    thetas = window_thetas(cell, step_t)
+    z_ends = np.unique([tr.z_min_mm, tr.z_max_mm])
+    z = np.repeat(z_ends, len(thetas))
+    t = np.tile(thetas, len(z_ends))
+    sz, st = np.full(len(z), cz), np.full(len(z), step_t)
+    if not _full_circle(cell):
+        step_z = _line_step(cz, division, finest_z_mm)
+        n = int(np.floor((tr.z_max_mm - tr.z_min_mm) / step_z + 1e-9)) + 1
+        zs = np.unique(np.append(tr.z_min_mm + step_z * np.arange(n), tr.z_max_mm))
+        t_ends = np.unique([tt.theta_min_deg, tt.theta_max_deg])
+        z = np.concatenate([z, np.tile(zs, len(t_ends))])
+        t = np.concatenate([t, np.repeat(t_ends, len(zs))])
+        sz = np.concatenate([sz, np.full(len(zs) * len(t_ends), step_z)])
+        st = np.concatenate([st, np.full(len(zs) * len(t_ends), ct)])
+    return z, t, sz, st
+
+
 def stencil(z_mm: FloatArray, theta_deg: FloatArray, spacing_z_mm: FloatArray,
             spacing_theta_deg: FloatArray, finest_z_mm: float, finest_theta_deg: float
             ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -377,6 +426,8 @@ class _Samples:
     coarse_step: tuple[float, float]  # the coarse grid's step (mm, degrees)
     attempts: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # per feature
     merge_attempts: dict[tuple[int, int], int] = field(default_factory=dict)  # per station pair
+    swept_heights: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # station lines
+    ends_sampled: bool = False  # the ranges' ends (range_ends), proposed once, in the first round
 
     @property
     def z(self) -> FloatArray:
@@ -456,12 +507,64 @@ def _merge_candidates(s: _Samples, stations: IntArray, opt: AdaptiveOptions
     return z, t
 
 
+def station_lines(cell: Cell, heights_mm: FloatArray, coarse_theta_deg: float, division: int,
+                  finest_theta_deg: float) -> tuple[FloatArray, FloatArray]:
+    """The turntable swept at each height: every θ of ``coarse θ step / division`` (rounded
+    to the finest step) from θ_min, at each z of ``heights_mm``. Returns z, θ.
+
+    A station's height is one from which the radar looks into the part past the fixture and
+    the frames; a minimal program's other stations often share it at another θ, beyond the
+    reach of any stencil (on the family's door the 13-station program was found on the line
+    of a 14-station program's station, 66° round the table from it). The lines share their
+    θ samples, so a round's lines are cast as a few z on each of those θ."""
+    thetas = window_thetas(cell, _line_step(coarse_theta_deg, division, finest_theta_deg))
+    z = np.repeat(np.asarray(heights_mm, dtype=np.float64), len(thetas))
+    return z, np.tile(thetas, len(heights_mm))
+
+
+def _new_station_lines(s: _Samples, stations: IntArray, opt: AdaptiveOptions
+                       ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`station_lines` at the stations' heights not swept yet (each height once).
+    Spacing: a quarter of the coarse z step across the line, its θ step along it."""
+    heights = np.unique(s.z[stations]) if opt.station_line_division > 0 else np.zeros(0)
+    keys = np.round(heights * _KEY_SCALE).astype(np.int64)
+    fresh = ~np.isin(keys, s.swept_heights)
+    s.swept_heights = np.union1d(s.swept_heights, keys)
+    cz, ct = s.coarse_step
+    z, t = station_lines(s.cell, heights[fresh], ct, max(opt.station_line_division, 1), opt.finest_theta_deg)
+    step_t = _line_step(ct, max(opt.station_line_division, 1), opt.finest_theta_deg)
+    return z, t, np.full(len(z), max(opt.finest_z_mm, 0.25 * cz)), np.full(len(z), step_t)
+
+
+def _range_end_round(s: _Samples, opt: AdaptiveOptions, found: tuple[FloatArray, FloatArray]
+                     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.uint8]]:
+    """The first round's configurations: what a refuted certificate ``found``, and the
+    ranges' ends (:func:`range_ends`), not sampled yet."""
+    cz, ct = s.coarse_step
+    z, t, sz, st = range_ends(s.cell, s.coarse_step, opt.range_end_division, opt.finest_z_mm,
+                              opt.finest_theta_deg) if opt.range_end_division > 0 else (np.zeros(0),) * 4
+    n = len(found[0])
+    z, t = on_lattice(s.cell, np.concatenate([found[0], z]), np.concatenate([found[1], t]), opt.finest_z_mm,
+                      opt.finest_theta_deg)
+    sz = np.concatenate([np.full(n, max(opt.finest_z_mm, 0.25 * cz)), sz])
+    st = np.concatenate([np.full(n, max(opt.finest_theta_deg, 0.25 * ct)), st])
+    origin = np.concatenate([np.full(n, CERTIFICATE, dtype=np.uint8), np.full(len(z) - n, RANGE_END,
+                                                                               dtype=np.uint8)])
+    new = _fresh(_keys(s.z, s.t), z, t)
+    return z[new], t[new], sz[new], st[new], origin[new]
+
+
 def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
              found: tuple[FloatArray, FloatArray] = (np.zeros(0), np.zeros(0))
              ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.uint8]]:
     """One round's new configurations (in range, not yet sampled): z, θ, spacing z/θ, origin;
     ``found``: lattice configurations refuted certificates found (each sees two witnesses)."""
     cell = s.cell
+    if not s.ends_sampled:  # the first round: the ranges' ends alone
+        s.ends_sampled = True
+        first = _range_end_round(s, opt, found)
+        if len(first[0]):
+            return first
     stations = np.asarray(stations, dtype=np.int64)
     hard, reach = _hard_features(s, opt.hard_count)
     covers_hard = s.vis.coverage[:, hard].any(axis=1)
@@ -479,15 +582,17 @@ def _propose(s: _Samples, stations: IntArray, opt: AdaptiveOptions,
     s.spacing_t[centre] = np.maximum(0.5 * s.spacing_t[centre], opt.finest_theta_deg)
     zh, th = _hard_window_candidates(s, hard, opt)
     zm, tm = _merge_candidates(s, stations, opt)
+    zl, tl, szl, stl = _new_station_lines(s, stations, opt)
     n_w = len(found[0]) + len(zh) + len(zm)  # certificate and window candidates: 1/4 coarse step
     szw = np.full(n_w, max(opt.finest_z_mm, 0.25 * cz))
     stw = np.full(n_w, max(opt.finest_theta_deg, 0.25 * ct))
     # a point several generators propose is credited to the first: certificate, boundary,
-    # window, stencil
+    # window, station line, stencil
     parts = [(found[0], found[1], szw[:len(found[0])], stw[:len(found[0])], CERTIFICATE),
              (zb, tb, szb, stb, SPHERE_BOUNDARY),
              (np.concatenate([zh, zm]), np.concatenate([th, tm]), szw[len(found[0]):], stw[len(found[0]):],
               WINDOW),
+             (zl, tl, szl, stl, STATION_LINE),
              (zs, ts, szs, sts, STENCIL)]
     z, t, sz, st = (np.concatenate([part[k] for part in parts]) for k in range(4))
     origin = np.concatenate([np.full(len(part[0]), part[4], dtype=np.uint8) for part in parts])
@@ -562,10 +667,10 @@ def refine(cell: Cell, coarse: Configurations, *, options: AdaptiveOptions | Non
     limit = _Limit(clock, clock() + float(time_limit_s))
     t0 = time.perf_counter()
     eng = VisibilityEngine.of(cell, engine)
-    vis = eng.compute(coarse)
     runs, lattice = finest_lattice(cell, opt.finest_z_mm, opt.finest_theta_deg)
     hz, ht = coarse_spacing(cell, coarse)
     n, f = len(coarse), len(cell.features)
+    vis = eng.compute(coarse)
     s = _Samples(cell, vis, np.full(n, hz), np.full(n, ht), np.full(n, COARSE, dtype=np.uint8),
                  np.zeros(n, dtype=bool), runs, lattice, (hz, ht), np.zeros(f, dtype=np.int64))
     s.maximal = ~dominated_rows(s.rows(vis))
