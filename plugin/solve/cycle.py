@@ -336,27 +336,28 @@ def calibration_floor(cov: BoolArray, sph: BoolArray, n_s: int, m: int, per_sphe
     return max(0.0, lower), (None if sol is None else rows[sol]), stats
 
 
-CALIBRATION_NODES_PER_ROW = 10     # branch-and-bound nodes per allowed row, per spine's cover
+CALIBRATION_NODES_PER_ROW = 10     # branch-and-bound nodes per allowed row, per union's MIP
 CALIBRATION_MIN_NODES = 200
-CALIBRATION_MAX_SPINES = 64        # weighted covers solved one by one; more: the chain-cut MIP
+CALIBRATION_MAX_SPINES = 64        # more minimal spines: the chain-cut MIP
 
 
 def _spine_calibration(c: BoolArray, s: BoolArray, n_s: int, m: int, time_limit_s: float
                        ) -> tuple[int, IntArray | None, dict[str, Any]] | None:
     """The least number of spheres measured by a covering N_s-feasible set of at most m
-    rows: (spheres, a set of exactly m rows or None, stats), or None when the spines are
-    more than CALIBRATION_MAX_SPINES (the chain-cut MIP then).
+    rows: (spheres, a set of exactly m rows or None, stats), or None when the minimal
+    spines are more than CALIBRATION_MAX_SPINES (the chain-cut MIP then).
 
     A feasible set holds every type of one minimal spine P and otherwise only rows with
     ≥ N_s spheres inside U(P), and every such set is feasible (the spines module's text):
-    so the least is the least over the covering spines of a set cover weighted by the
-    spheres each row sees, P's types forced, Σ x ≤ m. "At most m" relaxes "exactly m" (the
-    bound stays valid, and equals it when m is the least feasible count); it also keeps the
-    dominance pruning exact (a dominated row's stand-in may already be in the set). Each
-    cover is solved to within less than one sphere (so its bound, rounded up, is its
-    optimum) with at most CALIBRATION_NODES_PER_ROW nodes per allowed row (at least
-    CALIBRATION_MIN_NODES); a cover stopped there, or by the time limit, gives its proven
-    dual bound instead, so the floor stays valid.
+    so the least is, over the unions U of the covering spines, a set cover of the rows
+    inside U weighted by the spheres each row sees, with Σ x ≤ m and one spine of union U
+    chosen (a binary u_P each, Σ u_P = 1) whose types it must hold (:func:`_union_cover`).
+    "At most m" relaxes "exactly m" (the bound stays valid, and equals it when m is the
+    least feasible count); it also keeps the dominance pruning exact (a dominated row's
+    stand-in may already be in the set). Each MIP is solved to within less than one sphere
+    (so its bound, rounded up, is its optimum) with at most CALIBRATION_NODES_PER_ROW
+    nodes per allowed row (at least CALIBRATION_MIN_NODES); one stopped there, or by the
+    time limit, gives its proven dual bound instead, so the floor stays valid.
     """
     from .methods import Deadline, spines
 
@@ -367,64 +368,63 @@ def _spine_calibration(c: BoolArray, s: BoolArray, n_s: int, m: int, time_limit_
     deadline = Deadline(time_limit_s)
     weight = s.sum(axis=1)
     usable = weight >= n_s
-    allowed = [np.flatnonzero(usable & ((masks[type_of] & ~np.int64(p.union)) == 0)) for p in sp]
-    lps = [_weighted_spine_cover(c, weight, type_of, allowed[k], p.types, m, deadline.left(), False)
-           for k, p in enumerate(sp)]
-    stats: dict[str, Any] = {"spines": len(sp), "spine_mips": 0, "mip_nodes": 0, "node_limited": 0}
+    groups: dict[int, list[tuple[int, ...]]] = {}
+    for p in sp:
+        groups.setdefault(p.union, []).append(p.types)
+    stats: dict[str, Any] = {"spines": len(sp), "spine_unions": len(groups), "mip_nodes": 0,
+                             "node_limited": 0}
     proved: list[int] = []
     best: tuple[int, IntArray] | None = None
-    # least LP bound first: once a spine's rounded-up LP bound reaches the best set found,
-    # so do all the later ones (none can lower the floor)
-    lp_lower = [_rounded_bound(res) for res in lps]
-    for k in sorted(range(len(sp)), key=lambda j: (lp_lower[j], j)):
-        lower = lp_lower[k]
-        if lps[k].status == "infeasible" or (best is not None and lower >= best[0]):
-            break
-        res = lps[k]
-        if res.status != "optimal" or res.x is None or \
-                not np.all(np.isclose(res.x, np.round(res.x))):      # else: the LP's is the optimum
-            res = _weighted_spine_cover(c, weight, type_of, allowed[k], sp[k].types, m,
-                                        deadline.left(), True)
-            stats["spine_mips"] += 1
-            stats["mip_nodes"] += res.nodes
-            if res.status == "interrupted":
-                raise KeyboardInterrupt
-            if res.status == "infeasible":
-                continue
-            stats["node_limited"] += int(res.status != "optimal")
-            lower = max(lower, _rounded_bound(res))
+    for union in sorted(groups):
+        allowed = np.flatnonzero(usable & ((masks[type_of] & ~np.int64(union)) == 0))
+        res = _union_cover(c, weight, type_of, allowed, groups[union], m, deadline.left())
+        stats["mip_nodes"] += res.nodes
+        if res.status == "interrupted":
+            raise KeyboardInterrupt
+        if res.status == "infeasible":
+            continue
+        stats["node_limited"] += int(res.status != "optimal")
+        lower = max(0, int(np.ceil(res.bound - 1e-6))) if np.isfinite(res.bound) else 0
         proved.append(lower)
         if res.x is not None and res.status == "optimal" and (best is None or lower < best[0]):
-            best = (lower, allowed[k][res.x > 0.5].astype(np.int64))
+            best = (lower, allowed[res.x[:allowed.size] > 0.5].astype(np.int64))
     stats["status"] = "optimal" if stats["node_limited"] == 0 else "node_limit"
     floor = min(proved) if proved else 0
     chosen = best[1] if best is not None and best[0] == floor and best[1].size == m else None
     return floor, (None if chosen is None else np.sort(chosen)), stats
 
 
-def _rounded_bound(res: Any) -> int:
-    """What a weighted cover's run proves, rounded up (whole spheres); 0 without a bound,
-    a large number when infeasible."""
-    if res.status == "infeasible":
-        return 1 << 30
-    return max(0, int(np.ceil(res.bound - 1e-6))) if np.isfinite(res.bound) else 0
-
-
-def _weighted_spine_cover(c: BoolArray, weight: IntArray, type_of: IntArray, allowed: IntArray,
-                          types: tuple[int, ...], m: int, time_limit_s: float, integer: bool) -> Any:
-    """min Σ weight x over ``allowed`` rows: cover every feature, ≥ 1 row of each of
-    ``types``, Σ x ≤ m (its LP, or a HiGHS MIP within less than one unit, node-limited)."""
+def _union_cover(c: BoolArray, weight: IntArray, type_of: IntArray, allowed: IntArray,
+                 spine_types: list[tuple[int, ...]], m: int, time_limit_s: float) -> Any:
+    """min Σ weight x over the ``allowed`` rows: cover every feature, Σ x ≤ m, one spine
+    chosen (u_P, Σ u = 1) and ≥ 1 row of each type τ of the chosen one
+    (Σ_{i of τ} x_i ≥ Σ_{P ∋ τ} u_P): a HiGHS MIP within less than one unit, node-limited."""
     from .mip import INF, Mip
 
-    n = allowed.size
-    mip = Mip(weight[allowed].astype(np.float64), np.zeros(n), np.ones(n),
-              np.ones(n, dtype=bool) if integer else None)
+    n, q = allowed.size, len(spine_types)
+    mip = Mip(np.concatenate([weight[allowed].astype(np.float64), np.zeros(q)]), np.zeros(n + q),
+              np.ones(n + q), np.ones(n + q, dtype=bool))
     mip.add_bool_rows(np.ascontiguousarray(c[allowed].T), 1.0, INF)
-    mip.add_bool_rows(type_of[allowed][None, :] == np.array(types)[:, None], 1.0, INF)
+    types = np.array(sorted({t for p in spine_types for t in p}), dtype=np.int64)
+    has = type_of[allowed][None, :] == types[:, None]                         # (T, n)
+    holds = np.array([[t in p for p in spine_types] for t in types.tolist()])  # (T, q), few
+    mip.add_rows(np.zeros(types.size), np.full(types.size, INF), *_signed_csr(has, holds, n))
+    mip.add_triplets(np.zeros(q, dtype=np.int64), n + np.arange(q), np.ones(q), 1, 1.0, 1.0)
     mip.add_triplets(np.zeros(n, dtype=np.int64), np.arange(n), np.ones(n), 1, -INF, float(m))
     mip.h.setOptionValue("mip_abs_gap", 1.0 - 1e-6)
     mip.h.setOptionValue("mip_max_nodes", max(CALIBRATION_MIN_NODES, CALIBRATION_NODES_PER_ROW * n))
     return mip.solve(time_limit_s)
+
+
+def _signed_csr(plus: BoolArray, minus: BoolArray, offset: int
+                ) -> tuple[NDArray[np.int32], NDArray[np.int32], FloatArray]:
+    """CSR rows Σ_{plus} x_j − Σ_{minus} x_{offset+j} (each row: its plus then minus columns)."""
+    from .mip import csr
+
+    pr, pc = np.nonzero(plus)
+    mr, mc = np.nonzero(minus)
+    return csr(np.concatenate([pr, mr]), np.concatenate([pc, mc + offset]),
+               np.concatenate([np.ones(pr.size), -np.ones(mr.size)]), plus.shape[0])
 
 
 # --------------------------------------------------------------------------- improvement
