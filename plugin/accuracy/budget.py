@@ -103,14 +103,20 @@ Solver = Callable[[BoolArray], Solution]
 def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Visibility,
                      budget_mm: FloatArray, solver: Solver, *, samples: int = 2000, seed: int = 0,
                      max_rounds: int = 5, verify_monte_carlo: bool = True,
-                     margin: float | None = None) -> BudgetResult:
+                     margin: float | None = None, count_solver: Solver | None = None,
+                     early_stop: bool = True) -> BudgetResult:
     """The fewest stations whose every feature meets ``budget_mm`` (F,) (module docstring).
 
     ``solver(coverage)`` returns a :class:`~lrplan.solve.flow.Solution` for a coverage matrix
     (the caller binds spheres, N_s, motion and options). Planning holds each feature to its
     target budget · (1 − ``margin``) (default the cell's ``budget_margin``): a feature meets
     it when its linearised u95 is within the target and (``verify_monte_carlo``) its Monte
-    Carlo u95 within the budget."""
+    Carlo u95 within the budget. ``early_stop`` ends a round once it cannot be kept, with the
+    same result: once the best program meets every feature, when its solver's count or its
+    repaired program reaches that program's count (:func:`_round_solution`); a round no better
+    by the linearised check alone is not verified by Monte Carlo (which only adds failures).
+    False runs every round to its end. ``count_solver`` (optional) returns ``solver``'s count
+    for less work (no cycle-time search): such a round asks it first."""
     budget = np.asarray(budget_mm, dtype=np.float64)
     m = cell.budget.budget_margin if margin is None else float(margin)
     target = budget * (1.0 - m)
@@ -133,16 +139,29 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     best_run: tuple[tuple[int, int], Solution, IntArray, IntArray, BoolArray, Any] | None = None
     while rounds < max_rounds:
         rounds += 1
-        sol = solver(allowed)
+        met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
+        got = _round_solution(solver, count_solver, allowed, met_with)
+        if got is None:
+            break  # the solver needs no fewer stations than the best program (logged there)
+        sol = got
         if rounds == 1:
             bound, proven = sol.station_lower_bound, sol.stations_proven
-        order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed)
+        # a best program meeting every feature is beaten only with fewer stations (_round_solution)
+        order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
+        if met_with is not None and len(order) >= met_with:
+            log.info("budget round %d: %d stations after the repair, no fewer than the best program's",
+                     rounds, len(order))
+            break
         if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
             order = network_complete(prob, order, allowed, completion_limit(len(order)))
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
-        if verify_monte_carlo and not fail.any():
+        # the Monte Carlo can only add failures: a round no better by the linearised check alone
+        # is no better with it (the round is not kept), so it is verified only when it could be
+        lin_key = (int((prob.seen & ~impossible & ~unshown & (best > target)).sum()), len(order))
+        if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
+                                                      or not early_stop):
             assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
             mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)
             fail = (mc > budget) & ~prob.exempt & prob.seen
@@ -162,16 +181,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
             u95 = prob.evaluate(order, allowed)[2]
             if not prob.failing(u95.min(axis=0, initial=np.inf)).any():
                 break  # the solver's own program met it (its count is the solver's best)
-        # drop the pairs that failed in this chain (heuristic step, module docstring), re-solve
-        before = int(allowed.sum())
-        for t, c in enumerate(order):
-            allowed[c, (u95[t] > target) & ~impossible] = False
-        if int(allowed.sum()) == before:  # over by Monte Carlo only: the same round would repeat
-            mc_only = np.flatnonzero(fail & (fs >= 0))
-            allowed[order[fs[mc_only]], mc_only] = False
-        emptied = seen & ~allowed.any(axis=0)
-        allowed[:, emptied] = vis.coverage[:, emptied]
-        prob.exempt |= emptied
+        _drop_failed(prob, allowed, order, u95, fs, fail, impossible)  # heuristic step; re-solve
     assert best_run is not None
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
@@ -185,13 +195,54 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     res = _result(prob, sol, order, fs, fail, over, best_achievable, rounds, bound, proven, assessed, notes)
     res.budget_mm = budget
     res.target_mm = target
-    res.stats["budget_margin"] = m
-    res.stats["budget_bounds"] = "u95_mm (the 95 % radius of each feature's 3-D position error)"
-    res.stats["registration_strategy"] = cell.registration.strategy
-    res.stats["budget_features_achievable"] = int((seen & ~impossible).sum())
-    if cell.registration.strategy == "chain":  # achievable by the floor, no chain program known to meet
-        res.stats["budget_features_without_chain_witness"] = int(unshown.sum())
+    res.stats.update(_budget_stats(cell, m, int((seen & ~impossible).sum()), int(unshown.sum())))
     return res
+
+
+def _drop_failed(prob: _Problem, allowed: BoolArray, order: IntArray, u95: FloatArray, fs: IntArray,
+                 fail: BoolArray, impossible: BoolArray) -> None:
+    """Drop from ``allowed`` (in place) the pairs that failed in this program's chain (the
+    iteration's heuristic step, module docstring); when only the Monte Carlo failed, the
+    failing features' own station pairs (the same round would repeat). Features left with no
+    pair get all their covered pairs back and are exempted (measured best effort)."""
+    before = int(allowed.sum())
+    for t, c in enumerate(order):
+        allowed[c, (u95[t] > prob.budget) & ~impossible] = False
+    if int(allowed.sum()) == before:  # over by Monte Carlo only: the same round would repeat
+        mc_only = np.flatnonzero(fail & (fs >= 0))
+        allowed[order[fs[mc_only]], mc_only] = False
+    emptied = prob.seen & ~allowed.any(axis=0)
+    allowed[:, emptied] = prob.vis.coverage[:, emptied]
+    prob.exempt |= emptied
+
+
+def _budget_stats(cell: Cell, margin: float, achievable: int, unshown: int) -> dict[str, Any]:
+    """The budget's settings and counts in the result's stats."""
+    out: dict[str, Any] = {
+        "budget_margin": margin,
+        "budget_bounds": "u95_mm (the 95 % radius of each feature's 3-D position error)",
+        "registration_strategy": cell.registration.strategy,
+        "budget_features_achievable": achievable}
+    if cell.registration.strategy == "chain":  # achievable by the floor, no chain program known to meet
+        out["budget_features_without_chain_witness"] = unshown
+    return out
+
+
+def _round_solution(solver: Solver, count_solver: Solver | None, allowed: BoolArray,
+                    met_with: int | None) -> Solution | None:
+    """The round's solution; None when the round cannot beat a best program that meets every
+    feature with ``met_with`` stations: the solver's program has no fewer, and the repair and
+    the network completion only insert or append stations (a move keeps the count). The
+    count does not depend on the cycle-time search, so ``count_solver`` (none: ``solver``)
+    answers first; ``solver`` then gives the round's program."""
+    if met_with is None:
+        return solver(allowed)
+    sol = (count_solver or solver)(allowed)
+    if len(sol.stations) >= met_with:
+        log.info("budget round: the solver needs %d stations, no fewer than the best program's %d",
+                 len(sol.stations), met_with)
+        return None
+    return solver(allowed) if count_solver is not None else sol
 
 
 def _chain_witness(prob: _Problem, allowed: BoolArray,

@@ -124,7 +124,8 @@ def _moves(prob: _Problem, order: IntArray) -> tuple[IntArray, IntArray]:
     return trials[ok], first[ok]
 
 
-def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions: int = 8) -> IntArray:
+def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions: int = 8,
+            stop_at: int | None = None) -> IntArray:
     """Greedy insertions (up to ``max_insertions`` = 8 steps a round, stopping when none helps or
     the plan's work limit is spent): add the station (any configuration, at any position
     that keeps the N_s rule) that most lowers the failing features, then their total excess.
@@ -133,14 +134,16 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
 
     Each step screens the insertions cheaply (:func:`_screen`), then evaluates the best
     EXACT_PER_STEP exactly on every station and feature (:meth:`_Problem.u95`, the shared
-    prefix copied); ties go to the first in screening order. Deterministic: no clock."""
+    prefix copied); ties go to the first in screening order. ``stop_at``: stop once the program
+    has that many stations (a caller that keeps a program only if it has fewer). Deterministic:
+    no clock."""
     u95 = prob.evaluate(order, allowed)[2]
     best = u95.min(axis=0, initial=np.inf)
     chain = prob.cell.registration.strategy == "chain"
     states: list[Any] | None = None  # chain: the prefix states of ``order``, kept from its evaluation
     for _ in range(max_insertions):  # steps: insertions, and the chain's moves between them
         count, excess = prob.score(best)
-        if count == 0 or prob.work >= prob.work_limit:
+        if count == 0 or prob.work >= prob.work_limit or (stop_at is not None and len(order) >= stop_at):
             break
         if chain and states is None:
             states = prob.prefix_states(order)

@@ -349,7 +349,8 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
             cell, cell.instrument, conf, vis,
             budgets_mm(cell.budget, cell.feature_names, tolerance_spans_mm(cell)),
             lambda cov: solve(cov, vis.spheres, cell.n_s, motion, **kwargs),
-            samples=cell.budget.samples, seed=cell.budget.seed)
+            samples=cell.budget.samples, seed=cell.budget.seed,
+            count_solver=lambda cov: solve(cov, vis.spheres, cell.n_s, motion, count_only=True, **kwargs))
         solution = budget.solution
         assigned = budget.assignment_visibility
     else:
