@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 import signal
@@ -324,6 +325,29 @@ def test_shared_task_data_reaches_every_task(client: Any) -> None:
     assert [o.result for o in here] == [o.result for o in there] == [{"k": 3, "value": 9.0}, None,
                                                                      {"k": 7, "value": 49.0}]
     assert here[1].error == there[1].error == "row -1: negative"
+
+
+def _warns(k: int) -> int:
+    logging.getLogger("lrplan.visibility.onpart").warning("cell %d: a feature point off the part", k)
+    return k
+
+
+def test_a_tasks_warnings_reach_the_user_from_a_worker_as_in_process(client: Any,
+                                                                     caplog: pytest.LogCaptureFixture) -> None:
+    """A cell's warnings, logged while a worker plans it, are said again in this process under
+    their own logger: the same records as planning it here gives (a worker's log is not the
+    user's terminal)."""
+    jobs = [(f"w{k}", (k,)) for k in (1, 2)]
+    said = {}
+    for where in (None, client):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger="lrplan"):
+            got = run_tasks(_warns, jobs, where)
+        assert [o.result for o in got] == [1, 2]
+        said[where is None] = sorted((r.name, r.levelno, r.getMessage()) for r in caplog.records
+                                     if r.name == "lrplan.visibility.onpart")
+    assert said[True] == said[False] == [
+        ("lrplan.visibility.onpart", logging.WARNING, f"cell {k}: a feature point off the part") for k in (1, 2)]
 
 
 def test_sweep_rows_on_the_cluster_equal_serial(cluster: Any, cell_folder: Path, capsys: Any) -> None:

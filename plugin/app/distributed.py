@@ -334,7 +334,45 @@ def _with_meshes(fn: Callable[..., Any], shared: list[Any], where: tuple[int, ..
     args = list(pickle.loads(blob))
     for i, parts in zip(where, meshes, strict=True):
         args[i] = replace(args[i], meshes=list(parts))
-    return _blob(fn(*shared, *args))
+    with _kept_warnings() as said:
+        result = fn(*shared, *args)
+    return _blob((result, said))
+
+
+class _Said(logging.Handler):
+    """lrplan's warnings (and errors) of one task on a worker, kept as (logger, level, text)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.records: list[tuple[str, int, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append((record.name, record.levelno, record.getMessage()))
+
+
+@contextlib.contextmanager
+def _kept_warnings() -> Iterator[list[tuple[str, int, str]]]:
+    """On a worker, the warnings lrplan logs during the block, to be said again by the client
+    (:func:`_say_again`): a worker's own log is not the user's terminal, and a cell's warning
+    (a feature off the part, a unit assumed) must reach the user wherever the cell was planned."""
+    logger = logging.getLogger("lrplan")
+    said = _Said()
+    level = logger.level
+    logger.addHandler(said)
+    if logger.getEffectiveLevel() > logging.WARNING:
+        logger.setLevel(logging.WARNING)
+    try:
+        yield said.records
+    finally:
+        logger.removeHandler(said)
+        logger.setLevel(level)
+
+
+def _say_again(records: Sequence[tuple[str, int, str]]) -> None:
+    """A task's warnings from a worker, logged here under their own loggers, as planning the
+    task in this process would have logged them."""
+    for name, level, text in records:
+        logging.getLogger(name).log(level, "%s", text)
 
 
 def warm_up() -> float:
@@ -473,7 +511,9 @@ def _run_on_cluster(fn: Callable[..., Any], keys: Sequence[str], task: Callable[
         for future in as_completed(list(futures.values())):
             i = position[future.key]
             if future.status == "finished":
-                outcomes[i] = Outcome(keys[i], "done", result=pickle.loads(future.result()))
+                result, said = pickle.loads(future.result())
+                _say_again(said)
+                outcomes[i] = Outcome(keys[i], "done", result=result)
             else:
                 outcomes[i] = Outcome(keys[i], "failed", error=_error_text(future.exception()))
             done += 1
