@@ -332,8 +332,7 @@ def _warns(k: int) -> int:
     return k
 
 
-def test_a_tasks_warnings_reach_the_user_from_a_worker_as_in_process(client: Any,
-                                                                     caplog: pytest.LogCaptureFixture) -> None:
+def test_a_tasks_warnings_reach_the_user_from_a_worker(client: Any, caplog: pytest.LogCaptureFixture) -> None:
     """A cell's warnings, logged while a worker plans it, are said again in this process under
     their own logger: the same records as planning it here gives (a worker's log is not the
     user's terminal)."""
@@ -346,8 +345,9 @@ def test_a_tasks_warnings_reach_the_user_from_a_worker_as_in_process(client: Any
         assert [o.result for o in got] == [1, 2]
         said[where is None] = sorted((r.name, r.levelno, r.getMessage()) for r in caplog.records
                                      if r.name == "lrplan.visibility.onpart")
-    assert said[True] == said[False] == [
-        ("lrplan.visibility.onpart", logging.WARNING, f"cell {k}: a feature point off the part") for k in (1, 2)]
+    want = [("lrplan.visibility.onpart", logging.WARNING, f"cell {k}: a feature point off the part")
+            for k in (1, 2)]
+    assert said[True] == said[False] == want
 
 
 def test_sweep_rows_on_the_cluster_equal_serial(cluster: Any, cell_folder: Path, capsys: Any) -> None:
