@@ -1,5 +1,5 @@
 """The rows that can be a station of a minimal program (lrplan.solve.coverrows) against
-brute force over every set of m rows, and the N_s-rule tour bound on them against the
+brute force over every set of m rows (with the N_s rule: every rule-abiding set), and the N_s-rule tour bound on them against the
 shortest minimal program found by trying every set and order."""
 
 from __future__ import annotations
@@ -8,11 +8,12 @@ import itertools
 
 import numpy as np
 import pytest
-from _brute import coverable_target, feasible_set, min_cycle, min_stations, random_instance
+from _brute import coverable_target, feasible_set, feasible_sets, members, min_cycle, min_stations, \
+    random_instance
 from lrplan.model.kinematics import Motion
 from lrplan.solve.bits import pack_rows
 from lrplan.solve.chainfloor import chain_floor
-from lrplan.solve.coverrows import cover_within, fewest_spheres, minimal_cover_rows
+from lrplan.solve.coverrows import chain_rows, cover_within, fewest_spheres, minimal_cover_rows
 from lrplan.solve.flow import solve
 
 
@@ -215,3 +216,93 @@ def test_level_bound_never_above_the_shortest_minimal_cycle() -> None:
         raised += int(bound > k * per + travel + 1e-9)
         checked += 1
     assert checked >= 20 and raised >= 1
+
+
+def _in_some_program(cov: np.ndarray, sph: np.ndarray, n_s: int, m: int) -> np.ndarray:
+    """(n,) bool: row c belongs to some rule-abiding set of ≤ m rows covering every column."""
+    n = cov.shape[0]
+    out = np.zeros(n, dtype=bool)
+    for mask in feasible_sets(sph, n_s):
+        idx = members(mask, n)
+        if 0 < len(idx) <= m and cov[idx].any(axis=0).all():
+            out[idx] = True
+    return out
+
+
+def _sphere_instance(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int]:
+    """≤ 6 spheres (every chain cut up front), rows that see nothing to cover among them."""
+    n, s, f = int(rng.integers(5, 10)), int(rng.integers(4, 7)), int(rng.integers(3, 9))
+    sph = rng.random((n, s)) < rng.uniform(0.4, 0.8)
+    cov = rng.random((n, f)) < rng.uniform(0.15, 0.45)
+    cov[rng.integers(0, n, 2)] = False
+    return cov, sph, int(rng.integers(2, 4))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_chain_rows_are_exactly_those_in_some_rule_abiding_program(seed: int) -> None:
+    """With tests enough, the rows the sphere-rule test keeps are exactly those brute force
+    puts in some N_s-feasible covering set of ≤ m rows (m the fewest, and one more),
+    certificates or none; with no tests every such row stays; and the test leaves out rows
+    the plain set-cover test keeps."""
+    rng = np.random.default_rng(60 + seed)
+    checked = beyond = 0
+    for _ in range(25):
+        cov, sph, n_s = _sphere_instance(rng)
+        target = coverable_target(cov, sph, n_s)
+        k = min_stations(cov, sph, n_s, target)
+        if not k:
+            continue
+        cov = cov[:, target]
+        for m in (k, k + 1):
+            brute = _in_some_program(cov, sph, n_s, m)
+            plain = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
+            assert (plain | ~brute).all()
+            got = chain_rows(cov, sph, n_s, m, plain, [], max_tests=10_000)
+            assert np.array_equal(got.keep, brute), (cov.astype(int), sph.astype(int), n_s, m)
+            known = [np.array(members(x, cov.shape[0])) for x in sorted(feasible_sets(sph, n_s))
+                     if 0 < bin(x).count("1") <= m and cov[members(x, cov.shape[0])].any(axis=0).all()]
+            with_known = chain_rows(cov, sph, n_s, m, plain, known[:1], max_tests=10_000)
+            assert np.array_equal(with_known.keep, brute)
+            assert (chain_rows(cov, sph, n_s, m, plain, [], max_tests=0).keep == plain).all()
+            beyond += int((plain & ~brute).any())
+            checked += 1
+    assert checked >= 20 and beyond >= 3
+
+
+def test_a_known_program_certifies_without_a_test() -> None:
+    """Three features, spheres 0–3 (N_s 3): rows 0 → 1 → 2 are a program (row 1 shares
+    spheres 1–3 with row 0, row 2 shares 0, 2, 3); row 3 holds row 2's private feature
+    and its spheres (in, no test); row 4 sees feature 0 but only spheres 0, 1, 4 — no
+    program of ≤ 3 rows can reach it (out, one test), though the plain cover test keeps it."""
+    cov = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [1, 0, 0]], dtype=bool)
+    sph = np.array([[1, 1, 1, 1, 0], [0, 1, 1, 1, 0], [1, 0, 1, 1, 0], [1, 0, 1, 1, 1],
+                    [1, 1, 0, 0, 1]], dtype=bool)
+    plain = minimal_cover_rows(cov, 3, [np.array([0, 1, 2])]).keep
+    assert plain.all()
+    got = chain_rows(cov, sph, 3, 3, plain, [np.array([0, 1, 2])])
+    assert got.keep.tolist() == [True, True, True, True, False] and got.tests == 1
+    assert _in_some_program(cov, sph, 3, 3).tolist() == got.keep.tolist()
+
+
+def test_tour_bound_on_chain_rows_never_above_a_minimal_program() -> None:
+    """The N_s-rule tour bound on the rows the sphere-rule test keeps never exceeds the
+    shortest tour of any minimal program (all sets, all orders)."""
+    rng = np.random.default_rng(23)
+    checked = 0
+    for _ in range(80):
+        cov, sph, n_s = _sphere_instance(rng)
+        n = cov.shape[0]
+        target = coverable_target(cov, sph, n_s)
+        m = min_stations(cov, sph, n_s, target)
+        if not m:
+            continue
+        cov = cov[:, target]
+        mo = Motion(rng.uniform(0, 1000, n), rng.uniform(-180, 180, n), home_z_mm=0.0,
+                    home_theta_deg=0.0, speed_mm_s=100.0, speed_deg_s=10.0)
+        exact = min_cycle(cov, sph, n_s, np.ones(cov.shape[1], dtype=bool), m, mo)
+        plain = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
+        keep = chain_rows(cov, sph, n_s, m, plain, [], max_tests=10_000).keep
+        got = _floor(cov, sph, n_s, mo, keep)
+        assert got <= exact + 1e-9
+        checked += 1
+    assert checked >= 20

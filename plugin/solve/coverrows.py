@@ -19,6 +19,11 @@ The test runs per distinct feature set (a "type") and propagates both ways:
 Effort is counted: at most ``max_tests`` MIPs (default :func:`test_limit`), each with a
 node limit; a type left untested, or a MIP that stops on its node limit, stays in (only
 leaving a row in can lower the bound, so the bound stays valid). Same input, same rows.
+
+Where the plain set cover needs fewer than m rows (the N_s rule costs stations) this test
+keeps every row; :func:`chain_rows` then keeps the sphere rule: per (feature set, sphere
+set) type, the chain MIP with the row forced in decides whether some N_s-feasible covering
+set of ≤ m rows holds it.
 """
 
 from __future__ import annotations
@@ -213,3 +218,119 @@ def _fewest_cover(types: BoolArray, fewest: IntArray, rest: BoolArray, size: int
         return np.inf
     bound = res.value if res.status == "optimal" else res.bound
     return float(max(0.0, bound) + low * size) if np.isfinite(bound) else float(low * size)
+
+
+def chain_rows(cov: BoolArray, sph: BoolArray, n_s: int, m: int, keep: BoolArray,
+               known: list[IntArray], max_tests: int | None = None) -> CoverRows:
+    """The rows of ``keep`` that may be a station of an N_s-feasible covering set of ≤ m
+    rows: the set cover test of :func:`minimal_cover_rows` with the sphere rule kept.
+
+    Per distinct (feature set, sphere set) type among the kept rows, the chain MIP of
+    :class:`lrplan.solve.methods.chains.ChainModel` (every chain cut up front) with the
+    row forced in, on the rows no other row dominates (a station of a feasible set can be
+    swapped for a row that sees its features and its spheres: the order stays feasible,
+    and a row there twice is kept once), ≤ m stations. Infeasible: the type is out, and
+    every type inside it (features and spheres) too. A feasible set found, or one of
+    ``known``, puts in each type that holds a member's spheres and its private features.
+    At most ``max_tests`` MIPs (default :func:`test_limit`), most features first, each
+    ≤ ``MIP_NODES`` nodes; a type untested or stopped stays in. With too many spheres
+    for the cuts up front, no test: ``keep`` as given.
+    """
+    from .methods.chains import MAX_UPFRONT_CUTS, all_sphere_sets
+    from .reduce import dominated_rows
+
+    n = cov.shape[0]
+    keep = np.asarray(keep, dtype=bool)
+    cuts = all_sphere_sets(sph, n_s, max_sets=MAX_UPFRONT_CUTS) if n else None
+    if cuts is None or cov.shape[1] == 0 or not keep.any():
+        return CoverRows(keep.copy(), 0, 0, int(n - keep.sum()))
+    limit = test_limit(m) if max_tests is None else int(max_tests)
+    both = np.concatenate([cov, sph], axis=1)
+    words, first, inv = np.unique(pack_rows(both), axis=0, return_index=True, return_inverse=True)
+    inv = inv.reshape(-1)
+    state = np.zeros(first.size, dtype=np.int8)          # 0 untested, 1 in, -1 out
+    state[np.setdiff1d(np.arange(first.size), inv[keep])] = -1
+    inside = _contains(words, words)                     # inside[a, b]: type b holds type a
+    free = np.flatnonzero(~dominated_rows(both))         # the other stations of a test
+    for x in known:
+        _certify(cov, sph, n_s, m, words, inv, state, np.asarray(x, dtype=np.int64))
+    tests = 0
+    # the most features first: an infeasible one puts out every type inside it
+    order = np.argsort(-cov[first].sum(axis=1), kind="stable")
+    for t in order.tolist():
+        if tests >= limit:
+            break
+        if state[t] != 0:
+            continue
+        tests += 1
+        out, found = _forced_chain(cov, sph, n_s, m, cuts, free, int(first[t]))
+        if out:
+            state[inside[:, t] & (state == 0)] = -1      # the types inside it: out too
+        elif found is not None:
+            _certify(cov, sph, n_s, m, words, inv, state, found)
+    kept = keep & (state >= 0)[inv]
+    return CoverRows(kept, int(first.size), tests, int(n - kept.sum()))
+
+
+def _certify(cov: BoolArray, sph: BoolArray, n_s: int, m: int, words: NDArray[np.uint64],
+             inv: IntArray, state: NDArray[np.int8], x: IntArray) -> None:
+    """Mark in the types able to replace a member of ``x`` when it is an N_s-feasible
+    covering set of ≤ m rows (each type holding a member's spheres and the features only
+    that member sees there); anything else certifies nothing."""
+    from .feasibility import is_feasible
+
+    x = np.unique(x)
+    if x.size == 0 or x.size > m or not cov[x].any(axis=0).all() or not is_feasible(sph[x], n_s):
+        return
+    sub = cov[x]
+    private = sub & (sub.sum(axis=0) == 1)[None, :]
+    need = pack_rows(np.concatenate([private, sph[x]], axis=1))
+    ok = _contains(words, need).any(axis=0)
+    state[ok & (state == 0)] = 1
+
+
+def _add_cuts(mip: Mip, sph: BoolArray, n_s: int, cuts: BoolArray, k: int) -> None:
+    """The chain cuts of every sphere set in ``cuts`` (K, S) at once, as
+    :meth:`lrplan.solve.methods.chains.ChainModel.add_cut` adds them one by one (x: columns
+    0..k−1, y: k..2k−1; a column z_W each): z_W ≥ x_i for i outside In(W), and
+    Σ_{B(W)} x − z_W − Σ_{In(W)} y ≥ −1."""
+    n_cuts = cuts.shape[0]
+    z0 = mip.add_columns(np.zeros(n_cuts), np.zeros(n_cuts), np.ones(n_cuts))
+    outside = (sph[None, :, :] & ~cuts[:, None, :]).any(axis=2)          # (K, k)
+    bridge = outside & ((sph[None, :, :] & cuts[:, None, :]).sum(axis=2) >= n_s)
+    w, i = np.nonzero(outside)
+    rr = np.arange(w.size)
+    mip.add_triplets(np.concatenate([rr, rr]), np.concatenate([i, z0 + w]),
+                     np.concatenate([np.ones(w.size), -np.ones(w.size)]), w.size, -np.inf, 0.0)
+    bw, bi = np.nonzero(bridge)
+    iw, ii = np.nonzero(~outside)
+    mip.add_triplets(np.concatenate([bw, np.arange(n_cuts), iw]),
+                     np.concatenate([bi, z0 + np.arange(n_cuts), k + ii]),
+                     np.concatenate([np.ones(bw.size), -np.ones(n_cuts), -np.ones(iw.size)]),
+                     n_cuts, -1.0, np.inf)
+
+
+def _forced_chain(cov: BoolArray, sph: BoolArray, n_s: int, m: int, cuts: BoolArray,
+                  free: IntArray, c: int) -> tuple[bool, IntArray | None]:
+    """(out, a set found): whether no N_s-feasible covering set of ≤ m rows of ``free``
+    and ``c`` holds ``c`` (proven), else such a set if the MIP found one."""
+    from .methods.chains import ChainModel
+
+    rows = np.union1d(free, [c]).astype(np.int64)
+    j = int(np.searchsorted(rows, c))
+    k = rows.size
+    model = ChainModel(cov[rows], sph[rows], n_s)
+    mip = model.mip
+    _add_cuts(mip, sph[rows], n_s, cuts, k)
+    mip.add_triplets(np.zeros(1, dtype=np.int64), np.array([j]), np.ones(1), 1, 1.0, 1.0)
+    mip.add_triplets(np.zeros(k, dtype=np.int64), np.arange(k), np.ones(k), 1, 0.0, float(m))
+    mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
+    mip.h.setOptionValue("mip_max_improving_sols", 1)     # any feasible set will do
+    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    if res.status == "interrupted":
+        raise KeyboardInterrupt
+    if res.status == "infeasible":
+        return True, None
+    if res.x is None:
+        return False, None
+    return False, rows[res.x[:k] > 0.5]

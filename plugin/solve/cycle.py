@@ -52,7 +52,7 @@ from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
 from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
-from .coverrows import fewest_spheres, minimal_cover_rows
+from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
 
 log = logging.getLogger(__name__)
@@ -763,7 +763,8 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
                  check: Check, known: list[IntArray]) -> None:
     """Raise the bound with the N_s-rule tour bound (:mod:`lrplan.solve.chainfloor`), run only
     while the gap is open, on the rows that can be a station of a minimal program
-    (:mod:`lrplan.solve.coverrows`; ``known``: covering sets of m rows); each bound it proves
+    (:mod:`lrplan.solve.coverrows`; ``known``: covering sets of m rows; where the plain set
+    cover keeps every row, the test with the N_s rule); each bound it proves
     goes into ``state`` at once (a stop keeps it), its wall time into
     ``state.timings_s["chain_floor"]``."""
     t0 = time.perf_counter()
@@ -776,9 +777,15 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     try:
         if r.z.size <= MAX_BLOCK_NODES and r.sph.shape[1] <= MAX_SPHERES:
             state.stats["chain_floor"] = "stopped"       # until it ends by itself
-            can = minimal_cover_rows(r.cov, len(state.best.stations), known)
-            rows = np.flatnonzero(can.keep).astype(np.int64)
-            state.stats.update({"chain_floor_rows": int(rows.size), "cover_row_tests": can.tests})
+            m = len(state.best.stations)
+            can = minimal_cover_rows(r.cov, m, known)
+            keep, sphere_tests = can.keep, 0
+            if can.dropped == 0:     # the plain set cover has room: the N_s rule decides the rows
+                ruled = chain_rows(r.cov, r.sph, n_s, m, can.keep, known)
+                keep, sphere_tests = ruled.keep, ruled.tests
+            rows = np.flatnonzero(keep).astype(np.int64)
+            state.stats.update({"chain_floor_rows": int(rows.size), "cover_row_tests": can.tests,
+                                "chain_row_tests": sphere_tests})
             upper = state.best.cycle_s - measuring_s - calib_lb   # a travel that proves the best
             # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
             d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
