@@ -1,6 +1,7 @@
 """The rows that can be a station of a minimal program (lrplan.solve.coverrows) against
-brute force over every set of m rows (with the N_s rule: every rule-abiding set), and the N_s-rule tour bound on them against the
-shortest minimal program found by trying every set and order."""
+brute force over every set of m rows (with the N_s rule: every rule-abiding set), and
+the N_s-rule tour bound on them against the shortest minimal program found by trying
+every set and order."""
 
 from __future__ import annotations
 
@@ -8,8 +9,15 @@ import itertools
 
 import numpy as np
 import pytest
-from _brute import coverable_target, feasible_set, feasible_sets, members, min_cycle, min_stations, \
-    random_instance
+from _brute import (
+    coverable_target,
+    feasible_set,
+    feasible_sets,
+    members,
+    min_cycle,
+    min_stations,
+    random_instance,
+)
 from lrplan.model.kinematics import Motion
 from lrplan.solve.bits import pack_rows
 from lrplan.solve.chainfloor import chain_floor
