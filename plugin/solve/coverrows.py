@@ -94,7 +94,7 @@ def cover_within(cov: BoolArray, size: int) -> tuple[bool | None, IntArray | Non
     mip.add_bool_rows(np.ones((1, n), dtype=bool), 0.0, float(size))
     mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
     mip.h.setOptionValue("mip_max_improving_sols", 1)     # any cover within size will do
-    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    res = mip.solve(3600.0)   # the node limit bounds it; the time is only a stop
     if res.status == "interrupted":      # Ctrl-C inside HiGHS: the caller stops with its bound
         raise KeyboardInterrupt
     if res.x is not None and res.value <= size + 0.5:
@@ -211,7 +211,7 @@ def _fewest_cover(types: BoolArray, fewest: IntArray, rest: BoolArray, size: int
     mip.add_bool_rows(np.ascontiguousarray(types[rows][:, rest].T), 1.0, np.inf)
     mip.add_bool_rows(np.ones((1, k), dtype=bool), 0.0, float(size))
     mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
-    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    res = mip.solve(3600.0)   # the node limit bounds it; the time is only a stop
     if res.status == "interrupted":
         raise KeyboardInterrupt
     if res.status == "infeasible":
@@ -326,7 +326,7 @@ def _forced_chain(cov: BoolArray, sph: BoolArray, n_s: int, m: int, cuts: BoolAr
     mip.add_triplets(np.zeros(k, dtype=np.int64), np.arange(k), np.ones(k), 1, 0.0, float(m))
     mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
     mip.h.setOptionValue("mip_max_improving_sols", 1)     # any feasible set will do
-    res = mip.solve(3600.0, threads=1)   # the node limit bounds it; the time is only a stop
+    res = mip.solve(3600.0)   # the node limit bounds it; the time is only a stop
     if res.status == "interrupted":
         raise KeyboardInterrupt
     if res.status == "infeasible":

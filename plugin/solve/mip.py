@@ -170,7 +170,12 @@ class Mip:
     def _run(self) -> bool:
         """Run HiGHS; True if Ctrl-C stopped it (HiGHS then keeps its incumbent)."""
         if threading.current_thread() is not threading.main_thread():
-            self.h.run()   # signals reach the main thread only
+            # signals reach the main thread only. HiGHS refuses to run (kError, the model
+            # status kNotset) when ``threads`` differs from its global scheduler's, which only
+            # the main thread's path resets: say so, never a silent "other"
+            if self.h.run() == self._hs.HighsStatus.kError:
+                log.warning("HiGHS did not run this model (its options conflict with an earlier "
+                            "solve in this process, e.g. the thread count): the result proves nothing")
             return False
         # HiGHS runs in a worker thread (it releases the GIL) so that Ctrl-C reaches us
         self.h.HandleKeyboardInterrupt = True
