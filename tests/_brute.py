@@ -73,6 +73,14 @@ def min_stations(cov: np.ndarray, sph: np.ndarray, n_s: int, target: np.ndarray)
     return best
 
 
+def minimal_instance(cov: np.ndarray, sph: np.ndarray, n_s: int) -> tuple[np.ndarray, int] | None:
+    """The coverable features' columns of ``cov`` and the fewest stations covering them
+    (None when no feasible set covers them, or none is needed)."""
+    target = coverable_target(cov, sph, n_s)
+    m = min_stations(cov, sph, n_s, target)
+    return (cov[:, target], m) if m else None
+
+
 def tour_time(travel: np.ndarray, order: tuple[int, ...]) -> float:
     nodes = [0] + [k + 1 for k in order] + [0]
     return float(sum(travel[a, b] for a, b in zip(nodes[:-1], nodes[1:], strict=True)))

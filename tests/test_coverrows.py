@@ -10,12 +10,11 @@ import itertools
 import numpy as np
 import pytest
 from _brute import (
-    coverable_target,
     feasible_set,
     feasible_sets,
     members,
     min_cycle,
-    min_stations,
+    minimal_instance,
     random_instance,
 )
 from lrplan.model.kinematics import Motion
@@ -104,11 +103,10 @@ def test_tour_bound_on_kept_rows_never_above_a_minimal_program() -> None:
     checked = raised = 0
     for _ in range(60):
         cov, sph, n_s, motion = random_instance(rng, n_max=8)
-        target = coverable_target(cov, sph, n_s)
-        m = min_stations(cov, sph, n_s, target)
-        if not m:
+        found = minimal_instance(cov, sph, n_s)
+        if found is None:
             continue
-        cov = cov[:, target]
+        cov, m = found
         plain = Motion(motion.z_mm, motion.theta_deg, speed_mm_s=motion.speed_mm_s,
                        speed_deg_s=motion.speed_deg_s)          # travel only
         exact = min_cycle(cov, sph, n_s, np.ones(cov.shape[1], dtype=bool), m, plain)
@@ -202,11 +200,10 @@ def test_level_bound_never_above_the_shortest_minimal_cycle() -> None:
     checked = raised = 0
     for _ in range(80):
         cov, sph, n_s, motion = random_instance(rng, n_max=8)
-        target = coverable_target(cov, sph, n_s)
-        m = min_stations(cov, sph, n_s, target)
-        if not m:
+        found = minimal_instance(cov, sph, n_s)
+        if found is None:
             continue
-        cov = cov[:, target]
+        cov, m = found
         per = 2.0
         mo = Motion(motion.z_mm, motion.theta_deg, speed_mm_s=motion.speed_mm_s,
                     speed_deg_s=motion.speed_deg_s, time_per_sphere_s=per)
@@ -256,11 +253,10 @@ def test_chain_rows_are_exactly_those_in_some_rule_abiding_program(seed: int) ->
     checked = beyond = 0
     for _ in range(25):
         cov, sph, n_s = _sphere_instance(rng)
-        target = coverable_target(cov, sph, n_s)
-        k = min_stations(cov, sph, n_s, target)
-        if not k:
+        found = minimal_instance(cov, sph, n_s)
+        if found is None:
             continue
-        cov = cov[:, target]
+        cov, k = found
         for m in (k, k + 1):
             brute = _in_some_program(cov, sph, n_s, m)
             plain = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
@@ -300,11 +296,10 @@ def test_tour_bound_on_chain_rows_never_above_a_minimal_program() -> None:
     for _ in range(80):
         cov, sph, n_s = _sphere_instance(rng)
         n = cov.shape[0]
-        target = coverable_target(cov, sph, n_s)
-        m = min_stations(cov, sph, n_s, target)
-        if not m:
+        found = minimal_instance(cov, sph, n_s)
+        if found is None:
             continue
-        cov = cov[:, target]
+        cov, m = found
         mo = Motion(rng.uniform(0, 1000, n), rng.uniform(-180, 180, n), home_z_mm=0.0,
                     home_theta_deg=0.0, speed_mm_s=100.0, speed_deg_s=10.0)
         exact = min_cycle(cov, sph, n_s, np.ones(cov.shape[1], dtype=bool), m, mo)
