@@ -81,6 +81,13 @@ def minimal_instance(cov: np.ndarray, sph: np.ndarray, n_s: int) -> tuple[np.nda
     return (cov[:, target], m) if m else None
 
 
+def rule_programs(spheres: np.ndarray, n_s: int, m: int) -> np.ndarray:
+    """(k, m) every ordered program of m distinct configurations (rows of ``spheres``) whose
+    order keeps the N_s rule."""
+    return np.array([o for o in itertools.permutations(range(len(spheres)), m)
+                     if order_ok(spheres, o, n_s)], dtype=np.int64).reshape(-1, m)
+
+
 def tour_time(travel: np.ndarray, order: tuple[int, ...]) -> float:
     nodes = [0] + [k + 1 for k in order] + [0]
     return float(sum(travel[a, b] for a, b in zip(nodes[:-1], nodes[1:], strict=True)))

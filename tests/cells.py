@@ -60,3 +60,15 @@ def simple_cell(**overrides: object) -> Cell:
     for k, v in overrides.items():
         setattr(cell, k, v)
     return cell
+
+
+def small_case(n_z: int = 1, n_theta: int = 8) -> tuple[Cell, object, object]:
+    """(cell, configurations, visibility) of :func:`simple_cell` on an n_z × n_theta grid:
+    the small case the accuracy tests check against brute force."""
+    from lrplan.model.cell import validate_cell
+    from lrplan.model.kinematics import grid
+    from lrplan.visibility.engine import compute_visibility
+
+    cell = validate_cell(simple_cell())
+    conf = grid(cell, n_z=n_z, n_theta=n_theta)
+    return cell, conf, compute_visibility(cell, conf)

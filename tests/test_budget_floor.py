@@ -15,12 +15,11 @@ enumerated and evaluated (linearised, every station, every feature, batched):
 from __future__ import annotations
 
 import copy
-import itertools
 
 import numpy as np
 import pytest
-from _brute import order_ok
-from cells import simple_cell
+from _brute import rule_programs
+from cells import small_case
 from lrplan.accuracy.budget import (
     _NoiseCache,
     _pair_figures,
@@ -29,25 +28,16 @@ from lrplan.accuracy.budget import (
     floor_u95,
     plan_with_budget,
 )
-from lrplan.model.cell import validate_cell
 from lrplan.model.instrument import Instrument, Registration
-from lrplan.model.kinematics import grid, motion_of
+from lrplan.model.kinematics import motion_of
 from lrplan.solve.flow import solve
-from lrplan.visibility.engine import compute_visibility
 
 INST = Instrument(points_per_sphere=6)
 
 
 @pytest.fixture(scope="module")
 def small() -> tuple:
-    cell = validate_cell(simple_cell())
-    conf = grid(cell, n_z=1, n_theta=8)
-    return cell, conf, compute_visibility(cell, conf)
-
-
-def _programs(vis, n_s: int, m: int) -> np.ndarray:  # type: ignore[no-untyped-def]
-    return np.array([o for o in itertools.permutations(range(len(vis.spheres)), m)
-                     if order_ok(vis.spheres, o, n_s)], dtype=np.int64).reshape(-1, m)
+    return small_case(n_z=1)
 
 
 def _every_program(cell, conf, vis, strategy: str):  # type: ignore[no-untyped-def]
@@ -60,7 +50,7 @@ def _every_program(cell, conf, vis, strategy: str):  # type: ignore[no-untyped-d
                     _NoiseCache(cell, INST, conf))
     out = []
     for m in (1, 2, 3, 4):
-        orders = _programs(vis, cell.n_s, m)
+        orders = rule_programs(vis.spheres, cell.n_s, m)
         out.append((orders, prob.u95(orders, vis.coverage)))
     return cell, prob, floor, out
 

@@ -9,18 +9,13 @@ repair's prefix copy against a full recomputation.
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 import pytest
-from _brute import order_ok
-from cells import simple_cell
+from _brute import rule_programs
+from cells import small_case
 from lrplan.accuracy.budget import _NoiseCache, _Problem, instrument_u95
 from lrplan.accuracy.uncertainty import ILL_CONDITIONED, _skew, build_chain, registrations
-from lrplan.model.cell import validate_cell
 from lrplan.model.instrument import Instrument
-from lrplan.model.kinematics import grid
-from lrplan.visibility.engine import compute_visibility
 
 
 def _reference(centres: np.ndarray, spheres: list[np.ndarray], covs: list[np.ndarray]) -> list[np.ndarray]:
@@ -64,20 +59,13 @@ def _reference(centres: np.ndarray, spheres: list[np.ndarray], covs: list[np.nda
 
 @pytest.fixture(scope="module")
 def small() -> tuple:
-    cell = validate_cell(simple_cell())
-    conf = grid(cell, n_z=1, n_theta=8)
-    return cell, conf, compute_visibility(cell, conf)
-
-
-def _programs(vis, n_s: int, m: int) -> np.ndarray:  # type: ignore[no-untyped-def]
-    return np.array([o for o in itertools.permutations(range(len(vis.spheres)), m)
-                     if order_ok(vis.spheres, o, n_s)], dtype=np.int64)
+    return small_case(n_z=1)
 
 
 def test_batched_registrations_equal_the_dense_jacobian_form(small: tuple) -> None:
     cell, conf, vis = small
     inst = Instrument(points_per_sphere=6, azimuth_urad=8.0)
-    orders = _programs(vis, cell.n_s, 3)
+    orders = rule_programs(vis.spheres, cell.n_s, 3)
     assert len(orders) >= 20
     centres = np.array([s.center_mm for s in cell.spheres])
     fs0 = np.full(len(cell.features), -1, dtype=np.int64)
@@ -110,7 +98,7 @@ def test_the_repairs_prefix_copy_equals_a_full_evaluation(small: tuple) -> None:
     budget = np.full(len(cell.features), float(np.min(lower)) * 1.1)
     prob = _Problem(cell, inst, conf, vis, budget, lower, np.zeros(len(budget), dtype=bool),
                     _NoiseCache(cell, inst, conf))
-    order = _programs(vis, cell.n_s, 2)[0]
+    order = rule_programs(vis.spheres, cell.n_s, 2)[0]
     base = prob.evaluate(order, vis.coverage)[2]
     others = [c for c in range(len(conf)) if c not in order]
     trials = np.array([np.insert(order, p, c) for c in others for p in range(3)], dtype=np.int64)
@@ -176,7 +164,7 @@ def test_the_screened_insertion_is_the_inserted_stations_exact_registration(smal
     n_f = len(cell.features)
     prob = _Problem(cell, inst, conf, vis, np.full(n_f, 1.0), np.zeros((len(conf), n_f)),
                     np.zeros(n_f, dtype=bool), _NoiseCache(cell, inst, conf))
-    order = _programs(vis, cell.n_s, 2)[0]
+    order = rule_programs(vis.spheres, cell.n_s, 2)[0]
     cands = np.array([c for c in range(len(conf)) if c not in order], dtype=np.int64)
     trials, cand, at = _insertions(prob, order, cands)
     assert len(trials) >= 6 and set(at.tolist()) == {0, 1, 2}

@@ -5,29 +5,23 @@ adjustment against an independent least-squares solver."""
 from __future__ import annotations
 
 import copy
-import itertools
 
 import numpy as np
 import pytest
-from _brute import order_ok
-from cells import simple_cell
+from _brute import order_ok, rule_programs
+from cells import small_case
 from lrplan.accuracy.budget import _NoiseCache, _Problem, floor_u95
 from lrplan.accuracy.network import bundle_fit, station_centroids
 from lrplan.accuracy.network_budget import network_bounds, network_floor
 from lrplan.accuracy.registration import registrations
-from lrplan.model.cell import validate_cell
 from lrplan.model.instrument import Instrument, Registration
-from lrplan.model.kinematics import grid
-from lrplan.visibility.engine import compute_visibility
 
 INST = Instrument(points_per_sphere=6)
 
 
 @pytest.fixture(scope="module")
 def small() -> tuple:
-    cell = validate_cell(simple_cell())
-    conf = grid(cell, n_z=2, n_theta=8)
-    return cell, conf, compute_visibility(cell, conf)
+    return small_case(n_z=2)
 
 
 def _problem(cell, conf, vis, calibration_um: float | None):  # type: ignore[no-untyped-def]
@@ -38,11 +32,6 @@ def _problem(cell, conf, vis, calibration_um: float | None):  # type: ignore[no-
     prob = _Problem(cell, INST, conf, vis, np.full(n_f, np.inf), floor, np.zeros(n_f, dtype=bool),
                     _NoiseCache(cell, INST, conf))
     return cell, floor, prob
-
-
-def _programs(vis, n_s: int, m: int) -> np.ndarray:  # type: ignore[no-untyped-def]
-    return np.array([o for o in itertools.permutations(range(len(vis.spheres)), m)
-                     if order_ok(vis.spheres, o, n_s)], dtype=np.int64).reshape(-1, m)
 
 
 @pytest.mark.parametrize("calibration_um", [None, 4.0])
@@ -85,7 +74,7 @@ def test_network_bound_is_a_lower_bound_in_every_program(small: tuple, calibrati
     big = np.array([rng.permutation(len(conf))[:8] for _ in range(200)])
     big = big[[order_ok(vis.spheres, tuple(int(c) for c in o), cell.n_s) for o in big]]
     checked = 0
-    for orders in [_programs(vis, cell.n_s, m) for m in (1, 2, 3)] + [big]:
+    for orders in [rule_programs(vis.spheres, cell.n_s, m) for m in (1, 2, 3)] + [big]:
         u95 = prob.u95(orders, vis.coverage)                                   # (B, m, F)
         at = bound[orders]                                                     # (B, m, F)
         fin = np.isfinite(u95)
