@@ -40,7 +40,7 @@ try:
     doc.recompute()
     # the radar high enough to see the top face (a plane feature) within its 45° incidence
     settings = HostSettings(track_origin_x_mm=2000.0, z_max_mm=3000.0, range_min_mm=800.0,
-                            elevation_min_deg=-60.0, z_step_mm=100.0, theta_step_deg=15.0, time_limit_s=60.0)
+                            elevation_min_deg=-60.0, z_step_mm=10.0, theta_step_deg=2.0, time_limit_s=60.0)
     freecad.set_document_settings(doc, settings)
     doc.saveAs(str(out / "cell.FCStd"))  # the program goes beside it
     picked = [i for i, f in enumerate(part.Shape.Faces) if f.normalAt(0, 0).z > -0.5]
@@ -53,15 +53,19 @@ try:
     result["cancel_active_while_planning"] = freecad_command.CancelCommand().IsActive()
     bar = FreeCADGui.getMainWindow().statusBar()
     messages = []
+
+    def shown(text):  # every message the command's timer shows, not a sample of them
+        if text and (not messages or messages[-1] != text):
+            messages.append(text)
+
+    bar.messageChanged.connect(shown)
+    shown(bar.currentMessage())
     deadline = time.monotonic() + 400
     while (freecad_command.ACTIVE or not messages) and time.monotonic() < deadline:
         QtGui.QApplication.processEvents(QtCore.QEventLoop.AllEvents, 100)
-        text = bar.currentMessage()
-        if text and (not messages or messages[-1] != text):
-            messages.append(text)
         time.sleep(0.02)
     QtGui.QApplication.processEvents()
-    messages.append(bar.currentMessage())
+    shown(bar.currentMessage())
     result["status_bar"] = messages
     result["still_running"] = bool(freecad_command.ACTIVE)
     result["drawn"] = sorted(o.Name for o in doc.Objects if o.Name.startswith("Station_"))
