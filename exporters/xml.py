@@ -71,6 +71,8 @@ XML_VERSION = "1"
 
 def fmt_double(x: float) -> str:
     """Exact xs:double text of a float (repr; NaN, INF, -INF)."""
+    if type(x) is float and x - x == 0.0:  # finite: the common case first (∞ − ∞ and NaN − NaN are NaN)
+        return float.__repr__(x)
     x = float(x)
     if math.isnan(x):
         return "NaN"
@@ -95,7 +97,7 @@ def parse_double(text: str, where: str) -> float:
 
 
 def _vec(v: Iterable[float]) -> str:
-    return " ".join(fmt_double(x) for x in v)
+    return " ".join(map(fmt_double, v))
 
 
 def _bool(b: bool) -> str:
@@ -103,7 +105,7 @@ def _bool(b: bool) -> str:
 
 
 def _sub(parent: etree._Element, tag: str, **attrs: str) -> etree._Element:
-    return etree.SubElement(parent, _Q + tag, {k: v for k, v in attrs.items()})
+    return etree.SubElement(parent, _Q + tag, attrs)
 
 
 def _range(parent: etree._Element, tag: str, r: tuple[float, float]) -> None:

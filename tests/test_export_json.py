@@ -238,3 +238,50 @@ def test_nominals_sources_and_characteristics_round_trip(tmp_path: Path, validat
     assert d["characteristics"][0]["tolerance"]["upper"] == 0.1
     assert isinstance(d["stats"]["cycle"], dict) and d["stats"]["cycle"]["cycle_time_proven"] is True
     assert pjson.read(tmp_path / "shapes.json") == for_output(p)
+
+
+class _Float(float):
+    pass
+
+
+class _Int(int):
+    pass
+
+
+@pytest.mark.parametrize("value", [
+    {}, [], {"a": []}, {"a": {}}, [[]], 1.0, -0.0, 1e300, 5e-324, 5, True, None, "é\"\\\n\u2028\x7f",
+    {"x": [1, 2.5, True, None, "s"]}, (1.0, 2.0), {"k": [{"a": [{"b": [1e-7, -3]}]}]}, [_Float(1.5)],
+    [_Int(3)], {"a": {1: 2}}, {"a": {1.5: 2, None: 1}}, [math.nan], [1.0, math.inf], {"n": -math.inf},
+])
+@pytest.mark.parametrize("indent", [0, 1, 3, None])
+def test_indented_text_is_json_dumps_text(value: Any, indent: int | None) -> None:
+    """The writer's own indented encoder gives exactly json.dumps's text, or its error."""
+    def std() -> str:
+        return json.dumps(value, indent=indent, ensure_ascii=False, allow_nan=False)
+
+    try:
+        expected = std()
+    except ValueError:
+        with pytest.raises(ValueError):
+            pjson.dumps_indented(value, indent)
+        return
+    assert pjson.dumps_indented(value, indent) == expected
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_program_text_is_json_dumps_text(variant: str) -> None:
+    body = pjson.to_dict(sample_program(**VARIANTS[variant]))
+    for indent in (None, 0, 1, 2):
+        assert pjson.dumps_indented(body, indent) == json.dumps(body, indent=indent, ensure_ascii=False,
+                                                                allow_nan=False)
+
+
+def test_run_identity_is_computed_once_for_both_programs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The writers of one run are given the program or its rounding: one hash for both."""
+    program = sample_program()
+    first = pjson.run_identity(program)
+    calls: list[int] = []
+    monkeypatch.setattr(pjson, "to_dict", lambda p, **k: calls.append(1) or {})
+    assert pjson.run_identity(for_output(program)) == first
+    assert pjson.run_identity(program) == first
+    assert not calls

@@ -581,15 +581,22 @@ def _decimals(name: str) -> int:
 
 
 def _round_value(value: object, decimals: int) -> object:
-    if type(value) is float:  # the common case first (bool and int are never rounded)
-        r = round(value, decimals) if math.isfinite(value) else value
-        return 0.0 if r == 0 else r  # no "-0.0"
+    t = type(value)
+    if t is float:  # the common cases first, by exact type (bool and int are never rounded)
+        if math.isfinite(value):  # type: ignore[arg-type]
+            r = round(value, decimals)  # type: ignore[call-overload]
+            return 0.0 if r == 0 else r  # no "-0.0"
+        return value
+    if t is tuple:
+        if value and all(type(v) is float for v in value):  # type: ignore[attr-defined]  # a vector
+            return tuple([(0.0 if (r := round(v, decimals)) == 0 else r) if math.isfinite(v) else v
+                          for v in value])  # type: ignore[attr-defined]
+        return tuple([_round_value(v, decimals) for v in value])  # type: ignore[attr-defined]
+    if t is str or t is int or t is bool or value is None:
+        return value
     if isinstance(value, tuple):
-        if value and all(type(v) is float for v in value):  # a vector, without the recursion
-            return tuple((0.0 if (r := round(v, decimals)) == 0 else r) if math.isfinite(v) else v
-                         for v in value)
         return tuple(_round_value(v, decimals) for v in value)
-    if isinstance(value, bool) or value is None or isinstance(value, int | str):
+    if isinstance(value, bool) or isinstance(value, int | str):
         return value
     if isinstance(value, float):  # a float subclass (numpy float64)
         r = round(value, decimals) if math.isfinite(value) else value
@@ -599,13 +606,26 @@ def _round_value(value: object, decimals: int) -> object:
     return value
 
 
+@functools.cache
+def _rounding_of(cls: type) -> tuple[tuple[tuple[str, int], ...], bool]:
+    """A dataclass's fields with their decimals, and whether it is built positionally from
+    them (every field an init field, no ``__post_init__``: what :func:`dataclasses.replace`
+    would do, without its per-call field inspection)."""
+    fields = dataclasses.fields(cls)
+    positional = all(f.init for f in fields) and not hasattr(cls, "__post_init__")
+    return tuple((f.name, _decimals(f.name)) for f in fields), positional
+
+
 def _round_dataclass(obj: Any) -> Any:
     if isinstance(obj, Characteristic | Datum | DatumReferenceFrame | FeatureSource):
         return obj  # input values, kept exactly as given
     if isinstance(obj, NominalGeometry):
         return NominalGeometry(obj.shape, tuple((k, _round_value(v, _decimals(k)))  # type: ignore[misc]
                                                 for k, v in obj.fields))
-    changes = {f.name: _round_value(getattr(obj, f.name), _decimals(f.name)) for f in dataclasses.fields(obj)}
+    fields, positional = _rounding_of(type(obj))
+    if positional:
+        return type(obj)(*[_round_value(getattr(obj, name), d) for name, d in fields])
+    changes = {name: _round_value(getattr(obj, name), d) for name, d in fields}
     return dataclasses.replace(obj, **changes)
 
 
