@@ -75,6 +75,24 @@ def test_radius_is_vectorised_and_keeps_nan() -> None:
     assert r[0] == pytest.approx(2.795483482915108) and math.isnan(r[1]) and r[2] == 0.0
 
 
+def test_a_radius_does_not_depend_on_the_batch_it_is_computed_in() -> None:
+    """Each covariance's exact radius is the same alone, in any batch, repeated or reordered
+    (the polish runs once per distinct eigenvalue ratio pair, its sums are numpy's own), and
+    it solves P(|e| <= r) = 0.95."""
+    rng = np.random.default_rng(3)
+    a = rng.standard_normal((300, 3, 3))
+    cov = a @ np.swapaxes(a, 1, 2) * 1e-4
+    cov[:100] *= np.array([1.0, 1e-6, 1e-3])[None, :, None]
+    cov[200:] = cov[0]  # repeated covariances (a plan's normals often share one)
+    r = radius95(cov)
+    order = rng.permutation(len(cov))
+    assert np.array_equal(radius95(cov[order]), r[order])
+    assert np.array_equal(radius95(cov[order[:17]]), r[order[:17]])
+    assert all(float(radius95(cov[k])) == r[k] for k in range(0, 300, 29))
+    assert np.array_equal(radius95(cov.reshape(3, 100, 3, 3)), r.reshape(3, 100))
+    np.testing.assert_allclose(coverage_of_radius(cov, r), 0.95, atol=1e-9)
+
+
 # ----------------------------------------------------------------------------- sphere scan patterns
 
 def _simulated_centre_cov(pattern: str, n: int, cap: float, var: tuple[float, float, float],

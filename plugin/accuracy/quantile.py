@@ -74,14 +74,30 @@ def _chi2_3_pdf(y: FloatArray) -> FloatArray:
 
 
 def _newton(lam: FloatArray, x: FloatArray, steps: int) -> FloatArray:
-    """Newton steps on P(Σ λᵢ zᵢ² ≤ x) = P95 for normalised eigenvalues lam (n, 3), λ_max = 1."""
+    """Newton steps on P(Σ λᵢ zᵢ² ≤ x) = P95 for normalised eigenvalues lam (n, 3), λ_max = 1.
+
+    With h = √(y/2), y = x / q: F₃(y) = erf(h) − (2/√π)·h·e^(−h²) and the density term
+    f₃(y)/q = h·e^(−h²) / (√π·q) share h·e^(−h²), so a step takes one exp, one √ and one erf
+    per node, in place over (n, K) buffers; the node sums are numpy's own (not BLAS: a
+    threaded BLAS call there costs more than it sums)."""
+    from scipy.special import erf  # here: its import costs a command ~0.2 s, the table needs none
+
     om2, wt = _octant()
-    q = np.maximum(lam @ om2.T, 1e-300)                      # (n, K)
+    q = np.maximum(lam[:, 0:1] * om2[:, 0] + lam[:, 1:2] * om2[:, 1] + lam[:, 2:3] * om2[:, 2],
+                   1e-300)                                   # (n, K)
+    inv_q = 1.0 / q
     lo, hi = 3.841458820694124, 7.814727903251178            # χ²₁(0.95), χ²₃(0.95): the bracket
+    h, g, f = np.empty_like(q), np.empty_like(q), np.empty_like(q)
     for _ in range(steps):
-        y = x[:, None] / q
-        cdf = _chi2_3_cdf(y) @ wt
-        pdf = (_chi2_3_pdf(y) / q) @ wt
+        np.multiply(inv_q, (0.5 * x)[:, None], out=h)        # y / 2 (> 0)
+        np.exp(np.negative(h, out=g), out=g)                 # e^(−y/2)
+        np.sqrt(h, out=h)                                    # h
+        g *= h                                               # h·e^(−h²)
+        erf(h, out=f)
+        f -= (2.0 / np.sqrt(np.pi)) * g                      # F₃(y) at each node
+        cdf = np.einsum("ik,k->i", f, wt)
+        g *= inv_q                                           # √π · f₃(y) / q
+        pdf = np.einsum("ik,k->i", g, wt) * (1.0 / np.sqrt(np.pi))
         x = np.clip(x - (cdf - P95) / np.maximum(pdf, 1e-300), lo, hi)
     return x
 
@@ -170,9 +186,12 @@ def radius95(cov: FloatArray, exact: bool = True) -> FloatArray:
     root, ab = _ratios(c, closed_form=not exact)
     factor = _interpolate(ab)
     if exact and factor.size:
-        flat = ab.reshape(-1, 2)
+        # the polish depends on the ratios only (its start too): once per distinct pair of them
+        # (a plan's normals often share a few: 18 pairs for 900 features on a wing-rib bay)
+        flat, first, back = np.unique(ab.reshape(-1, 2), axis=0, return_index=True, return_inverse=True)
         lam = np.concatenate([np.ones((len(flat), 1)), flat], axis=1)
-        factor = np.sqrt(_newton(lam, factor.reshape(-1) ** 2, 2)).reshape(factor.shape)
+        polished = np.sqrt(_newton(lam, factor.reshape(-1)[first] ** 2, 2))
+        factor = polished[back.reshape(-1)].reshape(factor.shape)
     out: FloatArray = np.where(finite, root * factor, np.nan)
     return out
 

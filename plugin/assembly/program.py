@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..arrays import FloatArray, IntArray
+
 from ..model.cell import (
     Cell,
     Characteristic,
@@ -336,6 +338,9 @@ def _vec(v: object) -> Vec3:
 
 
 def _vecs(a: object) -> tuple[Vec3, ...]:
+    """Rows of 3 numbers as 3-tuples of floats (an (n, 3) array's rows in one ``tolist``)."""
+    if isinstance(a, np.ndarray) and a.ndim == 2 and a.shape[1] == 3:
+        return tuple(map(tuple, a.astype(np.float64, copy=False).tolist()))  # type: ignore[arg-type]
     return tuple(_vec(row) for row in a)  # type: ignore[attr-defined]
 
 
@@ -371,25 +376,25 @@ def cell_info(cell: Cell) -> CellInfo:
     )
 
 
-def _feature_measurements(cell: Cell, feats: NDArray[np.int64], theta_deg: float, src: NDArray[np.float64]
-                          ) -> tuple[list[FeatureMeasurement], int]:
-    """The measurements of features ``feats`` from the source ``src`` at table angle θ, one
-    beam per point (cell frame), and the number of points measured."""
-    pts, nrm, owner, _ = feature_points(cell)
+def _feature_measurements(cell: Cell, points: tuple[FloatArray, FloatArray, IntArray], feats: IntArray,
+                          theta_deg: float, src: FloatArray) -> tuple[list[FeatureMeasurement], int]:
+    """The measurements of features ``feats`` (ascending) from the source ``src`` at table
+    angle θ, one beam per point (cell frame), and the number of points measured.
+    ``points``: the cell's points, normals and their features (:func:`feature_points`)."""
+    pts, nrm, owner = points
     sel = np.isin(owner, feats)
     p_cell = table_to_cell(pts[sel], np.array([theta_deg]), cell.turntable)[0]
     n_cell = (rotation_matrices(np.array([theta_deg]), cell.turntable.axis_direction)[0] @ nrm[sel].T).T
     faz, fel, frg = beam_angles(cell, src, p_cell)
     to_src = (src - p_cell) / np.maximum(frg, 1e-300)[:, None]
     pinc = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n_cell, to_src), -1.0, 1.0)))
-    sel_owner = owner[sel]
-    measurements = []
-    for k in feats:
-        rows = np.flatnonzero(sel_owner == k)
-        beams = tuple(Beam(_vec(p_cell[r]), float(faz[r]), float(fel[r]), float(frg[r]), float(pinc[r]))
-                      for r in rows)
-        worst = float(pinc[rows].max())
-        measurements.append(FeatureMeasurement(cell.features[k].name, worst, quality_of(worst), beams))
+    # the selected points are in feature order (the cell's points are): one block per feature
+    bounds = np.searchsorted(owner[sel], feats).tolist() + [int(sel.sum())]
+    worst = np.maximum.reduceat(pinc, bounds[:-1]).tolist() if len(feats) else []
+    beams = [Beam((x, y, z), a, e, r, i) for (x, y, z), a, e, r, i
+             in zip(p_cell.tolist(), faz.tolist(), fel.tolist(), frg.tolist(), pinc.tolist(), strict=True)]
+    measurements = [FeatureMeasurement(cell.features[k].name, w, quality_of(w), tuple(beams[lo:hi]))
+                    for k, w, lo, hi in zip(feats.tolist(), worst, bounds[:-1], bounds[1:], strict=True)]
     return measurements, int(sel.sum())
 
 
@@ -439,6 +444,7 @@ def assemble(cell: Cell, visibility: Visibility, solution: Solution,
         sphere_centres, [np.flatnonzero(visibility.spheres[c]).tolist() for c in order])
     stations: list[Station] = []
     seen_before = np.zeros(len(cell.spheres), dtype=bool)
+    points = feature_points(cell)[:3]
     for t, c in enumerate(order):
         z, th = float(conf.z_mm[c]), float(conf.theta_deg[c])
         src = beam_sources(cell, np.array([z]))[0]
@@ -451,7 +457,8 @@ def assemble(cell: Cell, visibility: Visibility, solution: Solution,
             for q, j in enumerate(measured)
         )
         seen_before[measured] = True
-        measurements, n_points = _feature_measurements(cell, np.flatnonzero(covered & (best == t)), th, src)
+        measurements, n_points = _feature_measurements(cell, points, np.flatnonzero(covered & (best == t)),
+                                                       th, src)
         stations.append(Station(
             index=t + 1, configuration=int(c), z_mm=z, theta_deg=th, source_mm=_vec(src),
             spheres=spheres, features=tuple(measurements), travel_s=float(legs[t]),
