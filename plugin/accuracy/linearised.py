@@ -90,25 +90,30 @@ def _hull_vertices(points: FloatArray) -> FloatArray:
         return points
 
 
+def _displaced_cov(x: FloatArray, centroid: FloatArray, cov6: FloatArray) -> FloatArray:
+    """Covariances (T, P, 3, 3) of the displacements A(x) ξ_t at the points x (P, 3), for
+    each transform t (centroids (T, 3), covariances (T, 6, 6)): A Σ Aᵀ, one einsum."""
+    a = _displacement_operator(np.broadcast_to(x, (len(centroid), *x.shape)), centroid[:, None])  # (T, P, 3, 6)
+    cov: FloatArray = np.einsum("tpij,tjk,tplk->tpil", a, cov6, a, optimize=True)
+    return cov
+
+
 def _registration_u95(chain: Chain, centroid: FloatArray, cov6: FloatArray,
                       broken: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
     """Per station (95 % radius, k = 2 worst-direction figure) (mm) of its transform's
     displacement at the part's worst feature point. The k = 2 figure 2 max_v |vᵀA(x)L| is
     convex in x, so its maximum is at a vertex of the points' convex hull; the radius is not
-    known to be, so it is evaluated at every point (vectorised over points)."""
+    known to be, so it is evaluated at every point (vectorised over stations and points: the
+    table's figure picks each station's worst point, the exact figure is taken there)."""
     part = chain.points if len(chain.points) else chain.centres
     hull = _hull_vertices(part)
-    r95, k2 = np.zeros(len(cov6)), np.zeros(len(cov6))
-    for t in range(len(cov6)):
-        if broken[t]:
-            r95[t] = k2[t] = np.inf
-            continue
-        a = _displacement_operator(part, centroid[t])
-        cov = a @ cov6[t] @ np.swapaxes(a, 1, 2)
-        worst = int(np.argmax(radius95(cov, exact=False)))  # the table, then the exact figure there
-        r95[t] = float(radius95(cov[worst]))
-        ah = _displacement_operator(hull, centroid[t])
-        k2[t] = float(k2_worst(ah @ cov6[t] @ np.swapaxes(ah, 1, 2)).max())
+    r95, k2 = np.full(len(cov6), np.inf), np.full(len(cov6), np.inf)
+    ok = np.flatnonzero(~broken)
+    if ok.size:
+        cov = _displaced_cov(part, centroid[ok], cov6[ok])
+        worst = np.argmax(radius95(cov, exact=False), axis=1)
+        r95[ok] = radius95(cov[np.arange(ok.size), worst])
+        k2[ok] = k2_worst(_displaced_cov(hull, centroid[ok], cov6[ok])).max(axis=1)
     return r95, k2
 
 
@@ -133,6 +138,59 @@ def _finish(method: str, chain: Chain, reg: _Registration, cov6: FloatArray,
                     rk2, k2, pos_cov)
 
 
+def _propagate_station(chain: Chain, reg: _Registration, geo: _FeatureGeometry, pjac: FloatArray,
+                       pos_cov: FloatArray, nrm_cov: FloatArray, t: int) -> None:
+    """Add station t's readings and transform to its features' covariances (in place)."""
+    rows = chain.station_points[t]
+    if rows.size == 0:
+        return
+    o = chain.owner[rows]
+    cnt = geo.counts[o].astype(np.float64)
+    np.add.at(pos_cov, o, chain.point_cov[t] / (cnt**2)[:, None, None])
+    np.add.at(nrm_cov, o, pjac[rows] @ chain.point_cov[t] @ np.swapaxes(pjac[rows], 1, 2))
+    feats = np.unique(o)
+    a = _displacement_operator(geo.mean[feats], reg.centroid[t])          # (f, 3, 6)
+    pos_cov[feats] += a @ reg.cov6[t] @ np.swapaxes(a, 1, 2)
+    # the normal under the transform: plane fit Σ_i J_i A(x_i); nominal normal ω × n
+    ja = pjac[rows] @ _displacement_operator(chain.points[rows], reg.centroid[t])
+    na = np.zeros((chain.n_features, 3, 6))
+    np.add.at(na, o, ja)
+    rot_only = ~geo.plane[feats]
+    na[feats[rot_only], :, :3] = -_skew(geo.normal[feats[rot_only]])
+    nrm_cov[feats] += na[feats] @ reg.cov6[t] @ np.swapaxes(na[feats], 1, 2)
+
+
+def _propagate_once(chain: Chain, reg: _Registration, geo: _FeatureGeometry, pjac: FloatArray,
+                    pos_cov: FloatArray, nrm_cov: FloatArray) -> bool:
+    """:func:`_propagate_station` for every station in one step, when each feature's points are
+    read at one station (a program's chain): the same sums in the same order. False (nothing
+    done) when some feature is read at two stations."""
+    sizes = [len(r) for r in chain.station_points]
+    if not sum(sizes):
+        return True
+    rows = np.concatenate(chain.station_points).astype(np.int64)
+    st = np.repeat(np.arange(len(sizes)), sizes)                          # each row's station
+    o = chain.owner[rows]
+    feats, first = np.unique(o, return_index=True)
+    ft = st[first]                                                        # each feature's station
+    if not np.array_equal(st, ft[np.searchsorted(feats, o)]):
+        return False
+    pcov = np.concatenate([c for c, k in zip(chain.point_cov, sizes, strict=True) if k])
+    cnt = geo.counts[o].astype(np.float64)
+    np.add.at(pos_cov, o, pcov / (cnt**2)[:, None, None])
+    np.add.at(nrm_cov, o, pjac[rows] @ pcov @ np.swapaxes(pjac[rows], 1, 2))
+    cov6 = reg.cov6[ft]
+    a = _displacement_operator(geo.mean[feats], reg.centroid[ft])         # (f, 3, 6)
+    pos_cov[feats] += a @ cov6 @ np.swapaxes(a, 1, 2)
+    ja = pjac[rows] @ _displacement_operator(chain.points[rows], reg.centroid[st])
+    na = np.zeros((chain.n_features, 3, 6))
+    np.add.at(na, o, ja)
+    rot_only = ~geo.plane[feats]
+    na[feats[rot_only], :, :3] = -_skew(geo.normal[feats[rot_only]])
+    nrm_cov[feats] += na[feats] @ cov6 @ np.swapaxes(na[feats], 1, 2)
+    return True
+
+
 def linearised(chain: Chain) -> Accuracy:
     """First-order covariances of every station's transform and every feature (exact for the linear model)."""
     reg = _plan_registration(chain)
@@ -141,22 +199,7 @@ def linearised(chain: Chain) -> Accuracy:
     pos_cov = np.zeros((n_f, 3, 3))
     nrm_cov = np.zeros((n_f, 3, 3))
     pjac = _plane_jacobians(chain, geo)
-    for t in range(chain.n_stations):
-        rows = chain.station_points[t]
-        if rows.size == 0:
-            continue
-        o = chain.owner[rows]
-        cnt = geo.counts[o].astype(np.float64)
-        np.add.at(pos_cov, o, chain.point_cov[t] / (cnt**2)[:, None, None])
-        np.add.at(nrm_cov, o, pjac[rows] @ chain.point_cov[t] @ np.swapaxes(pjac[rows], 1, 2))
-        feats = np.unique(o)
-        a = _displacement_operator(geo.mean[feats], reg.centroid[t])          # (f, 3, 6)
-        pos_cov[feats] += a @ reg.cov6[t] @ np.swapaxes(a, 1, 2)
-        # the normal under the transform: plane fit Σ_i J_i A(x_i); nominal normal ω × n
-        ja = pjac[rows] @ _displacement_operator(chain.points[rows], reg.centroid[t])
-        na = np.zeros((n_f, 3, 6))
-        np.add.at(na, o, ja)
-        rot_only = ~geo.plane[feats]
-        na[feats[rot_only], :, :3] = -_skew(geo.normal[feats[rot_only]])
-        nrm_cov[feats] += na[feats] @ reg.cov6[t] @ np.swapaxes(na[feats], 1, 2)
+    if not _propagate_once(chain, reg, geo, pjac, pos_cov, nrm_cov):
+        for t in range(chain.n_stations):
+            _propagate_station(chain, reg, geo, pjac, pos_cov, nrm_cov, t)
     return _finish("linearised", chain, reg, reg.cov6, pos_cov, nrm_cov, 0)
