@@ -355,6 +355,7 @@ def run_identity(program: Program, body: dict[str, Any] | None = None) -> str:
         return hit[1]
     if body is None:
         body = to_dict(program)
+        _LAST_BODY[:] = [(program, body)]  # the JSON writer after another format: to_dict once a run
     text = _json.dumps(body, ensure_ascii=False, allow_nan=False, separators=(",", ":"))
     # surrogatepass: a name that is not valid Unicode is the writer's clear error, not the hash's
     value = hashlib.sha256(text.encode("utf-8", "surrogatepass")).hexdigest()[:16]
@@ -362,6 +363,19 @@ def run_identity(program: Program, body: dict[str, Any] | None = None) -> str:
         _IDENTITIES.clear()
     _IDENTITIES[id(program)] = (program, value)
     return value
+
+
+#: the last program hashed by :func:`run_identity` (rounded) and its ``to_dict``, never handed out:
+#: :func:`dumps` reads it without changing it
+_LAST_BODY: list[tuple[Program, dict[str, Any]]] = []
+
+
+def _body_of(program: Program) -> dict[str, Any]:
+    """``to_dict(program)``: the run identity's when it was the last one hashed (read only)."""
+    rounded = for_output(program)
+    if _LAST_BODY and _LAST_BODY[0][0] is rounded:
+        return _LAST_BODY[0][1]
+    return to_dict(rounded)
 
 
 class _NotPlain(Exception):
@@ -455,11 +469,12 @@ def dumps_indented(body: Any, indent: int | None) -> str:
 
 
 def dumps(program: Program, indent: int | None = 1, *, exact: bool = False) -> str:
-    body = to_dict(program, exact=exact)
-    if not exact:  # the run identity (lrplan.exporters.identity) after the format's name and version
-        run = run_identity(program, body)      # before the keys move: the identity is of to_dict's JSON
-        body = {"format": body.pop("format"), "version": body.pop("version"), "run": run, **body}
-    return dumps_indented(body, indent) + "\n"
+    if exact:
+        return dumps_indented(to_dict(program, exact=True), indent) + "\n"
+    body = _body_of(program)
+    run = run_identity(program, body)  # the run identity (lrplan.exporters.identity): of to_dict's JSON
+    head = {"format": body["format"], "version": body["version"], "run": run}  # after name and version
+    return dumps_indented({**head, **{k: v for k, v in body.items() if k not in head}}, indent) + "\n"
 
 
 def write(program: Program, path: str | os.PathLike[str], *, indent: int | None = 1) -> None:

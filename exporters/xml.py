@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import os
+import re
 from collections.abc import Iterable
 from functools import cache
 from importlib import resources
@@ -112,10 +113,34 @@ def _range(parent: etree._Element, tag: str, r: tuple[float, float]) -> None:
     _sub(parent, tag, min=fmt_double(r[0]), max=fmt_double(r[1]))
 
 
-def _beam(parent: etree._Element, b: Beam) -> None:
-    _sub(parent, "Beam", targetCell=_vec(b.target_mm), azimuth=fmt_double(b.azimuth_deg),
-         elevation=fmt_double(b.elevation_deg), range=fmt_double(b.range_mm),
-         incidence=fmt_double(b.incidence_deg))
+# The program's bulk (features, stations: ~10⁴ elements on a many-station cell) is written as
+# XML text and parsed once, ~3 × faster than one lxml SubElement per element; the same tree, so
+# the same bytes. Attribute values: numbers as fmt_double gives them, strings through _text.
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
+_ESCAPES = str.maketrans({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "\t": "&#9;", "\n": "&#10;",
+                          "\r": "&#13;"})
+
+
+def _text(value: str) -> str:
+    """A string attribute value, quoted, as XML text that parses back to it; lxml's error for
+    a string XML cannot hold (a control character)."""
+    if _NOT_XML.search(value):
+        raise ValueError("All strings must be XML compatible: Unicode or ASCII, no NULL bytes or control "
+                         "characters")
+    return '"' + value.translate(_ESCAPES) + '"'
+
+
+def _parsed(tag: str, inner: str) -> etree._Element:
+    """``<tag>inner</tag>`` in the program's namespace, parsed (a parser per call: lxml's are
+    not shared between threads; the text is this module's, so no entity or network to refuse)."""
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False, huge_tree=True)
+    return etree.fromstring(f'<{tag} xmlns="{NS}">{inner}</{tag}>', parser)
+
+
+def _beam(b: Beam) -> str:
+    return (f'<Beam targetCell="{_vec(b.target_mm)}" azimuth="{fmt_double(b.azimuth_deg)}" '
+            f'elevation="{fmt_double(b.elevation_deg)}" range="{fmt_double(b.range_mm)}" '
+            f'incidence="{fmt_double(b.incidence_deg)}"/>')
 
 
 def _camel(key: str) -> str:
@@ -124,23 +149,22 @@ def _camel(key: str) -> str:
     return head + "".join(w.capitalize() for w in rest)
 
 
-def _nominal(parent: etree._Element, g: NominalGeometry) -> None:
+def _nominal(g: NominalGeometry) -> str:
     """``<Nominal shape=…>``: vectors and sizes as attributes (frame in the name), a plane's
     extent as ``Vertex`` children (table frame)."""
-    attrs = {"shape": g.shape}
+    attrs = [f"shape={_text(g.shape)}"]
     extent: tuple[Vec3, ...] = ()
     for k, v in g.fields:
         if k == "extent_mm":
             extent = v  # type: ignore[assignment]
         elif isinstance(v, bool):
-            attrs[_camel(nominal_key(k))] = _bool(v)
+            attrs.append(f'{_camel(nominal_key(k))}="{_bool(v)}"')
         elif isinstance(v, tuple):
-            attrs[_camel(nominal_key(k))] = _vec(v)  # type: ignore[arg-type]
+            attrs.append(f'{_camel(nominal_key(k))}="{_vec(v)}"')  # type: ignore[arg-type]
         else:
-            attrs[_camel(nominal_key(k))] = fmt_double(v)
-    el = _sub(parent, "Nominal", **attrs)
-    for p in extent:
-        _sub(el, "Vertex", locationTable=_vec(p))
+            attrs.append(f'{_camel(nominal_key(k))}="{fmt_double(v)}"')
+    vertices = "".join(f'<Vertex locationTable="{_vec(p)}"/>' for p in extent)
+    return f"<Nominal {' '.join(attrs)}>{vertices}</Nominal>"
 
 
 def _read_nominal(r: _Reader, el: etree._Element) -> NominalGeometry:
@@ -268,6 +292,55 @@ def _read_characteristics(r: _Reader, root: etree._Element) -> dict[str, Any]:
     return {"characteristics": tuple(out), "datums": datums, "datum_frames": frames}
 
 
+def _features(program: Program) -> str:
+    """Inside ``<Features>``: each feature's points and normals (table frame), nominal and source."""
+    out = []
+    for f in program.features:
+        out.append(f'<Feature name={_text(f.name)} kind={_text(f.kind)} '
+                   f'maxIncidence="{fmt_double(f.max_incidence_deg)}">')
+        if len(f.points_mm) != len(f.normals):
+            raise FormatError(f"feature {f.name!r} has {len(f.points_mm)} points but "
+                              f"{len(f.normals)} normals", where="program", hint="give one normal per point")
+        out += [f'<Point locationTable="{_vec(p)}" normalTable="{_vec(n)}"/>'
+                for p, n in zip(f.points_mm, f.normals, strict=True)]
+        if f.nominal is not None:
+            out.append(_nominal(f.nominal))
+        if f.source.file or f.source.id or f.source.format:
+            out.append(f"<Source file={_text(f.source.file)} id={_text(f.source.id)} "
+                       f"format={_text(f.source.format)}/>")
+        out.append("</Feature>")
+    return "".join(out)
+
+
+def _stations(program: Program) -> str:
+    """Inside ``<Stations>``, in visiting order: the move, the registration with its sphere
+    beams, the feature measurements with theirs."""
+    out = []
+    for st in program.stations:
+        off_grid = ' offGrid="true"' if st.off_grid else ""  # adaptive sampling: off the coarse grid
+        out.append(f'<Station index="{int(st.index)}" configuration="{int(st.configuration)}">'
+                   f'<Move z="{fmt_double(st.z_mm)}" theta="{fmt_double(st.theta_deg)}" '
+                   f'travelTime="{fmt_double(st.travel_s)}" sourceCell="{_vec(st.source_mm)}"{off_grid}/>'
+                   f'<Registration calibrationTime="{fmt_double(st.calibration_s)}" '
+                   f'commonSpheres="{len(st.common_spheres)}" '
+                   f'triangleArea="{fmt_double(st.registration_area_mm2)}" '
+                   f'depth="{int(st.registration_depth)}" '
+                   f'uncertainty="{fmt_double(st.registration_uncertainty_mm)}" '
+                   f'condition="{fmt_double(st.registration_condition)}" '
+                   f'uncertaintyK2Worst="{fmt_double(st.registration_u_k2_worst_mm)}">')
+        out += [f"<SphereMeasurement sphere={_text(sm.sphere)} common=\"{_bool(sm.common)}\">"
+                f"{_beam(sm.beam)}</SphereMeasurement>" for sm in st.spheres]
+        out.append(f'</Registration><Measurements measuringTime="{fmt_double(st.measuring_s)}">')
+        out += [f'<FeatureMeasurement feature={_text(fm.feature)} incidence="{fmt_double(fm.incidence_deg)}" '
+                f'quality="{fmt_double(fm.quality)}" u95="{fmt_double(fm.u95_mm)}" '
+                f'normalU95="{fmt_double(fm.normal_u95_mrad)}" budget="{fmt_double(fm.budget_mm)}" '
+                f'uK2Worst="{fmt_double(fm.u_k2_worst_mm)}">'
+                f'{"".join(map(_beam, fm.beams))}</FeatureMeasurement>'
+                for fm in st.features]
+        out.append("</Measurements></Station>")
+    return "".join(out)
+
+
 def to_element(program: Program) -> etree._Element:
     """The program as an lxml element tree (root ``Program``), as
     :func:`lrplan.assembly.program.for_output` rounds it (0.001 mm, 0.001°, 0.01 s)."""
@@ -296,42 +369,8 @@ def to_element(program: Program) -> etree._Element:
     spheres = _sub(root, "Spheres")
     for s in program.spheres:
         _sub(spheres, "Sphere", name=s.name, centerTable=_vec(s.center_mm), radius=fmt_double(s.radius_mm))
-    features = _sub(root, "Features")
-    for f in program.features:
-        fe = _sub(features, "Feature", name=f.name, kind=f.kind, maxIncidence=fmt_double(f.max_incidence_deg))
-        if len(f.points_mm) != len(f.normals):
-            raise FormatError(f"feature {f.name!r} has {len(f.points_mm)} points but "
-                              f"{len(f.normals)} normals", where="program", hint="give one normal per point")
-        for p, n in zip(f.points_mm, f.normals, strict=True):
-            _sub(fe, "Point", locationTable=_vec(p), normalTable=_vec(n))
-        if f.nominal is not None:
-            _nominal(fe, f.nominal)
-        if f.source.file or f.source.id or f.source.format:
-            _sub(fe, "Source", file=f.source.file, id=f.source.id, format=f.source.format)
-
-    stations = _sub(root, "Stations")
-    for st in program.stations:
-        se = _sub(stations, "Station", index=str(int(st.index)), configuration=str(int(st.configuration)))
-        move = _sub(se, "Move", z=fmt_double(st.z_mm), theta=fmt_double(st.theta_deg),
-                    travelTime=fmt_double(st.travel_s), sourceCell=_vec(st.source_mm))
-        if st.off_grid:  # adaptive sampling: not a node of the coarse grid (absent: false)
-            move.set("offGrid", "true")
-        reg = _sub(se, "Registration", calibrationTime=fmt_double(st.calibration_s),
-                   commonSpheres=str(len(st.common_spheres)),
-                   triangleArea=fmt_double(st.registration_area_mm2), depth=str(int(st.registration_depth)),
-                   uncertainty=fmt_double(st.registration_uncertainty_mm),
-                   condition=fmt_double(st.registration_condition),
-                   uncertaintyK2Worst=fmt_double(st.registration_u_k2_worst_mm))
-        for sm in st.spheres:
-            _beam(_sub(reg, "SphereMeasurement", sphere=sm.sphere, common=_bool(sm.common)), sm.beam)
-        meas = _sub(se, "Measurements", measuringTime=fmt_double(st.measuring_s))
-        for fm in st.features:
-            fe = _sub(meas, "FeatureMeasurement", feature=fm.feature, incidence=fmt_double(fm.incidence_deg),
-                      quality=fmt_double(fm.quality), u95=fmt_double(fm.u95_mm),
-                      normalU95=fmt_double(fm.normal_u95_mrad), budget=fmt_double(fm.budget_mm),
-                      uK2Worst=fmt_double(fm.u_k2_worst_mm))
-            for b in fm.beams:
-                _beam(fe, b)
+    root.append(_parsed("Features", _features(program)))
+    root.append(_parsed("Stations", _stations(program)))
 
     _sub(root, "Totals", stations=str(program.n_stations), travel=fmt_double(program.travel_s),
          calibration=fmt_double(program.calibration_s), measuring=fmt_double(program.measuring_s),

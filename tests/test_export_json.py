@@ -285,3 +285,21 @@ def test_run_identity_is_computed_once_for_both_programs(monkeypatch: pytest.Mon
     assert pjson.run_identity(for_output(program)) == first
     assert pjson.run_identity(program) == first
     assert not calls
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_the_json_text_is_the_same_after_another_format(tmp_path: Path, variant: str) -> None:
+    """The JSON writer reads the body the run identity hashed when another format was
+    written first (``plan -o a.lrp.xml -o b.json``): the same text as on its own, every time."""
+    from lrplan.assembly import program as assembly
+
+    p = sample_program(**VARIANTS[variant])
+    alone = pjson.dumps(p)
+    assembly._OUTPUT_CACHE.clear()
+    pjson._IDENTITIES.clear()
+    pjson._LAST_BODY.clear()
+    exporters.write(p, tmp_path / "first.lrp.xml")
+    assert pjson._LAST_BODY and pjson._LAST_BODY[0][0] is for_output(p)
+    assert pjson.dumps(p) == alone == pjson.dumps(p)
+    exporters.write(p, tmp_path / "second.json")
+    assert (tmp_path / "second.json").read_text(encoding="utf-8") == alone

@@ -216,3 +216,27 @@ def test_nominals_sources_and_characteristics_round_trip(tmp_path: Path, xsd: et
     assert nominal.get("shape") == "circle" and nominal.get("centreTable") and nominal.get("axisTable")
     assert circle.find("p:Source", NS).attrib == {"file": "part.qif", "id": "9001", "format": "qif"}
     assert pxml.read(tmp_path / "shapes.lrp.xml") == for_output(p)
+
+
+@pytest.mark.parametrize("name", ["tab\there", "new\nline", "cr\rhere", "  spaced  ", "]]> &amp; &#10;",
+                                  "Prüf ✓ 検査 \U0001f600", "q\"uo'te<>&"])
+def test_names_are_written_as_lxml_writes_them_and_read_back(tmp_path: Path, name: str) -> None:
+    """The features and stations are written as text and parsed: every name (whitespace
+    escapes included) comes back exactly, written as lxml writes that attribute."""
+    p = renamed(sample_program(), [name, f"{name}2"], [f"{name}S"])
+    file = "tab\tand &<>\" ✓.csv"  # a file name has no line break (the schema)
+    f0 = dataclasses.replace(p.features[0], source=dataclasses.replace(p.features[0].source, file=file))
+    p = dataclasses.replace(p, features=(f0, *p.features[1:]))
+    data = pxml.dumps(p)
+
+    def written(value: str) -> str:
+        return etree.tostring(etree.Element("x", v=value), encoding="unicode")[len("<x v="):-len("/>")]
+    attr = written(name)
+    assert f"<Feature name={attr}".encode() in data and f"<Source file={written(file)}".encode() in data
+    assert f"<FeatureMeasurement feature={attr}".encode() in data
+    assert f"<SphereMeasurement sphere={attr[:-1]}S\"".encode() in data
+    path = tmp_path / "p.lrp.xml"
+    path.write_bytes(data)
+    q = pxml.read(path)
+    assert q.features[0].name == name and q.features[0].source.file == file
+    assert programs_equal(q, for_output(p))
