@@ -661,3 +661,25 @@ def test_too_few_spheres_from_a_file_points_at_spheres_file(cell_dir: Path) -> N
         read_cell(_write(cell_dir, doc))
     line = _line_of(doc, "spheres_file")
     assert str(info.value).startswith(f"{cell_dir / 'cell.yaml'}:{line}: spheres: has 1")
+
+
+def test_written_unit_normals_are_kept_to_the_last_bit() -> None:
+    """A normal written as a unit vector (within 4 ulp) is kept as written, bit for bit;
+    any other is the validated (normalised) one; every feature at once, as one by one."""
+    from lrplan.importers.yaml_cell.building import _keep_exact_normals, _keep_exact_unit
+    from lrplan.model.cell import Feature
+
+    rng = np.random.default_rng(5)
+    raw = rng.normal(size=(40, 3))
+    unit = raw / np.linalg.norm(raw, axis=1, keepdims=True)
+    written = [unit[:3], raw[3:5], np.vstack([unit[5], raw[6]]), unit[7:8], raw[8:9] * 1e-3]
+    normalised = [w / np.linalg.norm(w, axis=1, keepdims=True) for w in written]
+    feats = [Feature(name=f"F{i}", kind="surface_point", points_mm=np.zeros((len(w), 3)), normals=n.copy())
+             for i, (w, n) in enumerate(zip(written, normalised, strict=True))]
+    _keep_exact_normals(feats, written)
+    for f, w, n in zip(feats, written, normalised, strict=True):
+        want = _keep_exact_unit(w, n)
+        assert np.array_equal(f.normals, want) and f.normals.dtype == np.float64
+    assert np.array_equal(feats[0].normals, written[0]) and np.array_equal(feats[1].normals, normalised[1])
+    assert np.array_equal(feats[2].normals[0], written[2][0]) and np.array_equal(feats[2].normals[1],
+                                                                                normalised[2][1])

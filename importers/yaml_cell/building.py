@@ -241,6 +241,23 @@ def _keep_exact_unit(original: np.ndarray, normalised: np.ndarray) -> np.ndarray
     return np.where(ok[..., None], orig, normalised) if orig.ndim > 1 else (orig if ok else normalised)
 
 
+def _keep_exact_normals(features: list[Feature], written: list[np.ndarray]) -> None:
+    """:func:`_keep_exact_unit` for every feature's normals (in place), the (n, 3) ones tested
+    in one step."""
+    same = [i for i, (f, w) in enumerate(zip(features, written, strict=True))
+            if np.ndim(w) == 2 and np.shape(w) == f.normals.shape and f.normals.shape[-1:] == (3,)]
+    if same:
+        orig = np.concatenate([np.asarray(written[i], dtype=np.float64) for i in same])
+        norm = np.concatenate([features[i].normals for i in same])
+        ok = np.abs(np.linalg.norm(orig, axis=-1) - 1.0) <= 4 * np.finfo(np.float64).eps
+        kept = np.where(ok[:, None], orig, norm)
+        ends = np.cumsum([len(written[i]) for i in same]).tolist()
+        for i, a, b in zip(same, [0, *ends[:-1]], ends, strict=True):
+            features[i].normals = kept[a:b].copy()
+    for i in sorted(set(range(len(features))) - set(same)):
+        features[i].normals = _keep_exact_unit(written[i], features[i].normals)
+
+
 def _setting_value(s: Setting, raw: Any, u: float) -> Any:
     """A schema-checked YAML value as the setting's unit kind says (lengths × ``u`` → mm)."""
     unit = UNITS[s.unit]
@@ -400,8 +417,7 @@ def build_cell(doc: _Doc, validate: bool = True) -> Cell:
         validate_cell(cell)
     except CellError as exc:
         raise _relocate(exc, doc, located) from None
-    for feat, nrm in zip(features, written, strict=True):
-        feat.normals = _keep_exact_unit(nrm, feat.normals)
+    _keep_exact_normals(features, written)
     tt.axis_direction = _keep_exact_unit(axis, tt.axis_direction)
     tr.direction = _keep_exact_unit(track_dir, tr.direction)
     log.debug("%s: %s", doc.file, cell.summary())
