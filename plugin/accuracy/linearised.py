@@ -93,7 +93,7 @@ def _hull_vertices(points: FloatArray) -> FloatArray:
 def _displaced_cov(x: FloatArray, centroid: FloatArray, cov6: FloatArray) -> FloatArray:
     """Covariances (T, P, 3, 3) of the displacements A(x) ξ_t at the points x (P, 3), for
     each transform t (centroids (T, 3), covariances (T, 6, 6)): A Σ Aᵀ, one einsum."""
-    a = _displacement_operator(np.broadcast_to(x, (len(centroid), *x.shape)), centroid[:, None])  # (T, P, 3, 6)
+    a = _displacement_operator(np.broadcast_to(x, (len(centroid), *x.shape)), centroid[:, None])  # T, P, 3, 6
     cov: FloatArray = np.einsum("tpij,tjk,tplk->tpil", a, cov6, a, optimize=True)
     return cov
 

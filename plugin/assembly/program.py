@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from ..arrays import FloatArray, IntArray
-
 from ..model.cell import (
     Cell,
     Characteristic,
@@ -340,7 +339,7 @@ def _vec(v: object) -> Vec3:
 def _vecs(a: object) -> tuple[Vec3, ...]:
     """Rows of 3 numbers as 3-tuples of floats (an (n, 3) array's rows in one ``tolist``)."""
     if isinstance(a, np.ndarray) and a.ndim == 2 and a.shape[1] == 3:
-        return tuple(map(tuple, a.astype(np.float64, copy=False).tolist()))  # type: ignore[arg-type]
+        return tuple(map(tuple, a.astype(np.float64, copy=False).tolist()))
     return tuple(_vec(row) for row in a)  # type: ignore[attr-defined]
 
 
@@ -614,7 +613,7 @@ def _round_value(value: object, decimals: int) -> object:
 
 
 @functools.cache
-def _rounding_of(cls: type) -> tuple[tuple[tuple[str, int], ...], bool]:
+def _rounding_of(cls: Any) -> tuple[tuple[tuple[str, int], ...], bool]:
     """A dataclass's fields with their decimals, and whether it is built positionally from
     them (every field an init field, no ``__post_init__``: what :func:`dataclasses.replace`
     would do, without its per-call field inspection)."""
@@ -629,7 +628,7 @@ def _round_dataclass(obj: Any) -> Any:
     if isinstance(obj, NominalGeometry):
         return NominalGeometry(obj.shape, tuple((k, _round_value(v, _decimals(k)))  # type: ignore[misc]
                                                 for k, v in obj.fields))
-    fields, positional = _rounding_of(type(obj))
+    fields, positional = _rounding_of(obj.__class__)
     if positional:
         return type(obj)(*[_round_value(getattr(obj, name), d) for name, d in fields])
     changes = {name: _round_value(getattr(obj, name), d) for name, d in fields}
