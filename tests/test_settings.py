@@ -124,7 +124,7 @@ _VALUES: dict[tuple[str, str], Any] = {        # a valid value other than the de
     ("instrument", "transverse_um"): 6.0,
     ("instrument", "azimuth_urad"): 2.0, ("instrument", "elevation_urad"): 2.5,
     ("registration", "strategy"): "network", ("registration", "sphere_calibration_um"): 4.0,
-    ("budget", "budget_margin"): 0.05,
+    ("budget", "budget_margin"): 0.05, ("budget", "completion_stations"): 12,
 }
 
 

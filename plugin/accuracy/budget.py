@@ -153,7 +153,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
                      rounds, len(order))
             break
         if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
-            order = network_complete(prob, order, allowed, completion_limit(len(order)))
+            order = network_complete(prob, order, allowed,
+                                     completion_limit(len(order), cell.budget.completion_stations))
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
@@ -304,10 +305,13 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
                                      f"{where} the target; later stations carry the earlier ones' errors")
     if prob.cell.registration.strategy == "network":
         best = prob.lower.min(axis=0, initial=np.inf)
+        declared = prob.cell.budget.completion_stations
+        limit = (f"at most {declared} stations (accuracy.completion_stations)" if declared is not None else
+                 f"at most a quarter of the program's stations (at least {COMPLETION_MIN_ADDED}; "
+                 f"accuracy.completion_stations sets another limit)")
         for k in ks:
             lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
-                                 f"{best[k]:.4f} mm; the completion appends at most a quarter of the "
-                                 f"program's stations (at least {COMPLETION_MIN_ADDED}) and did not reach it")
+                                 f"{best[k]:.4f} mm; the completion appends {limit} and did not reach it")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]

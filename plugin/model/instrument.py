@@ -235,7 +235,10 @@ class Budget:
     ``test_uncertainty_ratio`` (4:1 by default): the test uncertainty ratio as ANSI/NCSL
     Z540.3 defines it, span over twice the expanded uncertainty. Nothing set: no budget
     (plan as usual, uncertainties reported). ``samples``: Monte Carlo samples of the
-    verification (≥ 1000); ``seed`` its generator.
+    verification (≥ 1000); ``seed`` its generator. ``completion_stations``: under
+    ``network``, the stations the completion may append to the solver's program to meet
+    features still over (None: a quarter of its stations, at least 2 —
+    :func:`lrplan.accuracy.network_budget.completion_limit`).
     """
 
     max_uncertainty_mm: float | None = None
@@ -245,6 +248,7 @@ class Budget:
     samples: int = 2000
     seed: int = 0
     budget_margin: float = 0.03
+    completion_stations: int | None = None
 
     @property
     def active(self) -> bool:
@@ -327,8 +331,8 @@ def check_budget_value(name: str, value: Any, where: str) -> Any:
     """One checked :class:`Budget` scalar (``name`` a field), or a CellError at ``where``.
 
     ``max_uncertainty_mm`` and ``test_uncertainty_ratio``: numbers > 0 (the budget may be
-    None: none); ``from_tolerances``: a bool; ``samples``: an integer ≥ 1000; ``seed``: an
-    integer ≥ 0.
+    None: none); ``from_tolerances``: a bool; ``samples``: an integer ≥ 1000; ``seed`` and
+    ``completion_stations`` (None: the default rule): integers ≥ 0.
     """
     if name == "max_uncertainty_mm":
         return None if value is None else _check_number(value, name, where, strict=True)
@@ -336,6 +340,8 @@ def check_budget_value(name: str, value: Any, where: str) -> Any:
         return _check_number(value, name, where, maximum=0.5)
     if name == "test_uncertainty_ratio":
         return _check_number(value, name, where, strict=True)
+    if name == "completion_stations" and value is None:
+        return None
     if name == "from_tolerances":
         if not isinstance(value, bool | np.bool_):
             raise CellError(f"from_tolerances must be true or false, got {value!r}", where=where)
@@ -349,7 +355,7 @@ def check_budget_value(name: str, value: Any, where: str) -> Any:
 def validate_budget(budget: Budget, feature_names: list[str], where: str = "budget") -> Budget:
     """Check a budget against the cell's feature names."""
     for name in ("max_uncertainty_mm", "test_uncertainty_ratio", "from_tolerances", "samples", "seed",
-                 "budget_margin"):
+                 "budget_margin", "completion_stations"):
         setattr(budget, name, check_budget_value(name, getattr(budget, name), where))
     names = set(feature_names)
     for name, mm in budget.feature_max_uncertainty_mm.items():
@@ -410,6 +416,7 @@ def accuracy_from_mapping(data: Mapping[str, Any] | None, feature_names: list[st
           from_tolerances: true                   # budget = tolerance span / (2 · ratio)
           test_uncertainty_ratio: 4               # where a feature has a length tolerance
           samples: 2000                           # Monte Carlo verification
+          completion_stations: 10                 # network: stations the completion may add
     """
     data = dict(data or {})
     data.pop("registration", None)  # read by registration_from_mapping (it needs the spheres)
@@ -438,8 +445,9 @@ def accuracy_to_mapping(inst: Instrument, budget: Budget) -> dict[str, Any]:
     for f in fields(Budget):
         v = getattr(budget, f.name)
         out[f.name] = dict(v) if isinstance(v, dict) else v
-    if out["max_uncertainty_mm"] is None:
-        del out["max_uncertainty_mm"]
+    for name in ("max_uncertainty_mm", "completion_stations"):  # unset: left out
+        if out[name] is None:
+            del out[name]
     return out
 
 

@@ -268,6 +268,9 @@ SETTINGS: tuple[Setting, ...] = (
     _s("budget", "budget_margin", "accuracy.budget_margin", "budget:margin", "number",
        "Planning holds each feature to budget * (1 - margin), so an independent check does not find a "
        "met feature over", minimum=0, exclusiveMaximum=0.5),
+    _s("budget", "completion_stations", "accuracy.completion_stations", "budget:completionStations", "count",
+       "Under network registration, the stations the budget's completion may append to the solver's "
+       "program for features still over; unset: a quarter of its stations, at least 2", minimum=0),
     _s("registration", "strategy", "accuracy.registration.strategy", "registration:strategy", "text",
        "Registration: chain (each station on the estimates of the spheres measured before), nominal "
        "(every station on the calibrated sphere centres) or network (one bundle adjustment of all "
