@@ -845,9 +845,13 @@ def test_freecad_gui_workbench_plans_the_selected_faces(tmp_path: Path) -> None:
     assert r["commands"] == ["Lrplan_Cancel", "Lrplan_Plan"]
     assert r["selected"] == [["Face1", "Face2", "Face3", "Face4", "Face6"]]  # all but the bottom
     assert r["plan_active"] and r["cancel_active_while_planning"] and not r["still_running"]
-    bar = r["status_bar"]  # the timer's samples: the phases with their percent, then the program
+    # every message the timer showed: the phases with their percent, then the program. How many
+    # progress messages a plan spans depends on the machine's speed against the 200 ms timer, so
+    # one is asked for here; the phases' order and the bar's never going back are
+    # test_hosts_planrun's (every tick of a run, no clock)
+    bar = r["status_bar"]
     percents = [int(m.rsplit("(", 1)[1].rstrip(" %)")) for m in bar if m.endswith("%)")]
-    assert len(percents) >= 2 and percents == sorted(percents) and percents[-1] > 60
+    assert len(percents) >= 1 and percents == sorted(percents), bar
     assert any(" stations (proven minimal, optimal)" in m for m in bar)
     assert r["files"] == ["program.json", "program.lrp.xml"]
     program = json.loads((tmp_path / "cell-lrplan" / "program.json").read_text())
