@@ -60,6 +60,7 @@ from .dmis_tol import (
     compound_datum,
     compound_statements,
     missing_datums,
+    modifier_note,
     tol_statement,
 )
 
@@ -528,6 +529,9 @@ def _tolerances(emit: _Writer, program: Program, lab: _Labels) -> None:
                      "or program XML")
             continue
         emit(stmt)
+        note = modifier_note(ch)
+        if note:
+            emit(f"$$ {note}")
 
 
 def _measure_spheres(emit: _Writer, program: Program, st: Station, lab: _Labels) -> None:

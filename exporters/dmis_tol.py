@@ -2,9 +2,10 @@
 characteristic carried, the part datums' ``DATDEF/FA(..),DAT(..)`` and the feature
 outputs ``OUTPUT/FA(..),TA(..)`` (docs/formats.md, DMIS, gives each form and its source).
 
-The forms DIAM, FLAT and POS (with its datum list and material modifiers), DATDEF and
-OUTPUT/FA,TA follow the QIF consortium's public QIF→DMIS demo (qif-community,
-``bindings/Python/demoQIFin.py``); the others follow the DMIS 5.x tolerance words as
+The forms DIAM, FLAT, POS and PERP (with the tolerance's own material condition after the
+zone, the datum list and its material modifiers), DATDEF and OUTPUT/FA,TA follow the QIF
+consortium's public QIF→DMIS demo (qif-community, ``bindings/Python/demoQIFin.py``); the
+others follow the DMIS 5.x tolerance words as
 recalled and are marked unverified in docs/formats.md. A characteristic with no form here
 (an angle, a distance between features) is named in a comment, never dropped in silence.
 """
@@ -200,6 +201,30 @@ def missing_datums(program: Program, ch: Characteristic) -> list[str]:
     return [] if frame is None else [r.datum for r in frame.datums if r.datum not in have]
 
 
+def zone_modifier(ch: Characteristic) -> str:
+    """ ",MMC" / ",LMC" / ",RFS" after a position's or an orientation's zone when the
+    tolerance carries its own material condition (the demo writes it there), "" when none;
+    a reciprocity requirement (MAXIMUM_RPR, LEAST_RPR) is written as its MMC / LMC and
+    :func:`modifier_note` says what is not carried."""
+    word = MODIFIERS.get(ch.tolerance.material_condition.removesuffix("_RPR"))
+    return f",{word}" if word else ""
+
+
+def modifier_note(ch: Characteristic) -> str | None:
+    """A comment's text when the DMIS statement does not carry all of the tolerance's own
+    material condition (a reciprocity requirement; a modifier on a form tolerance), else None."""
+    mc = ch.tolerance.material_condition
+    if not mc:
+        return None
+    if ch.kind in ZONE_FORMS:
+        return (f"the {ch.kind} tolerance's material condition {mc} is not carried in DMIS here: "
+                "evaluate it from the QIF or program XML")
+    if mc.endswith("_RPR") and (ch.kind == "Position" or ch.kind in DATUM_FORMS):
+        return (f"the reciprocity requirement of {mc} is not carried in DMIS here (written as "
+                f"{MODIFIERS[mc.removesuffix('_RPR')]}): evaluate it from the QIF or program XML")
+    return None
+
+
 def datum_list(program: Program, ch: Characteristic) -> str:
     """ ",DAT(A),DAT(B),MMC,…" for the characteristic's datum reference frame (precedence
     order; the demo's material-modifier words), "" without one."""
@@ -252,10 +277,10 @@ def tol_statement(
     if ch.kind in ZONE_FORMS:
         return f"T({label})=TOL/{ZONE_FORMS[ch.kind]},{zone}"
     if ch.kind == "Position":
-        return f"T({label})=TOL/POS,3D,{zone}{datum_list(program, ch)}"
+        return f"T({label})=TOL/POS,3D,{zone}{zone_modifier(ch)}{datum_list(program, ch)}"
     if ch.kind in DATUM_FORMS:
         datums = datum_list(program, ch)
-        return f"T({label})=TOL/{DATUM_FORMS[ch.kind]},{zone}{datums}" if datums else None
+        return f"T({label})=TOL/{DATUM_FORMS[ch.kind]},{zone}{zone_modifier(ch)}{datums}" if datums else None
     if ch.kind in PROFILE_FORMS:  # a uniform zone: half outside, half inside the nominal surface
         half = num(t.value / 2)
         return f"T({label})=TOL/{PROFILE_FORMS[ch.kind]},-{half},{half}{datum_list(program, ch)}".replace(

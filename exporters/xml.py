@@ -225,6 +225,8 @@ def _characteristics(root: etree._Element, program: Program) -> None:
         t = ch.tolerance
         tol = {k: fmt_double(v) for k, v in (("value", t.value), ("upper", t.upper), ("lower", t.lower))
                if v is not None}
+        if t.material_condition:
+            tol["materialCondition"] = t.material_condition
         _sub(el, "Tolerance", unit=t.unit, definedAsLimit=_bool(t.defined_as_limit), **tol)
         _sub(el, "Source", file=ch.source.file, id=ch.source.id, format=ch.source.format)
         _sub(el, "QifDefinition").text = ch.qif_definition

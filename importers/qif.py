@@ -698,8 +698,9 @@ def _in_mm(el: Any, units: dict[str, float], default: float, angular: bool, what
             v.set("decimalPlaces", str(max(0, int(places) - int(np.floor(np.log10(factor))))))
 
 
-def _tolerance(d: Any, deg: float) -> Tolerance:
-    """The tolerance of a definition whose linear values are in mm already (:func:`_in_mm`)."""
+def _tolerance(d: Any, deg: float, path: str) -> Tolerance:
+    """The tolerance of a definition whose linear values are in mm already (:func:`_in_mm`)
+    (``path``: the file, for errors)."""
     def num(xpath: str) -> float | None:
         el = d.find(xpath, _NS)
         if el is None or el.text is None:
@@ -710,8 +711,17 @@ def _tolerance(d: Any, deg: float) -> Tolerance:
 
     angular = "Angle" in d.tag or "Angular" in d.tag
     limit = (d.findtext("q:Tolerance/q:DefinedAsLimit", namespaces=_NS) or "").strip() == "true"
+    modifier = (d.findtext("q:MaterialCondition", namespaces=_NS) or "NONE").strip()
+    if modifier not in MATERIAL_CONDITIONS:
+        tag = str(d.tag).rsplit("}", 1)[-1]
+        raise FormatError(f"{tag} id={d.get('id', '?')} has MaterialCondition {modifier!r}", where=path,
+                          hint=f"QIF 3 allows {', '.join(sorted(MATERIAL_CONDITIONS))}")
     return Tolerance(num("q:ToleranceValue"), num("q:Tolerance/q:MaxValue"), num("q:Tolerance/q:MinValue"),
-                     "deg" if angular else "mm", limit)
+                     "deg" if angular else "mm", limit, "" if modifier == "NONE" else modifier)
+
+
+#: QIF 3's MaterialModifierEnumType (QIFLibrary/IntermediatesPMI.xsd)
+MATERIAL_CONDITIONS = frozenset({"REGARDLESS", "LEAST", "MAXIMUM", "LEAST_RPR", "MAXIMUM_RPR", "NONE"})
 
 
 def read_characteristics(ctx: _Ctx, root: Any, names: dict[str, list[str]], report: QifReport) -> None:
@@ -759,7 +769,7 @@ def read_characteristics(ctx: _Ctx, root: Any, names: dict[str, list[str]], repo
         _in_mm(cn, units, pmi_mm, angular, what)
         target = cn.find("q:TargetValue", _NS)
         report.characteristics.append(Characteristic(
-            name, kind, tuple(feats), _tolerance(d, deg),
+            name, kind, tuple(feats), _tolerance(d, deg, ctx.path),
             None if target is None or target.text is None else parse_number(
                 target.text, f"{ctx.path}: characteristic id={cid} TargetValue") * (
                 1.0 if target.get("linearUnit") else deg),

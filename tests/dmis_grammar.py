@@ -53,6 +53,8 @@ QIF_DEMO = ("qif-community bindings/Python/demoQIFin.py (the QIF consortium's pu
             "OUTPUT/FA(..),TA(..))")
 UNVERIFIED_TOL = "DMIS 5.x tolerance words as recalled (docs/formats.md, DMIS tolerances: unverified)"
 DATUMS = r"(?:,DAT\([A-Z][A-Z0-9_]{0,15}\)(?:,(?:MMC|LMC|RFS))?)*"
+#: the tolerance's own material condition, after its zone (the QIF demo's TOL/POS and TOL/PERP)
+ZONE_MODIFIER = r"(?:,(?:MMC|LMC|RFS))?"
 #: a best-fit construction from measured features: a public DMIS generator writes
 #: F(PLN)=FEAT/PLANE,… then CONST/PLANE,F(PLN),BF,FA(a),FA(b),… (search corpus, a DMIS
 #: "module plane" template); Creo's "Supported DMIS Commands" list CONST with BF (FORMATS.md §2)
@@ -106,11 +108,12 @@ FORMS: tuple[Form, ...] = (
     _f("OUTPUT/TA", rf"OUTPUT/FA\(({LABEL})\)(?:,TA\({LABEL}\))+", QIF_DEMO),
     _f("TOL/DIAM", rf"T\(({LABEL})\)=TOL/DIAM,{nums(2)}", QIF_DEMO, "T"),
     _f("TOL/FLAT", rf"T\(({LABEL})\)=TOL/FLAT,{NUM}", QIF_DEMO, "T"),
-    _f("TOL/POS", rf"T\(({LABEL})\)=TOL/POS,3D,{NUM}{DATUMS}", QIF_DEMO, "T"),
+    _f("TOL/POS", rf"T\(({LABEL})\)=TOL/POS,3D,{NUM}{ZONE_MODIFIER}{DATUMS}", QIF_DEMO, "T"),
+    _f("TOL/PERP", rf"T\(({LABEL})\)=TOL/PERP,{NUM}{ZONE_MODIFIER}{DATUMS}", QIF_DEMO, "T"),
     _f("TOL/size", rf"T\(({LABEL})\)=TOL/(?:RAD|WIDTH),{nums(2)}", UNVERIFIED_TOL, "T"),
     _f("TOL/form", rf"T\(({LABEL})\)=TOL/(?:STRGHT|CIRLTY|CYLCTY),{NUM}", UNVERIFIED_TOL, "T"),
-    _f("TOL/orientation", rf"T\(({LABEL})\)=TOL/(?:PERP|PARLEL|ANGLR|CRNOUT|TRNOUT|CONCEN|COAXL|SYM),"
-       rf"{NUM}{DATUMS}", UNVERIFIED_TOL, "T"),
+    _f("TOL/orientation", rf"T\(({LABEL})\)=TOL/(?:PARLEL|ANGLR|CRNOUT|TRNOUT|CONCEN|COAXL|SYM),"
+       rf"{NUM}{ZONE_MODIFIER}{DATUMS}", UNVERIFIED_TOL, "T"),
     _f("TOL/profile", rf"T\(({LABEL})\)=TOL/(?:PROFS|PROFL),{nums(2)}{DATUMS}", UNVERIFIED_TOL, "T"),
     _f("ENDFIL", r"ENDFIL", CMMTS),
 )

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from conftest import shared_path
 from lrplan.exporters import dmis
-from lrplan.exporters.dmis_tol import compound_datum, defined_datums
+from lrplan.exporters.dmis_tol import compound_datum, defined_datums, tol_statement
 from lrplan.importers.step import step_cell
 
 CELL = Path(__file__).parent / "data" / "step" / "cell.yaml"
@@ -144,3 +144,40 @@ def test_the_usd_plan_annotates_segments_lines_and_targets(ftc06: tuple, tmp_pat
             kinds.append(k.Get())
     assert len(arcs) == 18 and all(0 < x < 360 for x in arcs)
     assert starts == 4 + 4 and kinds.count("datum_target") == 4 and kinds.count("line") == 4
+
+
+def test_a_tolerance_at_mmc_keeps_its_modifier_after_the_zone(ftc06: tuple) -> None:  # type: ignore[type-arg]
+    """FTC-06's positions at maximum material condition (QIF MaterialCondition MAXIMUM): the
+    DMIS tolerance writes MMC after the zone, as the QIF demo does; those with NONE do not;
+    and the file's statements are these."""
+    cell, program, text = ftc06
+    at_mmc = [ch for ch in program.characteristics if ch.tolerance.material_condition == "MAXIMUM"]
+    assert len(at_mmc) >= 2 and all(ch.kind == "Position" for ch in at_mmc)
+    zone = re.compile(r"T\(T\)=TOL/POS,3D,[-0-9.]+(,MMC|,LMC|,RFS)?(?:,DAT|$)")
+    written = {True: 0, False: 0}
+    for ch in program.characteristics:
+        if ch.kind != "Position" or (stmt := tol_statement(program, ch, "T", dmis._num)) is None:
+            continue
+        m = zone.match(stmt)
+        assert m is not None, stmt
+        assert (m.group(1) == ",MMC") == (ch.tolerance.material_condition == "MAXIMUM"), (ch.name, stmt)
+        written[ch.tolerance.material_condition == "MAXIMUM"] += 1
+    assert written[True] >= 2 and written[False] >= 1
+    in_file = [s for n, s in dmis_grammar.check(text).statements if n == "TOL/POS"]
+    assert sum(bool(re.search(r"=TOL/POS,3D,[-0-9.]+,MMC", s)) for s in in_file) == written[True]
+
+
+def test_what_a_modifier_cannot_carry_is_said() -> None:
+    """A reciprocity requirement is written as its MMC / LMC with a note; a modifier on a form
+    tolerance (DMIS's form words take none here) is a note; a plain position has none."""
+    from lrplan.exporters.dmis_tol import modifier_note, zone_modifier
+    from lrplan.model.requirements import Characteristic, Tolerance
+
+    def ch(kind: str, mc: str) -> Characteristic:
+        return Characteristic("C", kind, ("H1",), Tolerance(value=0.1, material_condition=mc))
+
+    assert [zone_modifier(ch("Position", m)) for m in ("", "MAXIMUM", "LEAST", "REGARDLESS", "MAXIMUM_RPR")] \
+        == ["", ",MMC", ",LMC", ",RFS", ",MMC"]
+    assert modifier_note(ch("Position", "MAXIMUM")) is None and modifier_note(ch("Position", "")) is None
+    assert "reciprocity" in (modifier_note(ch("Position", "LEAST_RPR")) or "")
+    assert "not carried" in (modifier_note(ch("Straightness", "MAXIMUM")) or "")

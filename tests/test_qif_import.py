@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 
 import numpy as np
@@ -226,3 +227,31 @@ def test_characteristic_naming_a_missing_feature(tmp_path) -> None:  # type: ign
     assert c.features == ("H1",) and c.tolerance.upper == 0.1 and c.definition_id == "7"
     with pytest.raises(FormatError, match=r"characteristic 'D1' \(Diameter id=8\) names missing feature"):
         read_report(_write(tmp_path, _circle_doc(extra=chars.format(id=66))))
+
+
+def test_material_conditions_are_read_from_the_definitions() -> None:
+    """FTC-06's positions: MaterialCondition MAXIMUM read as such, NONE as no modifier; the
+    counts are the file's (4 MAXIMUM definitions, each characteristic takes its definition's)."""
+    r = read_report(shared_path("data", "cad", "nist_ftc_06_asme1_ap242.qif"))
+    text = open(shared_path("data", "cad", "nist_ftc_06_asme1_ap242.qif"), encoding="utf-8").read()
+    mmc_defs = set(re.findall(r'<(\w+CharacteristicDefinition) id="(\d+)">(?:(?!</\1>).)*?'
+                              r"<MaterialCondition>MAXIMUM</MaterialCondition>", text, flags=re.S))
+    assert len(mmc_defs) == 4
+    got = {c.definition_id for c in r.characteristics if c.tolerance.material_condition == "MAXIMUM"}
+    assert got and got <= {i for _, i in mmc_defs}
+    assert {c.tolerance.material_condition for c in r.characteristics} == {"", "MAXIMUM"}
+
+
+def test_an_unknown_material_condition_names_the_definition(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    chars = ("<Characteristics><FormalStandardId>1</FormalStandardId><CharacteristicDefinitions n='1'>"
+             "<PositionCharacteristicDefinition id='7'><ToleranceValue>0.1</ToleranceValue>"
+             "<MaterialCondition>{mc}</MaterialCondition>"
+             "</PositionCharacteristicDefinition></CharacteristicDefinitions><CharacteristicNominals n='1'>"
+             "<PositionCharacteristicNominal id='8'>"
+             "<CharacteristicDefinitionId>7</CharacteristicDefinitionId>"
+             "<FeatureNominalIds n='1'><Id>5</Id></FeatureNominalIds><Name>P1</Name>"
+             "</PositionCharacteristicNominal></CharacteristicNominals></Characteristics>")
+    (c,) = read_report(_write(tmp_path, _circle_doc(extra=chars.format(mc="LEAST")))).characteristics
+    assert c.tolerance.material_condition == "LEAST" and c.tolerance.value == 0.1
+    with pytest.raises(FormatError, match="PositionCharacteristicDefinition id=7 has MaterialCondition"):
+        read_report(_write(tmp_path, _circle_doc(extra=chars.format(mc="BEST"))))

@@ -52,7 +52,9 @@ class Tolerance:
     ``value``: the zone size of a geometric tolerance (flatness, position, profile …);
     ``upper``/``lower``: the limits of a size tolerance (QIF MaxValue/MinValue),
     relative to the target (e.g. +0 / −0.2 mm), or the limits themselves when
-    ``defined_as_limit``. Unset parts are None.
+    ``defined_as_limit``. Unset parts are None. ``material_condition``: the modifier on the
+    tolerance itself (QIF ``MaterialCondition``: "MAXIMUM", "LEAST", "REGARDLESS",
+    "MAXIMUM_RPR", "LEAST_RPR"), "" when none is given (QIF "NONE").
     """
 
     value: float | None = None
@@ -60,6 +62,7 @@ class Tolerance:
     lower: float | None = None
     unit: str = "mm"
     defined_as_limit: bool = False
+    material_condition: str = ""
 
 
 @dataclass(frozen=True)
