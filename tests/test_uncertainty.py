@@ -416,3 +416,46 @@ def test_budgets_from_tolerances_with_the_test_uncertainty_ratio() -> None:
     assert spans == [pytest.approx(0.1), pytest.approx(0.1), None, None]
     cell.budget = Budget(from_tolerances=True, test_uncertainty_ratio=4.0, max_uncertainty_mm=0.5)
     assert budgets_mm(cell.budget, cell.feature_names, spans) == pytest.approx([0.0125, 0.0125, 0.5, 0.5])
+
+
+def test_the_covariances_in_one_step_are_the_station_loops() -> None:
+    """Each feature read at one station (a program's chain): the features' covariances in one
+    step are the station loop's, bit for bit; a feature read at two stations takes the loop."""
+    import dataclasses
+
+    from lrplan.accuracy import linearised as lin_module
+    from lrplan.accuracy.chain import Chain
+
+    cell = validate_cell(simple_cell())
+    conf = grid(cell)
+    vis = compute_visibility(cell, conf)
+    order = np.array([0, 3, 6, 9], dtype=np.int64)
+    fs = np.argmax(vis.coverage[order], axis=0)
+    chain = build_chain(cell, Instrument(), conf.z_mm[order], conf.theta_deg[order],
+                        [np.flatnonzero(vis.spheres[c]) for c in order], fs)
+    reg = lin_module._plan_registration(chain)
+    geo = lin_module._feature_geometry(chain)
+    pjac = lin_module._plane_jacobians(chain, geo)
+
+    def covariances(one_step: bool, ch: Chain) -> tuple[np.ndarray, np.ndarray, bool]:
+        pos, nrm = np.zeros((ch.n_features, 3, 3)), np.zeros((ch.n_features, 3, 3))
+        done = one_step and lin_module._propagate_once(ch, reg, geo, pjac, pos, nrm)
+        if not done:
+            for t in range(ch.n_stations):
+                lin_module._propagate_station(ch, reg, geo, pjac, pos, nrm, t)
+        return pos, nrm, done
+
+    once, loop = covariances(True, chain), covariances(False, chain)
+    assert once[2] and np.array_equal(once[0], loop[0]) and np.array_equal(once[1], loop[1])
+    assert np.any(once[0] > 0) and np.any(once[1] > 0)
+    t0 = next(t for t in range(chain.n_stations) if chain.station_points[t].size)
+    t1 = (t0 + 1) % chain.n_stations
+    row = chain.station_points[t0][:1]
+    split = dataclasses.replace(
+        chain, station_points=[*chain.station_points[:t1], np.concatenate([chain.station_points[t1], row]),
+                               *chain.station_points[t1 + 1:]],
+        point_cov=[*chain.point_cov[:t1], np.concatenate([chain.point_cov[t1], chain.point_cov[t0][:1]]),
+                   *chain.point_cov[t1 + 1:]])
+    pos, nrm = np.zeros_like(once[0]), np.zeros_like(once[1])
+    assert not lin_module._propagate_once(split, reg, geo, pjac, pos, nrm)
+    assert not pos.any() and not nrm.any()
