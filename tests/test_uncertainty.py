@@ -424,7 +424,6 @@ def test_the_covariances_in_one_step_are_the_station_loops() -> None:
     import dataclasses
 
     from lrplan.accuracy import linearised as lin_module
-    from lrplan.accuracy.chain import Chain
 
     cell = validate_cell(simple_cell())
     conf = grid(cell)
