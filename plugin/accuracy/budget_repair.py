@@ -12,6 +12,7 @@ import numpy as np
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..solve.sequence import orders_feasible
 from .budget_assess import _pair_u95, _Problem
+from .chain_head import reroot
 from .registration import chain_inserted, kept_prefix_states
 
 log = logging.getLogger(__name__)
@@ -125,6 +126,17 @@ def _moves(prob: _Problem, order: IntArray) -> tuple[IntArray, IntArray]:
 
 
 def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions: int = 8,
+            stop_at: int | None = None) -> IntArray:
+    """:func:`_greedy`, then under ``chain``, when features still fail (and no ``stop_at``: a
+    re-rooted program only adds stations), :func:`~.chain_head.reroot`: the program re-rooted
+    at a head built for the failing features, repaired and pruned again, when that is better."""
+    order = _greedy(prob, order, allowed, max_insertions, stop_at)
+    if stop_at is not None or prob.cell.registration.strategy != "chain":
+        return order
+    return reroot(prob, order, allowed, lambda p, o, a, stop: _greedy(p, o, a, max_insertions, stop))
+
+
+def _greedy(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions: int = 8,
             stop_at: int | None = None) -> IntArray:
     """Greedy insertions (up to ``max_insertions`` = 8 steps a round, stopping when none helps or
     the plan's work limit is spent): add the station (any configuration, at any position
