@@ -45,9 +45,13 @@ HEAD_ROOTS = 3
 #: witness configurations per failing feature considered at each head position (best first figure)
 HEAD_PER_FEATURE = 12
 #: stations seeing the most spheres considered for a look-ahead step (smallest sphere variances)
-HEAD_HEAVY = 48
+HEAD_HEAVY = 24
 #: the re-rooting's effort per call, in (station, feature) evaluations, × covered pairs
 HEAD_WORK_PER_PAIR = 4
+#: the second head of a root: a look-ahead step takes one of the program's own stations (moved,
+#: no station added) when it brings the witnesses as close as the best other one within this
+#: factor (excess summed)
+OWN_FACTOR = 1.5
 
 Greedy = Callable[[_Problem, IntArray, BoolArray, int | None], IntArray]
 
@@ -115,10 +119,14 @@ def _heavy(prob: _Problem, union: BoolArray, head: list[int]) -> IntArray:
 
 
 def build_head(prob: _Problem, allowed: BoolArray, feats: IntArray, first: FloatArray, root: int,
-               max_len: int, work_end: int) -> tuple[list[int], BoolArray, list[int]]:
+               max_len: int, work_end: int, own: IntArray,
+               own_factor: float = 0.0) -> tuple[list[int], BoolArray, list[int]]:
     """A head rooted at configuration ``root`` for the features ``feats`` (their first-station
     figures ``first`` (N, f)), greedily (module docstring), at most ``max_len`` stations, until
-    every one is met or ``prob.work`` reaches ``work_end``: the head, which it meets, and the
+    every one is met or ``prob.work`` reaches ``work_end``. A look-ahead step weighs the
+    program's own stations ``own`` too, and with ``own_factor`` > 0 takes the best of them
+    when it reaches as many witnesses with a summed excess within that factor of the best
+    station's (fewer stations added). Returns the head, which it meets, and the
     head's lengths after which a feature was met (its shorter heads worth trying: the greedy
     head of a given length is its prefix)."""
     tgt = prob.budget[feats]
@@ -145,6 +153,8 @@ def build_head(prob: _Problem, allowed: BoolArray, feats: IntArray, first: Float
             cuts.append(len(head) + 1)
         else:  # look ahead: the station after which the witnesses come closest
             hv = _heavy(prob, union, head)
+            mine = _next_ok(prob, union, head, own[~np.isin(own, hv)])
+            hv = np.concatenate([hv, mine])
             if hv.size == 0:
                 break
             sts = _after(prob, st, hv, len(head))
@@ -154,7 +164,12 @@ def build_head(prob: _Problem, allowed: BoolArray, feats: IntArray, first: Float
                 len(hv), len(wit), len(rem))
             reach = (fhw <= tgt[rem]).any(axis=1).sum(axis=1)
             pot = np.maximum(fhw.min(axis=1) - tgt[rem], 0.0).sum(axis=1)
-            j = int(np.lexsort((np.arange(len(hv)), pot, -reach))[0])
+            rank = np.lexsort((np.arange(len(hv)), pot, -reach))
+            j = int(rank[0])
+            # the program's own station (no station added) when it does nearly as well
+            o = rank[np.isin(hv[rank], own)]
+            if o.size and reach[o[0]] >= reach[j] and pot[o[0]] <= own_factor * pot[j]:
+                j = int(o[0])
             c, nxt = int(hv[j]), _take(sts, np.array([j]))
         head.append(c)
         union |= prob.vis.spheres[c]
@@ -197,7 +212,8 @@ def prune(prob: _Problem, order: IntArray, allowed: BoolArray, work_end: int) ->
         counts, excess = prob.score(got)
         # then the removal leaving the held features the most room (smallest worst u95 / target)
         held = prob.seen & ~prob.exempt & ~fail0 & np.isfinite(prob.budget)
-        tight = np.where(held[None], got / np.maximum(prob.budget, 1e-300)[None], 0.0).max(axis=1, initial=0.0)
+        ratio = got / np.maximum(prob.budget, 1e-300)[None]
+        tight = np.where(held[None], ratio, 0.0).max(axis=1, initial=0.0)
         cand = np.flatnonzero(keep)
         j = int(cand[np.lexsort((cand, tight[cand], excess[cand], counts[cand]))[0]])
         order, u95, best = trials[j], rows[j], got[j]
@@ -209,8 +225,9 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
     """``chain``: the best of ``order`` and its re-rooted programs (module docstring) by
     (features failing, stations, excess), a re-rooted one kept only when it fails fewer and no
     feature ``order`` meets; ``order`` itself when no feature fails or none is better. The roots
-    are tried in turn until one leaves no feature failing; each root's head is tried whole, then
-    cut after each feature it met (shorter), while this call's effort lasts."""
+    are tried in turn, each with a head of fresh stations and one preferring the program's own
+    (:func:`build_head`); each head whole, then cut after each feature it met (shorter), while
+    this call's effort lasts."""
     order = np.asarray(order, dtype=np.int64)
     fail, excess = _failing(prob, order, allowed)
     if prob.cell.registration.strategy != "chain" or not fail.any():
@@ -225,12 +242,16 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
     _, at = np.unique(roots, return_index=True)
     roots = roots[np.sort(at)][:HEAD_ROOTS]
     best, best_key = order, (int(fail.sum()), len(order), excess)
-    limit = prob.work_limit
-    for root in roots:
+    for root in (int(r) for r in roots):
         if prob.work >= work_end or best_key[0] == 0:
-            break
-        head, _, cuts = build_head(prob, allowed, feats, first, int(root), len(order), work_end)
-        for cut in sorted(set(cuts) | {len(head)}, reverse=True):  # the longest (most met) first
+            break  # a later root wins only with no feature failing and fewer stations: not sought
+        heads = [build_head(prob, allowed, feats, first, root, len(order), work_end, order, f)
+                 for f in (0.0, OWN_FACTOR)]
+        # both heads whole first, then each cut after a feature it met, the longest (most met) first
+        trials = [(f, h, len(h)) for f, (h, _, _) in zip((0.0, OWN_FACTOR), heads, strict=True)] + \
+            [(f, h, cut) for f, (h, _, cuts) in zip((0.0, OWN_FACTOR), heads, strict=True)
+             for cut in sorted(set(cuts) - {len(h)}, reverse=True)]
+        for factor, head, cut in trials:
             if prob.work >= work_end:
                 break
             stop = best_key[1] if best_key[0] == 0 else None  # then only fewer stations can win
@@ -239,8 +260,8 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
                 continue
             prog, now, now_excess = got
             key = (int(now.sum()), len(prog), now_excess)
-            log.info("re-rooted at configuration %d: head of %d stations, %d stations, %d failing "
-                     "(before %d, %d)", int(root), cut, key[1], key[0], best_key[0], best_key[1])
+            log.info("re-rooted at configuration %d (own factor %g): head of %d stations, %d stations, %d "
+                     "failing (before %d, %d)", root, factor, cut, key[1], key[0], best_key[0], best_key[1])
             if key < best_key and not (now & ~fail).any():
                 best, best_key = prog, key
     return best
