@@ -226,8 +226,8 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
     (features failing, stations, excess), a re-rooted one kept only when it fails fewer and no
     feature ``order`` meets; ``order`` itself when no feature fails or none is better. The roots
     are tried in turn, each with a head of fresh stations and one preferring the program's own
-    (:func:`build_head`); each head whole, then cut after each feature it met (shorter), while
-    this call's effort lasts."""
+    (:func:`build_head`); each head whole, then (while some feature still fails) cut after each
+    feature it met (shorter), while this call's effort lasts."""
     order = np.asarray(order, dtype=np.int64)
     fail, excess = _failing(prob, order, allowed)
     if prob.cell.registration.strategy != "chain" or not fail.any():
@@ -251,9 +251,9 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
         trials = [(f, h, len(h)) for f, (h, _, _) in zip((0.0, OWN_FACTOR), heads, strict=True)] + \
             [(f, h, cut) for f, (h, _, cuts) in zip((0.0, OWN_FACTOR), heads, strict=True)
              for cut in sorted(set(cuts) - {len(h)}, reverse=True)]
-        for factor, head, cut in trials:
-            if prob.work >= work_end:
-                break
+        for i, (factor, head, cut) in enumerate(trials):
+            if prob.work >= work_end or (best_key[0] == 0 and i >= 2):
+                break  # every feature met: only the other whole head is tried, for fewer stations
             stop = best_key[1] if best_key[0] == 0 else None  # then only fewer stations can win
             got = _finish(prob, head[:cut], order, allowed, greedy, work_end, stop)
             if got is None:
