@@ -44,6 +44,8 @@ log = logging.getLogger(__name__)
 HEAD_ROOTS = 3
 #: witness configurations per failing feature considered at each head position (best first figure)
 HEAD_PER_FEATURE = 12
+#: witness configurations considered at each head position, at most (bounds the look-ahead's batch)
+HEAD_WITNESSES = 96
 #: stations seeing the most spheres considered for a look-ahead step (smallest sphere variances)
 HEAD_HEAVY = 24
 #: the re-rooting's effort per call, in (station, feature) evaluations, × covered pairs
@@ -118,6 +120,17 @@ def _heavy(prob: _Problem, union: BoolArray, head: list[int]) -> IntArray:
     return top[np.argsort(var, kind="stable")[:HEAD_HEAVY]]
 
 
+def _witnesses(first: FloatArray, tgt: FloatArray, k: int) -> IntArray:
+    """Each feature's ``k`` best first-station configurations (finite), the tightest features
+    (best first figure / target largest) first, without repeats, at most HEAD_WITNESSES."""
+    best = np.argsort(first, axis=0, kind="stable")[:k]                              # (k, f)
+    fin = np.isfinite(np.take_along_axis(first, best, axis=0))
+    by_tight = np.argsort(-(first.min(axis=0, initial=np.inf) / np.maximum(tgt, 1e-300)), kind="stable")
+    every = best[:, by_tight].T.reshape(-1)[fin[:, by_tight].T.reshape(-1)]
+    _, at = np.unique(every, return_index=True)
+    return every[np.sort(at)][:HEAD_WITNESSES].astype(np.int64)
+
+
 def build_head(prob: _Problem, allowed: BoolArray, feats: IntArray, first: FloatArray, root: int,
                max_len: int, work_end: int, own: IntArray,
                own_factor: float = 0.0) -> tuple[list[int], BoolArray, list[int]]:
@@ -138,9 +151,7 @@ def build_head(prob: _Problem, allowed: BoolArray, feats: IntArray, first: Float
     k = min(HEAD_PER_FEATURE, len(first))
     while not met.all() and len(head) < max_len and prob.work < work_end:
         rem = np.flatnonzero(~met)
-        best = np.argsort(first[:, rem], axis=0, kind="stable")[:k]
-        fin = np.isfinite(np.take_along_axis(first[:, rem], best, axis=0))
-        wit = _next_ok(prob, union, head, np.unique(best[fin]).astype(np.int64))
+        wit = _next_ok(prob, union, head, _witnesses(first[:, rem], tgt[rem], k))
         if wit.size == 0:
             break
         fw = _figures(prob, _repeat(st, len(wit)), wit, feats[rem], allowed)
