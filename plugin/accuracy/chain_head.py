@@ -20,8 +20,8 @@ witnesses come closest to their targets (a two-step look-ahead, every (station, 
 pair at once). The program's stations follow in their order; the repair
 (:func:`~.budget_repair._greedy`) and :func:`prune` (drop stations whose features stay met
 without them) finish it. The best program by (features failing, stations) is kept; the
-original one when none is better. Effort: at most HEAD_WORK_PER_PAIR × (covered pairs)
-(station, feature) evaluations per call beyond the repair's own limit, counted like the
+original one when none is better. Effort: HEAD_WORK_PER_PAIR × (covered pairs) (station,
+feature) evaluations over the whole plan beyond the repair's own limit, counted like the
 repair's (``prob.work``); deterministic (no clock, ties to the first in a fixed order).
 """
 
@@ -48,8 +48,9 @@ HEAD_PER_FEATURE = 12
 HEAD_WITNESSES = 96
 #: stations seeing the most spheres considered for a look-ahead step (smallest sphere variances)
 HEAD_HEAVY = 24
-#: the re-rooting's effort per call, in (station, feature) evaluations, × covered pairs
-HEAD_WORK_PER_PAIR = 4
+#: the re-rooting's effort over a plan beyond the repair's limit: (station, feature) evaluations
+#: per covered pair
+HEAD_WORK_PER_PAIR = 2
 #: the second head of a root: a look-ahead step takes one of the program's own stations (moved,
 #: no station added) when it brings the witnesses as close as the best other one within this
 #: factor (excess summed)
@@ -243,7 +244,10 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
     fail, excess = _failing(prob, order, allowed)
     if prob.cell.registration.strategy != "chain" or not fail.any():
         return order
-    work_end = prob.work + HEAD_WORK_PER_PAIR * int(prob.vis.coverage.sum())
+    # over the whole plan (every round's call): this much beyond the repair's own limit
+    work_end = max(prob.work_limit, 0) + HEAD_WORK_PER_PAIR * int(prob.vis.coverage.sum())
+    if prob.work >= work_end:
+        return order
     feats = np.flatnonzero(fail)
     first = first_figures(prob, allowed, feats)
     low = first.min(axis=0, initial=np.inf)
