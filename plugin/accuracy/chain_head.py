@@ -20,8 +20,9 @@ witnesses come closest to their targets (a two-step look-ahead, every (station, 
 pair at once). The program's stations follow in their order; the repair
 (:func:`~.budget_repair._greedy`) and :func:`prune` (drop stations whose features stay met
 without them) finish it. The best program by (features failing, stations) is kept; the
-original one when none is better. Effort: HEAD_WORK_PER_PAIR × (covered pairs) (station,
-feature) evaluations over the whole plan beyond the repair's own limit, counted like the
+original one when none is better. Effort: HEAD_WORK_PER_PAIR × (covered pairs), at least
+HEAD_MIN_WORK, (station, feature) evaluations over the whole plan beyond the repair's own
+limit, counted like the
 repair's (``prob.work``); deterministic (no clock, ties to the first in a fixed order).
 """
 
@@ -51,6 +52,8 @@ HEAD_HEAVY = 24
 #: the re-rooting's effort over a plan beyond the repair's limit: (station, feature) evaluations
 #: per covered pair
 HEAD_WORK_PER_PAIR = 2
+#: and at least this many (a small cell's trials are cheap; its pairs would allow next to none)
+HEAD_MIN_WORK = 200_000
 #: the second head of a root: a look-ahead step takes one of the program's own stations (moved,
 #: no station added) when it brings the witnesses as close as the best other one within this
 #: factor (excess summed)
@@ -245,7 +248,7 @@ def reroot(prob: _Problem, order: IntArray, allowed: BoolArray, greedy: Greedy) 
     if prob.cell.registration.strategy != "chain" or not fail.any():
         return order
     # over the whole plan (every round's call): this much beyond the repair's own limit
-    work_end = max(prob.work_limit, 0) + HEAD_WORK_PER_PAIR * int(prob.vis.coverage.sum())
+    work_end = prob.work_limit + max(HEAD_WORK_PER_PAIR * int(prob.vis.coverage.sum()), HEAD_MIN_WORK)
     if prob.work >= work_end:
         return order
     feats = np.flatnonzero(fail)
