@@ -1,6 +1,6 @@
 """The network completion's station limit as a cell setting (``accuracy.completion_stations``):
-the default rule, a declared limit honoured by the budgeted plan, and the listing's reason
-naming the setting so an engineer knows how to let the completion add more."""
+none by default, a declared limit honoured by the budgeted plan, and the listing's reason
+naming the limit that stopped the completion."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from cells import small_case
 from lrplan.accuracy.budget import _NoiseCache, _Problem, floor_u95, plan_with_budget
-from lrplan.accuracy.network_budget import completion_limit, network_floor
+from lrplan.accuracy.network_budget import network_floor
 from lrplan.errors import CellError
 from lrplan.model.instrument import Budget, Instrument, Registration, validate_budget
 from lrplan.model.kinematics import motion_of
@@ -19,9 +19,9 @@ from lrplan.solve.flow import solve
 INST = Instrument(points_per_sphere=6)
 
 
-def test_declared_limit_wins_over_the_default_rule() -> None:
-    assert [completion_limit(n) for n in (1, 8, 25, 40)] == [2, 2, 6, 10]
-    assert [completion_limit(25, d) for d in (0, 3, 40)] == [0, 3, 40]
+def test_no_limit_by_default() -> None:
+    assert Budget().completion_stations is None
+    assert validate_budget(Budget(max_uncertainty_mm=0.05, completion_stations=4), []).completion_stations == 4
 
 
 @pytest.mark.parametrize("bad", [-1, 2.5, True, "many"])
@@ -33,7 +33,8 @@ def test_a_bad_limit_is_a_cell_error_naming_the_key(bad: object) -> None:
 def test_the_budgeted_plan_honours_the_declared_limit_and_names_it() -> None:
     """Targets between the solver's program's network figure and the network bound: the
     completion must add stations; with the limit declared 0 it adds none, the features stay
-    listed, and their reason names the declared limit (the default's names the setting)."""
+    listed, and their reason names the declared limit; unlimited (none of this small cell's
+    configurations reaches these targets), the reason says it found no station better."""
     cell, conf, vis = small_case(n_z=2)
     cell = copy.deepcopy(cell)
     cell.registration = Registration("network", None)
@@ -59,4 +60,4 @@ def test_the_budgeted_plan_honours_the_declared_limit_and_names_it() -> None:
         assert res.over_budget, "the case must leave features to the completion"
         reasons[declared] = set(res.over_budget.values())
     assert all("at most 0 stations (accuracy.completion_stations)" in r for r in reasons[0])
-    assert all("accuracy.completion_stations sets another limit" in r for r in reasons[None])
+    assert all("found no further station that improves it" in r for r in reasons[None])

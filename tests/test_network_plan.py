@@ -189,7 +189,7 @@ def test_completion_appends_at_most_its_limit_and_only_stations_that_meet_a_feat
     """With ``max_added`` the completion stops there; the last station it keeps met at least
     one more feature (those appended after it only for a smaller excess are dropped again);
     and the budget's limit grows with the program (a quarter of its stations, at least two)."""
-    from lrplan.accuracy.network_budget import completion_limit, network_complete
+    from lrplan.accuracy.network_budget import network_complete
 
     cell, conf, vis = small
     cell, floor, prob = _problem(cell, conf, vis, None)
@@ -206,4 +206,3 @@ def test_completion_appends_at_most_its_limit_and_only_stations_that_meet_a_feat
     failing = [int(prob.failing(prob.u95(full[None, :k], vis.coverage)[0].min(axis=0, initial=np.inf)).sum())
                for k in range(1, len(full) + 1)]
     assert failing[-1] < failing[-2] and all(b <= a for a, b in zip(failing[:-1], failing[1:], strict=True))
-    assert [completion_limit(n) for n in (1, 8, 25, 40)] == [2, 2, 6, 10]

@@ -92,7 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
-from .network_budget import COMPLETION_MIN_ADDED, completion_limit, network_complete, network_floor
+from .network_budget import network_complete, network_floor
 
 log = logging.getLogger(__name__)
 
@@ -153,8 +153,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
                      rounds, len(order))
             break
         if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
-            order = network_complete(prob, order, allowed,
-                                     completion_limit(len(order), cell.budget.completion_stations))
+            order = network_complete(prob, order, allowed, cell.budget.completion_stations)
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
@@ -306,12 +305,12 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
     if prob.cell.registration.strategy == "network":
         best = prob.lower.min(axis=0, initial=np.inf)
         declared = prob.cell.budget.completion_stations
-        limit = (f"at most {declared} stations (accuracy.completion_stations)" if declared is not None else
-                 f"at most a quarter of the program's stations (at least {COMPLETION_MIN_ADDED}; "
-                 f"accuracy.completion_stations sets another limit)")
+        limit = (f"appends at most {declared} stations (accuracy.completion_stations) and did not reach it"
+                 if declared is not None else "found no further station that improves it (or spent the plan's "
+                 "work limit)")
         for k in ks:
             lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
-                                 f"{best[k]:.4f} mm; the completion appends {limit} and did not reach it")
+                                 f"{best[k]:.4f} mm; the completion {limit}")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]

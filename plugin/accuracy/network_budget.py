@@ -128,23 +128,6 @@ COMPLETION_POOL = 128
 COMPLETION_REFRESH = 8
 #: candidates evaluated at once by :func:`network_complete` (bounds the temporaries)
 CANDIDATE_CHUNK = 512
-#: by default the completion adds at most this fraction of the program's stations (at least
-#: COMPLETION_MIN_ADDED): a feature the network could meet only with many more stations
-#: is listed as not met rather than doubling the cycle time for it; the cell's
-#: ``accuracy.completion_stations`` sets the limit instead
-COMPLETION_ADDED_FRACTION = 0.25
-COMPLETION_MIN_ADDED = 2
-
-
-def completion_limit(stations: int, declared: int | None = None) -> int:
-    """Stations :func:`network_complete` may append to a program of ``stations`` stations:
-    ``declared`` (the cell's ``accuracy.completion_stations``) when given, else a quarter of
-    them, at least COMPLETION_MIN_ADDED."""
-    if declared is not None:
-        return int(declared)
-    return max(COMPLETION_MIN_ADDED, int(COMPLETION_ADDED_FRACTION * stations))
-
-
 class _Screen:
     """Every configuration's network terms at once, from the vectorised sphere covariances
     (:func:`~.budget_floor.configuration_sphere_covariances`): what :func:`network_complete`

@@ -236,9 +236,9 @@ class Budget:
     Z540.3 defines it, span over twice the expanded uncertainty. Nothing set: no budget
     (plan as usual, uncertainties reported). ``samples``: Monte Carlo samples of the
     verification (≥ 1000); ``seed`` its generator. ``completion_stations``: under
-    ``network``, the stations the completion may append to the solver's program to meet
-    features still over (None: a quarter of its stations, at least 2 —
-    :func:`lrplan.accuracy.network_budget.completion_limit`).
+    ``network``, the most stations the completion may append to the solver's program to
+    meet features still over (None: no limit but the plan's work limit —
+    :func:`lrplan.accuracy.network_budget.network_complete`).
     """
 
     max_uncertainty_mm: float | None = None

@@ -270,7 +270,7 @@ SETTINGS: tuple[Setting, ...] = (
        "met feature over", minimum=0, exclusiveMaximum=0.5),
     _s("budget", "completion_stations", "accuracy.completion_stations", "budget:completionStations", "count",
        "Under network registration, the stations the budget's completion may append to the solver's "
-       "program for features still over; unset: a quarter of its stations, at least 2", minimum=0),
+       "program for features still over; unset: no limit but the plan's work limit", minimum=0),
     _s("registration", "strategy", "accuracy.registration.strategy", "registration:strategy", "text",
        "Registration: chain (each station on the estimates of the spheres measured before), nominal "
        "(every station on the calibrated sphere centres) or network (one bundle adjustment of all "
