@@ -21,7 +21,8 @@ INST = Instrument(points_per_sphere=6)
 
 def test_no_limit_by_default() -> None:
     assert Budget().completion_stations is None
-    assert validate_budget(Budget(max_uncertainty_mm=0.05, completion_stations=4), []).completion_stations == 4
+    declared = Budget(max_uncertainty_mm=0.05, completion_stations=4)
+    assert validate_budget(declared, []).completion_stations == 4
 
 
 @pytest.mark.parametrize("bad", [-1, 2.5, True, "many"])

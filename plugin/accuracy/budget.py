@@ -306,8 +306,8 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
         best = prob.lower.min(axis=0, initial=np.inf)
         declared = prob.cell.budget.completion_stations
         limit = (f"appends at most {declared} stations (accuracy.completion_stations) and did not reach it"
-                 if declared is not None else "found no further station that improves it (or spent the plan's "
-                 "work limit)")
+                 if declared is not None
+                 else "found no further station that improves it (or spent the plan's work limit)")
         for k in ks:
             lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
                                  f"{best[k]:.4f} mm; the completion {limit}")
