@@ -12,16 +12,29 @@ written once as a YAML cell (not timed), then planned ``--runs`` times exactly a
 phases can be timed): load, sampling + visibility, the solver's phases (reachability,
 pruning, bound, exact, cycle_time), assembly and export. Figures are medians.
 
+Every in-process run is a user's first plan, as the command's is: before it the ray
+scenes kept from earlier plans (``lrplan.visibility.batches._SCENE_CACHE``) and the
+``functools`` caches of lrplan's modules are cleared (:func:`forget_caches`), so
+``total_s`` pays the visibility scene's build the command always pays, and the command's
+target compares like with like: what remains between them is the fresh process (Python's
+start and the imports). Right after each such run the same plan runs again with what it
+left cached: ``total_warm_s``, ``visibility_warm_s``, ``cpu_total_warm_s`` (a second plan
+of the same meshes in one process, e.g. a sweep), beside the first-plan figures, never in
+a target.
+
 ``total_over_visibility`` = total ÷ visibility of the same run (target ≤ 2). ``targets``
 per cell: ``solve_s`` ≤ visibility + 1 s (up to 1,000 configurations), total ≤ 2 ×
-visibility (10,000 or more), cycle gap ≤ 2 %. Also
+visibility (10,000 or more), cycle gap ≤ 2 %, ``cli_wall_s`` ≤ ``total_s`` + 1 s. Also
 reported: the program (stations, cycle time, its bound and gap, what is proven) and a
 fixed numpy kernel (``baseline_sort_s``) measuring the machine in the same run, and
 ``cli_wall_s``: the same plan as the command an engineer types, in a fresh process
-(``cli_cpu_s`` its CPU time beside the in-process ``cpu_total_s``).
+(``cli_cpu_s`` its CPU time beside the in-process ``cpu_total_s``; ``cli_over_total_s``
+and ``cli_cpu_over_cpu_total_s`` the command's cost above the in-process plan, wall and
+CPU). Each round runs the first plan, the warm plan and the command one after the other,
+so a change of the machine's load touches all three alike.
 
     python benchmarks/plan.py [--json] [--runs 3] [--cells industrial demo one_feature]
-                              [--family] [--fine] [--no-cli]
+                              [--family] [--fine] [--no-cli] [--no-warm]
 """
 
 from __future__ import annotations
@@ -106,16 +119,45 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     }
 
 
-def bench_cell(name: str, folder: Path, runs: int, cli: bool = True) -> dict[str, Any]:
+def forget_caches() -> None:
+    """Forget what an earlier plan in this process left for the next: the ray scenes and the
+    ``functools`` caches of lrplan's modules (a fresh process, as the command's, has none)."""
+    from lrplan.visibility.batches import clear_scene_cache
+
+    clear_scene_cache()
+    for name, module in list(sys.modules.items()):
+        if module is None or not (name == "lrplan" or name.startswith("lrplan.")):
+            continue
+        for value in list(vars(module).values()):
+            clear = getattr(value, "cache_clear", None)
+            if callable(clear) and getattr(value, "__module__", None) == name:
+                clear()
+
+
+def bench_cell(name: str, folder: Path, runs: int, cli: bool = True, warm: bool = True) -> dict[str, Any]:
     path = write_cell(name, folder)
     out = folder / f"{name}-out"
     out.mkdir(exist_ok=True)
-    results = [plan_once(path, out) for _ in range(runs)]
+    results, warms, walls, cpus = [], [], [], []
+    for _ in range(runs):  # one round: a first plan, the same plan warm, the command
+        forget_caches()
+        results.append(plan_once(path, out))
+        if warm:
+            warms.append(plan_once(path, out))
+        if cli:
+            wall, cpu = cli_once(path, out)
+            walls.append(wall)
+            cpus.append(cpu)
     times = {k: statistics.median(r[k] for r in results) for k in results[0] if k != "program"}
+    if warm:
+        for key, as_warm in (("total_s", "total_warm_s"), ("visibility_s", "visibility_warm_s"),
+                             ("cpu_total_s", "cpu_total_warm_s")):
+            times[as_warm] = statistics.median(r[key] for r in warms)
     if cli:
-        walls, cpus = zip(*(cli_once(path, out) for _ in range(runs)), strict=True)
         times["cli_wall_s"], times["cli_cpu_s"] = statistics.median(walls), statistics.median(cpus)
-    programs = [r["program"] for r in results]
+        times["cli_over_total_s"] = times["cli_wall_s"] - times["total_s"]
+        times["cli_cpu_over_cpu_total_s"] = times["cli_cpu_s"] - times["cpu_total_s"]
+    programs = [r["program"] for r in results + warms]
     same = all(p == programs[0] for p in programs)
     n = programs[0]["configurations"]
     targets: dict[str, bool] = {"cycle_gap_le_2pct": programs[0]["cycle_gap"] <= 0.02}
@@ -123,7 +165,7 @@ def bench_cell(name: str, folder: Path, runs: int, cli: bool = True) -> dict[str
         targets["solve_le_visibility_plus_1s"] = times["solve_s"] <= times["visibility_s"] + 1.0
     if n >= 10_000:
         targets["total_le_2x_visibility"] = times["total_over_visibility"] <= 2.0
-    if cli:
+    if cli:  # against the first plan's total: the command's plan is always a first one
         targets["cli_wall_le_total_plus_1s"] = times["cli_wall_s"] <= times["total_s"] + 1.0
     return {"cell": name, **{k: round(v, 4) for k, v in times.items()},
             "program": programs[0], "same_program_every_run": same, "targets": targets}
@@ -166,14 +208,16 @@ def main() -> int:
     ap.add_argument("--family", action="store_true", help="add the many-station family's cells")
     ap.add_argument("--fine", action="store_true", help="add the industrial 2 mm × 1° grid (one run)")
     ap.add_argument("--no-cli", action="store_true", help="skip the command's wall time (cli_wall_s)")
+    ap.add_argument("--no-warm", action="store_true", help="skip the warm plans (total_warm_s, ...)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stderr)
     result: dict[str, Any] = {"benchmark": "plan", "runs": args.runs, "baseline_sort_s": baseline_s()}
     cells = list(args.cells) + (list(FAMILY) if args.family else [])
     with tempfile.TemporaryDirectory() as tmp:
-        result["cells"] = [bench_cell(c, Path(tmp), args.runs, not args.no_cli) for c in cells]
+        result["cells"] = [bench_cell(c, Path(tmp), args.runs, not args.no_cli, not args.no_warm)
+                           for c in cells]
         if args.fine:
-            fine = bench_cell(FINE, Path(tmp), 1, cli=False)
+            fine = bench_cell(FINE, Path(tmp), 1, cli=False, warm=False)
             fine["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
             result["cells"].append(fine)
     if args.json:
@@ -187,7 +231,10 @@ def main() -> int:
               f"visibility ({c['visibility_s']:.2f} s); solve {c['solve_s']:.3f} s ({phases}); "
               f"{p['stations']} station(s), cycle {p['cycle_s']:.1f} s, gap {100 * p['cycle_gap']:.2f} %"
               f"{' (proven)' if p['cycle_time_proven'] else ''}; "
-              f"the command {c.get('cli_wall_s', math.nan):.2f} s")
+              f"warm {c.get('total_warm_s', math.nan):.2f} s; "
+              f"the command {c.get('cli_wall_s', math.nan):.2f} s "
+              f"({c.get('cli_over_total_s', math.nan):+.2f} s, "
+              f"CPU {c.get('cli_cpu_over_cpu_total_s', math.nan):+.2f} s)")
         print(f"{'':12s} targets: {_missed(c['targets'])}")
     print(f"baseline sort {result['baseline_sort_s']:.3f} s")
     return 0
