@@ -25,6 +25,27 @@ from lrplan.visibility.engine import compute_visibility
 # ----------------------------------------------------------------------------- the 95 % radius
 
 
+def test_erf_is_scipys_to_the_last_bit() -> None:
+    """quantile.erf (numpy, no scipy import) against scipy.special.erf: equal to one ulp
+    everywhere (bit for bit where numpy's exp is the C library's, as here on x86-64 Linux),
+    odd, exact at its ends; and against math.erf (the C library's, within 2 ulps)."""
+    from lrplan.accuracy.quantile import erf
+    from scipy.special import erf as scipy_erf
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-1, 1, 200_000), rng.uniform(-9, 9, 200_000),
+                        np.sqrt(0.5 * rng.uniform(3.8, 400, 200_000)),   # what the χ²₃ cdf asks
+                        [0.0, -0.0, 1.0, -1.0, np.nextafter(1.0, 2), 8.0, np.nextafter(8.0, 0), 30.0,
+                         1e-300, 5e-324, np.inf, -np.inf]])
+    ours, theirs = erf(x), scipy_erf(x)
+    np.testing.assert_array_max_ulp(ours, theirs, maxulp=1)
+    assert np.mean(ours == theirs) > 0.999
+    assert np.array_equal(np.signbit(ours), np.signbit(x)) and np.isnan(erf(np.array([np.nan]))).all()
+    assert np.array_equal(erf(-x), -ours)
+    assert ours[-2:].tolist() == [1.0, -1.0] and erf(np.array([6.0]))[0] == 1.0
+    np.testing.assert_array_max_ulp(ours[::97], np.array([math.erf(v) for v in x[::97]]), maxulp=2)
+
+
 def test_the_packaged_table_is_the_computed_one(tmp_path) -> None:  # type: ignore[no-untyped-def]
     """data/r95_table.npy is what compute_table gives (written by ``python -m
     lrplan.accuracy.quantile --write-table``); a missing or damaged file is computed instead."""

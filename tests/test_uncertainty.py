@@ -309,6 +309,30 @@ def test_plan_reports_uncertainties_and_meets_a_budget() -> None:
         '"declared by the cell"'
 
 
+def test_registration_k2_is_its_maximum_over_the_points_convex_hull() -> None:
+    """The worst-direction figure of each station's registration, taken over every feature
+    point, is bit for bit its maximum over the vertices of the points' convex hull
+    (scipy's Qhull, here only): the figure is convex in the point, so no hull is needed.
+    The demo cell: 635 points on a curved skin, frames and stringers, 61 hull vertices."""
+    from lrplan.accuracy.chain import chain_of_program
+    from lrplan.accuracy.linearised import _displacement_operator
+    from lrplan.accuracy.quantile import k2_worst
+    from lrplan.app.example import example_cell
+    from lrplan.app.pipeline import run
+    from scipy.spatial import ConvexHull
+
+    cell = example_cell()
+    planned = run(cell, time_limit_s=60)
+    chain = chain_of_program(cell, cell.instrument, planned.program)
+    acc = linearised(chain)
+    hull = chain.points[ConvexHull(chain.points).vertices]
+    assert 4 <= len(hull) < len(chain.points) / 5
+    for t in range(planned.program.n_stations):
+        a = _displacement_operator(hull, acc.centroid_mm[t])
+        at_hull = k2_worst(a @ acc.transform_cov[t] @ np.swapaxes(a, 1, 2)).max()
+        assert acc.registration_u_k2_worst_mm[t] == at_hull, t
+
+
 def test_every_output_carries_the_predicted_accuracy(tmp_path) -> None:  # type: ignore[no-untyped-def]
     import json as _json
 

@@ -78,26 +78,16 @@ def _displacement_operator(x: FloatArray, c: FloatArray) -> FloatArray:
     return a
 
 
-def _hull_vertices(points: FloatArray) -> FloatArray:
-    """The vertices of the points' convex hull (all points when it is degenerate)."""
-    if len(points) < 5:
-        return points
-    from scipy.spatial import ConvexHull, QhullError  # here: scipy.spatial costs `import lrplan` 0.4 s
-
-    try:
-        return points[ConvexHull(points).vertices]
-    except QhullError:  # flat or collinear: every point
-        return points
-
-
 def _registration_u95(chain: Chain, centroid: FloatArray, cov6: FloatArray,
                       broken: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
     """Per station (95 % radius, k = 2 worst-direction figure) (mm) of its transform's
-    displacement at the part's worst feature point. The k = 2 figure 2 max_v |vᵀA(x)L| is
-    convex in x, so its maximum is at a vertex of the points' convex hull; the radius is not
-    known to be, so it is evaluated at every point (vectorised over points)."""
+    displacement at the part's worst feature point, both evaluated at every point
+    (vectorised over points). The k = 2 figure 2 max_v |vᵀA(x)L| is convex in x, so its
+    maximum over the points is at a vertex of their convex hull; no hull is computed for
+    it (scipy.spatial's import cost a command ~0.3 s CPU): the covariances at every point
+    are those of the radius, and the maximum over all points is the maximum over the
+    hull's vertices (tests/test_accuracy.py compares the two)."""
     part = chain.points if len(chain.points) else chain.centres
-    hull = _hull_vertices(part)
     r95, k2 = np.zeros(len(cov6)), np.zeros(len(cov6))
     for t in range(len(cov6)):
         if broken[t]:
@@ -107,8 +97,7 @@ def _registration_u95(chain: Chain, centroid: FloatArray, cov6: FloatArray,
         cov = a @ cov6[t] @ np.swapaxes(a, 1, 2)
         worst = int(np.argmax(radius95(cov, exact=False)))  # the table, then the exact figure there
         r95[t] = float(radius95(cov[worst]))
-        ah = _displacement_operator(hull, centroid[t])
-        k2[t] = float(k2_worst(ah @ cov6[t] @ np.swapaxes(ah, 1, 2)).max())
+        k2[t] = float(k2_worst(cov).max())
     return r95, k2
 
 

@@ -59,10 +59,50 @@ def _octant() -> tuple[FloatArray, FloatArray]:
     return om2, weight
 
 
+#: Cephes' rational approximations of erf (|x| ≤ 1: x·T(x²)/U(x²)) and of erfc (1 < |x| < 8:
+#: e^(−x²)·P(x)/Q(x)), as in scipy.special.erf (ndtr.c, S. L. Moshier); U and Q's leading 1 implied
+_ERF_T = (9.60497373987051638749e0, 9.00260197203842689217e1, 2.23200534594684319226e3,
+          7.00332514112805075473e3, 5.55923013010394962768e4)
+_ERF_U = (3.35617141647503099647e1, 5.21357949780152679795e2, 4.59432382970980127987e3,
+          2.26290000613890934246e4, 4.92673942608635921086e4)
+_ERFC_P = (2.46196981473530512524e-10, 5.64189564831068821977e-1, 7.46321056442269912687e0,
+           4.86371970985681366614e1, 1.96520832956077098242e2, 5.26445194995477358631e2,
+           9.34528527171957607540e2, 1.02755188689515710272e3, 5.57535335369399327526e2)
+_ERFC_Q = (1.32281951154744992508e1, 8.67072140885989742329e1, 3.54937778887819891062e2,
+           9.75708501743205489753e2, 1.82390916687909736289e3, 2.24633760818710981792e3,
+           1.65666309194161350182e3, 5.57535340817727675546e2)
+
+
+def _horner(x: FloatArray, coefficients: tuple[float, ...], monic: bool = False) -> FloatArray:
+    """Σ c_k x^(n−k) by Horner's rule (``monic``: a leading 1 before the coefficients)."""
+    out = x + coefficients[0] if monic else np.full_like(x, coefficients[0])
+    for c in coefficients[1:]:
+        out *= x
+        out += c
+    return out
+
+
+def erf(x: FloatArray) -> FloatArray:
+    """The error function, elementwise: scipy.special.erf's algorithm (Cephes), the same
+    operations in the same order, in numpy (bit for bit scipy's values where numpy's exp is
+    the C library's; tests/test_accuracy_figures.py). Importing scipy.special costs a command
+    ~0.2 s CPU for this one function."""
+    x = np.asarray(x, dtype=np.float64)
+    a = np.abs(x)
+    out = np.ones_like(a)                                   # |x| ≥ 8: erfc < 1e-29, 1 − erfc is 1
+    near = a <= 1.0
+    z = a[near] * a[near]
+    out[near] = a[near] * _horner(z, _ERF_T) / _horner(z, _ERF_U, monic=True)
+    mid = ~near & (a < 8.0)                                 # NaN is neither
+    m = a[mid]
+    out[mid] = 1.0 - (np.exp(-m * m) * _horner(m, _ERFC_P)) / _horner(m, _ERFC_Q, monic=True)
+    out[np.isnan(a)] = np.nan
+    signed: FloatArray = np.copysign(out, x)                # erf(−x) = −erf(x), as Cephes computes it
+    return signed
+
+
 def _chi2_3_cdf(y: FloatArray) -> FloatArray:
     """F₃(y) = erf(√(y/2)) − √(2y/π)·e^(−y/2), the χ²₃ distribution function in closed form."""
-    from scipy.special import erf  # here: its import costs a command ~0.2 s, the table needs none
-
     h = np.sqrt(0.5 * np.maximum(y, 0.0))
     out: FloatArray = erf(h) - (2.0 / np.sqrt(np.pi)) * h * np.exp(-h * h)
     return out

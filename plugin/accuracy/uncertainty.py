@@ -69,7 +69,6 @@ from .linearised import _displacement_operator as _displacement_operator
 from .linearised import _feature_geometry as _feature_geometry
 from .linearised import _FeatureGeometry as _FeatureGeometry
 from .linearised import _finish as _finish
-from .linearised import _hull_vertices as _hull_vertices
 from .linearised import _plane_jacobians as _plane_jacobians
 from .linearised import _registration_u95 as _registration_u95
 from .linearised import linearised as linearised
