@@ -4,6 +4,11 @@ Each module calls :func:`register_format` once with ``write(program, path, **opt
 and, where the format is lossless, ``read(path) -> Program``. Writers must write
 atomically (:func:`lrplan.files.io.atomic_path`) and refuse to overwrite the program's input.
 
+The modules load on first use: :data:`DECLARED` names each format's module and file
+extensions, so a command writing JSON and program XML imports neither the DMIS, QIF, USD
+nor figure writers (~0.1 s CPU of imports); :data:`FORMATS` loads them all when it is
+listed (tests/test_cli_startup.py checks both).
+
 May import: everything below the application (:mod:`lrplan.assembly`, :mod:`lrplan.accuracy`,
 :mod:`lrplan.model`, :mod:`lrplan.files`, ...) and :mod:`lrplan.importers` (to check what
 they wrote); never :mod:`lrplan.app`.
@@ -19,6 +24,7 @@ from typing import Any
 
 from lrplan.assembly.program import Program
 from lrplan.errors import FormatError
+from lrplan.importers import LazyFormats
 
 
 @dataclass(frozen=True)
@@ -30,7 +36,16 @@ class Format:
     description: str = ""
 
 
-FORMATS: dict[str, Format] = {}
+#: format name → (its module in this package, its file extensions), as the module registers it
+DECLARED: dict[str, tuple[str, tuple[str, ...]]] = {
+    "dmis": ("dmis", (".dmi",)), "png": ("figures", (".png",)), "html": ("html", (".html", ".htm")),
+    "json": ("json", (".json",)), "qif": ("qif", (".qif",)), "usd": ("usd", (".usda", ".usdc", ".usd")),
+    "xml": ("xml", (".lrp.xml", ".xml")),
+}
+_DECLARED_EXTENSIONS = {ext: name for name, (_, exts) in DECLARED.items() for ext in exts}
+
+
+FORMATS: LazyFormats[Format] = LazyFormats(__name__, DECLARED)
 _BY_EXTENSION: dict[str, Format] = {}
 
 
@@ -46,11 +61,13 @@ def format_for(path: str | os.PathLike[str], fmt: str | None = None) -> Format:
             raise FormatError(f"unknown output format {fmt!r}", hint=f"known: {', '.join(sorted(FORMATS))}")
         return FORMATS[fmt]
     name = Path(path).name.lower()
-    for ext in sorted(_BY_EXTENSION, key=len, reverse=True):
+    for ext in sorted(set(_BY_EXTENSION) | set(_DECLARED_EXTENSIONS), key=len, reverse=True):
         if name.endswith(ext):
+            if ext not in _BY_EXTENSION:  # a declared format not loaded yet
+                FORMATS.load(_DECLARED_EXTENSIONS[ext])
             return _BY_EXTENSION[ext]
     raise FormatError("no exporter for this file extension", where=str(path),
-                      hint=f"supported: {', '.join(sorted(_BY_EXTENSION))}")
+                      hint=f"supported: {', '.join(sorted(set(_BY_EXTENSION) | set(_DECLARED_EXTENSIONS)))}")
 
 
 def write(program: Program, path: str | os.PathLike[str], fmt: str | None = None, **options: Any) -> None:
@@ -93,6 +110,3 @@ def read(path: str | os.PathLike[str], fmt: str | None = None, *, check: bool = 
 
 def _short(text: str, limit: int = 120) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
-
-
-from . import dmis, figures, html, json, qif, usd, xml  # noqa: E402,F401  (each registers its format)

@@ -2,8 +2,9 @@
 
 Each test runs a fresh Python (``import lrplan``, ``lrplan --help``, ``lrplan check``,
 ``lrplan plan``) and reads the modules it imported from ``python -X importtime``: heavy
-modules load where they are used, never before. The Ctrl-C test sends a real SIGINT to a
-real ``lrplan plan`` at stepped delays (docs/operations.md, "Interrupts").
+modules load where they are used, never before, and the format registries load the
+formats a command reads and writes only. The Ctrl-C test sends a real SIGINT to a real
+``lrplan plan`` at stepped delays (docs/operations.md, "Interrupts").
 """
 
 from __future__ import annotations
@@ -23,8 +24,13 @@ HEAVY = ("numpy", "scipy", "trimesh", "pxr", "highspy", "matplotlib", "dask", "d
          "embreex", "cascadio", "lxml", "PIL")
 #: what neither checking a YAML cell nor planning it to JSON uses: the solver, USD, the figures, dask,
 #: trimesh (the cell's PLY meshes are read and probed with numpy and embreex)
-NOT_FOR_CHECK = ("highspy", "pxr", "matplotlib", "dask", "distributed", "plotly", "trimesh", "PIL")
-NOT_FOR_A_JSON_PLAN = ("pxr", "matplotlib", "dask", "distributed", "plotly", "trimesh", "PIL")
+#: and scipy (erf is lrplan's own, the registration's worst point needs no convex hull)
+NOT_FOR_CHECK = ("highspy", "pxr", "matplotlib", "dask", "distributed", "plotly", "trimesh", "PIL", "scipy")
+NOT_FOR_A_JSON_PLAN = ("pxr", "matplotlib", "dask", "distributed", "plotly", "trimesh", "PIL", "scipy")
+#: the format modules neither reading a YAML cell (PLY meshes, CSV features) nor writing JSON uses
+OTHER_FORMATS = ("lrplan.importers.usd", "lrplan.importers.qif", "lrplan.importers.step",
+                 "lrplan.exporters.dmis", "lrplan.exporters.qif", "lrplan.exporters.usd",
+                 "lrplan.exporters.html", "lrplan.exporters.figures", "lrplan.exporters.xml")
 
 
 @pytest.fixture
@@ -45,14 +51,19 @@ def _command() -> list[str]:
     return [sys.executable, "-c", "import sys, lrplan_command; sys.exit(lrplan_command.main())"]
 
 
-def _imported(code: str, *argv: str) -> set[str]:
-    """The top-level packages a fresh ``python -X importtime -c CODE ARGV…`` imported."""
+def _modules(code: str, *argv: str) -> set[str]:
+    """The modules a fresh ``python -X importtime -c CODE ARGV…`` imported."""
     done = subprocess.run([sys.executable, "-X", "importtime", "-c", code, *argv],
                           capture_output=True, text=True, timeout=600)
     names = {line.split("|")[-1].strip() for line in done.stderr.splitlines()
              if line.startswith("import time:") and "self [us]" not in line}
     assert names, done.stderr[-2000:]
-    return {n.split(".")[0] for n in names}
+    return names
+
+
+def _imported(code: str, *argv: str) -> set[str]:
+    """The top-level packages a fresh ``python -X importtime -c CODE ARGV…`` imported."""
+    return {n.split(".")[0] for n in _modules(code, *argv)}
 
 
 COMMAND = "import sys, lrplan_command; sys.argv[0] = 'lrplan'; sys.exit(lrplan_command.main())"
@@ -71,12 +82,54 @@ def test_lrplan_help_loads_no_heavy_module() -> None:
 
 
 def test_lrplan_check_and_plan_load_only_what_they_use(cell_yaml: Path, tmp_path: Path) -> None:
-    check = _imported(COMMAND, "check", str(cell_yaml), "--json")
-    assert {"numpy", "embreex"} <= check                     # the meshes and the visibility pass
-    assert not check & set(NOT_FOR_CHECK), sorted(check & set(NOT_FOR_CHECK))
-    plan = _imported(COMMAND, "plan", str(cell_yaml), "-o", str(tmp_path / "p.json"), "--json")
-    assert "highspy" in plan and (tmp_path / "p.json").is_file()
-    assert not plan & set(NOT_FOR_A_JSON_PLAN), sorted(plan & set(NOT_FOR_A_JSON_PLAN))
+    check = _modules(COMMAND, "check", str(cell_yaml), "--json")
+    top = {n.split(".")[0] for n in check}
+    assert {"numpy", "embreex"} <= top                       # the meshes and the visibility pass
+    assert not top & set(NOT_FOR_CHECK), sorted(top & set(NOT_FOR_CHECK))
+    assert {"lrplan.importers.yaml_cell.loading", "lrplan.importers.ply"} <= check
+    unused = {*OTHER_FORMATS, "lrplan.exporters"}                 # checking writes nothing
+    assert not check & unused, sorted(check & unused)
+    plan = _modules(COMMAND, "plan", str(cell_yaml), "-o", str(tmp_path / "p.json"), "--json")
+    top = {n.split(".")[0] for n in plan}
+    assert "highspy" in top and (tmp_path / "p.json").is_file()
+    assert not top & set(NOT_FOR_A_JSON_PLAN), sorted(top & set(NOT_FOR_A_JSON_PLAN))
+    assert "lrplan.exporters.json" in plan
+    assert not plan & set(OTHER_FORMATS), sorted(plan & set(OTHER_FORMATS))
+
+
+def test_the_registries_declare_what_their_modules_register() -> None:
+    """Each declared format's module registers that very format, with those extensions
+    (a format looked up by its extension is the one its module registers); listing the
+    formats loads every declared one; an unknown format is still a clear error."""
+    from lrplan import exporters, importers
+    from lrplan.errors import FormatError
+
+    for registry in (importers, exporters):
+        assert sorted(registry.FORMATS) == sorted(registry.DECLARED)       # listing loads them all
+        for name, fmt in registry.FORMATS.items():
+            assert fmt.name == name and set(fmt.extensions) == set(registry.DECLARED[name][1]), name
+    for name, (_, extensions) in exporters.DECLARED.items():
+        for ext in extensions:
+            assert exporters.format_for(f"p{ext.upper()}") is exporters.FORMATS[name]
+    with pytest.raises(FormatError, match="no exporter"):
+        exporters.format_for("p.txt")
+    with pytest.raises(FormatError, match="unknown output format"):
+        exporters.format_for("p.json", "yaml")
+    with pytest.raises(FormatError, match="unknown input format"):
+        importers.read_cell(__file__, "step-cell")
+
+
+def test_a_format_lookup_loads_that_format_only() -> None:
+    code = ("import sys; from lrplan import exporters, importers; "
+            "assert exporters.format_for('p.lrp.xml').name == 'xml'; "
+            "assert importers._candidates('.csv')[0].name == 'csv'; "
+            "print(sorted(m for m in sys.modules if m.startswith(('lrplan.exporters.', "
+            "'lrplan.importers.'))))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    loaded = set(json.loads(done.stdout.replace("'", '"')))
+    assert {"lrplan.exporters.xml", "lrplan.importers.csv_features"} <= loaded
+    assert not loaded & set(OTHER_FORMATS) - {"lrplan.exporters.xml"}, sorted(loaded)
 
 
 def _before_the_first_line(stderr: str) -> bool:
