@@ -27,11 +27,13 @@ per cell: ``solve_s`` ≤ visibility + 1 s (up to 1,000 configurations), total �
 visibility (10,000 or more), cycle gap ≤ 2 %, ``cli_wall_s`` ≤ ``total_s`` + 1 s. Also
 reported: the program (stations, cycle time, its bound and gap, what is proven) and a
 fixed numpy kernel (``baseline_sort_s``) measuring the machine in the same run, and
-``cli_wall_s``: the same plan as the command an engineer types, in a fresh process
-(``cli_cpu_s`` its CPU time beside the in-process ``cpu_total_s``; ``cli_over_total_s``
-and ``cli_cpu_over_cpu_total_s`` the command's cost above the in-process plan, wall and
-CPU). Each round runs the first plan, the warm plan and the command one after the other,
-so a change of the machine's load touches all three alike.
+``cli_wall_s``: the same plan as the command an engineer types, in a fresh process, its
+modules' bytecode compiled first as an install compiles it (:func:`compile_bytecode`,
+``cli_bytecode_modules``); ``cli_cpu_s`` its CPU time beside the in-process
+``cpu_total_s``; ``cli_over_total_s`` and ``cli_cpu_over_cpu_total_s`` the command's cost
+above the in-process plan, wall and CPU. Each round runs the first plan, the warm plan
+and the command one after the other, so a change of the machine's load touches all three
+alike.
 
     python benchmarks/plan.py [--json] [--runs 3] [--cells industrial demo one_feature]
                               [--family] [--fine] [--no-cli] [--no-warm]
@@ -171,6 +173,26 @@ def bench_cell(name: str, folder: Path, runs: int, cli: bool = True, warm: bool 
             "program": programs[0], "same_program_every_run": same, "targets": targets}
 
 
+def compile_bytecode() -> int:
+    """Compile lrplan's modules to bytecode (``__pycache__``), as ``pip install`` does, so the
+    command starts as an installed one; an editable install under ``PYTHONDONTWRITEBYTECODE``
+    (set on this project's build machines) would compile them from source at every start
+    (~0.3 s CPU for ``lrplan plan``, docs/performance.md). The number of modules compiled."""
+    import compileall
+    import importlib
+
+    count = 0
+    for name in ("lrplan", "lrplan.importers", "lrplan.exporters", "lrplan_command"):
+        where = Path(importlib.import_module(name).__file__ or "")
+        if where.name == "__init__.py":
+            count += sum(1 for _ in where.parent.rglob("*.py"))
+            compileall.compile_dir(where.parent, quiet=1)
+        else:
+            count += 1
+            compileall.compile_file(where, quiet=1)
+    return count
+
+
 def cli_once(path: Path, out: Path) -> tuple[float, float]:
     """Wall and CPU time (s, every thread) of the command itself, ``lrplan plan CELL -o
     program.lrp.xml -o program.json``, in a fresh process: Python's start, the imports and
@@ -212,6 +234,8 @@ def main() -> int:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stderr)
     result: dict[str, Any] = {"benchmark": "plan", "runs": args.runs, "baseline_sort_s": baseline_s()}
+    if not args.no_cli:
+        result["cli_bytecode_modules"] = compile_bytecode()
     cells = list(args.cells) + (list(FAMILY) if args.family else [])
     with tempfile.TemporaryDirectory() as tmp:
         result["cells"] = [bench_cell(c, Path(tmp), args.runs, not args.no_cli, not args.no_warm)
