@@ -181,16 +181,16 @@ def compile_bytecode() -> int:
     import compileall
     import importlib
 
-    count = 0
+    files: set[Path] = set()
     for name in ("lrplan", "lrplan.importers", "lrplan.exporters", "lrplan_command"):
         where = Path(importlib.import_module(name).__file__ or "")
         if where.name == "__init__.py":
-            count += sum(1 for _ in where.parent.rglob("*.py"))
+            files.update(where.parent.rglob("*.py"))
             compileall.compile_dir(where.parent, quiet=1)
         else:
-            count += 1
+            files.add(where)
             compileall.compile_file(where, quiet=1)
-    return count
+    return len(files)
 
 
 def cli_once(path: Path, out: Path) -> tuple[float, float]:
