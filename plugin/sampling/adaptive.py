@@ -437,29 +437,33 @@ class _Samples:
     def t(self) -> FloatArray:
         return self.vis.configurations.theta_deg
 
-    def rows(self, vis: Visibility) -> BoolArray:
-        """(features ∪ spheres) rows; configurations seeing < N_s spheres are never stations."""
-        rows = np.concatenate([vis.coverage, vis.spheres], axis=1)
-        rows[vis.spheres.sum(axis=1) < self.cell.n_s] = False
+    def rows(self, vis: Visibility, idx: IntArray | None = None) -> BoolArray:
+        """(features ∪ spheres) rows (of configurations ``idx``, default all); configurations
+        seeing < N_s spheres are never stations."""
+        cov, sph = (vis.coverage, vis.spheres) if idx is None else (vis.coverage[idx], vis.spheres[idx])
+        rows = np.concatenate([cov, sph], axis=1)
+        rows[sph.sum(axis=1) < self.cell.n_s] = False
         return rows
 
     def add(self, vis: Visibility, spacing_z: FloatArray, spacing_t: FloatArray,
             origin: NDArray[np.uint8]) -> int:
-        """Append configurations; returns how many of them are maximal (new combinations)."""
+        """Append configurations; returns how many of them are maximal (new combinations).
+
+        One dominance pass over the maximal rows so far and the new rows gives both: a row
+        a strict superset dominates is dominated by a maximal one too (the top of its
+        chain), so the maximal rows of that union are the maximal rows of all."""
         old = np.flatnonzero(self.maximal)
-        new_max = adds_new_combination(self.rows(self.vis)[old], self.rows(vis))
-        both = np.concatenate([self.rows(self.vis)[old], self.rows(vis)[new_max]])
+        new_rows = self.rows(vis)
+        both = np.concatenate([self.rows(self.vis, old), new_rows])
         keep = ~dominated_rows(both) if len(both) else np.zeros(0, dtype=bool)
-        n_old = len(self.origin)
         self.maximal[:] = False
         self.maximal[old[keep[:len(old)]]] = True
-        self.maximal = np.concatenate([self.maximal, np.zeros(len(origin), dtype=bool)])
-        self.maximal[n_old + np.flatnonzero(new_max)[keep[len(old):]]] = True
+        self.maximal = np.concatenate([self.maximal, keep[len(old):]])
         self.vis = merge_visibility(self.vis, vis)
         self.spacing_z = np.concatenate([self.spacing_z, spacing_z])
         self.spacing_t = np.concatenate([self.spacing_t, spacing_t])
         self.origin = np.concatenate([self.origin, origin])
-        return int(new_max.sum())
+        return int(keep[len(old):].sum())
 
     def windows_of(self, features: IntArray) -> WindowRuns:
         """The analytic windows of these features."""
@@ -769,7 +773,7 @@ class _Prover:
         if not self.opt.certify or self.attempts >= self.opt.certify_attempts or not bool(
                 np.isin(unreached, bound.unseen).all()):
             return None
-        rows = s.rows(s.vis)[s.maximal][:, :len(s.cell.features)].astype(np.float32)
+        rows = s.rows(s.vis, np.flatnonzero(s.maximal))[:, :len(s.cell.features)].astype(np.float32)
         covisible = (rows.T @ rows > 0) | self.seen_together  # stations see N_s spheres: rows() knows
         witnesses = sampled_witnesses(self.lattice, covisible, self.lattice.reached(unreached))
         if len(witnesses) < sol.n_stations:  # no proof possible with these samples

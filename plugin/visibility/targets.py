@@ -83,6 +83,16 @@ class Targets:
         """The points about the table's centre, by coordinate (3, P)."""
         return np.ascontiguousarray((self.pts - self.centre).T)
 
+    @functools.cached_property
+    def pts_by_axis(self) -> FloatArray:
+        """The points by coordinate (3, P), contiguous rows."""
+        return np.ascontiguousarray(self.pts.T)
+
+    @functools.cached_property
+    def nrm_by_axis(self) -> FloatArray:
+        """The normals by coordinate (3, P), contiguous rows."""
+        return np.ascontiguousarray(self.nrm.T)
+
     @property
     def n_feat(self) -> int:
         return len(self.starts)
@@ -169,10 +179,9 @@ class _Line:
     """Per row (one point at one θ, float64), that θ's source line λ_t(z) = e + z·w in the
     table frame: d = p − λ_t = q − z·w, r² = (z − b)² + perp2, n·(λ − p) = z·c − dn; head
     components of d are qh − z·wh, ``wh`` per group (G, 3): rows g·P … g·P + P − 1 share it.
-    ``qh`` holds the components the head limits read: (x, y, z) with azimuth limits, (z,)
-    with elevation limits only, none without limits (z is always the last column)."""
+    ``qh`` (k, rows) holds the components the head limits read: (x, y, z) with azimuth
+    limits, (z,) with elevation limits only, none without limits (z is always the last)."""
 
-    q: FloatArray
     b: FloatArray
     c: FloatArray
     dn: FloatArray
@@ -182,20 +191,36 @@ class _Line:
 
     @classmethod
     def of(cls, t: Targets, e: FloatArray, w: FloatArray, head: FloatArray) -> _Line:
-        """e, w (G, 3), head (G, 3, 3) of G groups → rows in (group, point) order."""
-        q3 = t.pts[None, :, :] - e[:, None, :]
-        # batched matmul: per group the very sums (and rounding) of the 2-D products
-        b = np.matmul(q3, w[:, :, None])[..., 0]
-        c = np.matmul(t.nrm[None], w[:, :, None])[..., 0]
-        dn = np.einsum("gpj,gpj->gp", np.broadcast_to(t.nrm, q3.shape), q3)
-        perp2 = np.maximum(np.einsum("gpj,gpj->gp", q3, q3) - b * b, 0.0)
-        if t.limit_az:
-            qh = np.matmul(q3, head.transpose(0, 2, 1))
-        else:  # only the vertical component, or none
-            qh = np.matmul(q3, head[:, 2:, :].transpose(0, 2, 1)) if t.limit_el else q3[:, :, :0]
+        """e, w (G, 3), head (G, 3, 3) of G groups → rows in (group, point) order.
+
+        By coordinate on (G, P) arrays (a point's three components are far apart in memory
+        otherwise): each row's sums in a fixed order, so a row's values do not depend on the
+        other groups or points computed with it."""
+        (px, py, pz), (nx, ny, nz) = t.pts_by_axis, t.nrm_by_axis
+        qx, qy, qz = px[None, :] - e[:, :1], py[None, :] - e[:, 1:2], pz[None, :] - e[:, 2:]
+
+        def dot(ax: FloatArray, ay: FloatArray, az: FloatArray, v: FloatArray) -> FloatArray:
+            """(a · v) per row, v (G, 3) per group: ((x + y) + z)."""
+            out = ax * v[:, :1]
+            out += ay * v[:, 1:2]
+            out += az * v[:, 2:]
+            return out
+
+        b = dot(qx, qy, qz, w)
+        c = dot(nx[None, :], ny[None, :], nz[None, :], w)
+        dn = nx[None, :] * qx
+        dn += ny[None, :] * qy
+        dn += nz[None, :] * qz
+        perp2 = qx * qx
+        perp2 += qz * qz  # (x² + z²) + y²
+        perp2 += qy * qy
+        perp2 -= b * b
+        np.maximum(perp2, 0.0, out=perp2)
+        axes = range(3) if t.limit_az else range(2, 3) if t.limit_el else range(0)
+        qh = np.stack([dot(qx, qy, qz, head[:, k, :]).reshape(-1) for k in axes]) if len(axes) else \
+            np.zeros((0, b.size))
         wh = np.matmul(head, w[:, :, None])[..., 0]
-        return cls(q3.reshape(-1, 3), b.reshape(-1), c.reshape(-1), dn.reshape(-1), perp2.reshape(-1),
-                   qh.reshape(-1, qh.shape[2]), wh)
+        return cls(b.reshape(-1), c.reshape(-1), dn.reshape(-1), perp2.reshape(-1), qh, wh)
 
     def grouped(self, x: FloatArray) -> FloatArray:
         """A per-row array as (G, P): group by point."""
@@ -213,9 +238,21 @@ def _whole_rows(t: Targets, rs: _Rows, ln: _Line, z_lo: FloatArray, z_hi: FloatA
     se = t.sensor
     zl, zh = z_lo[:, None], z_hi[:, None]
     b, c, dn, perp2 = (ln.grouped(x) for x in (ln.b, ln.c, ln.dn, ln.perp2))
-    away = (np.maximum(zl * c - dn, zh * c - dn) < -1e-6).reshape(-1)
-    r2_min = (np.clip(b, zl, zh) - b) ** 2 + perp2
-    r2_max = np.maximum((zl - b) ** 2, (zh - b) ** 2) + perp2
+    # Rounding is monotone, so each max/min below moved through a shared subtraction, or taken
+    # per group, or decided by a constant's sign, is the very value of the per-row expression
+    # it replaces (max(zl·c − dn, zh·c − dn) = max(zl·c, zh·c) − dn, …): the same bits.
+    away = np.maximum(zl * c, zh * c)
+    away -= dn
+    away = (away < -1e-6).reshape(-1)
+    to_lo, to_hi = zl - b, zh - b  # to the range's ends along the line (to_lo ≤ to_hi)
+    r2_min = np.maximum(to_lo, np.minimum(to_hi, 0.0))  # = clip(b, zl, zh) − b
+    r2_min *= r2_min
+    r2_min += perp2
+    np.abs(to_lo, out=to_lo)
+    np.abs(to_hi, out=to_hi)
+    r2_max = np.maximum(to_lo, to_hi, out=to_lo)
+    r2_max *= r2_max  # = max((zl − b)², (zh − b)²)
+    r2_max += perp2
     slack = 1e-5  # relative, ≫ float32 rounding of the per-pair tests
     safe = ((r2_min >= (se.range_min_mm * (1 + slack)) ** 2)
             & (r2_max <= (se.range_max_mm * (1 - slack)) ** 2))
@@ -223,13 +260,18 @@ def _whole_rows(t: Targets, rs: _Rows, ln: _Line, z_lo: FloatArray, z_hi: FloatA
         safe[:] = False
     elif t.limit_el:
         r_lo, r_hi = np.sqrt(r2_min), np.sqrt(r2_max)
-        qz, wz = ln.grouped(ln.qh[:, -1]), ln.wh[:, 2:3]
-        dz_lo = np.minimum(qz - zl * wz, qz - zh * wz)
-        dz_hi = np.maximum(qz - zl * wz, qz - zh * wz)
+        qz, wz = ln.grouped(ln.qh[-1]), ln.wh[:, 2:3]
+        # the vertical component qz − z·wz over the range: its ends per group
+        zw_lo, zw_hi = np.minimum(zl * wz, zh * wz), np.maximum(zl * wz, zh * wz)
         s_lo, s_hi = float(t.sin_el[0]), float(t.sin_el[1])
         pad = slack * r_hi
-        safe &= dz_hi <= np.minimum(r_lo * s_hi, r_hi * s_hi) - pad
-        safe &= dz_lo >= np.maximum(r_lo * s_lo, r_hi * s_lo) + pad
+        # min(r_lo·s, r_hi·s) is r_lo·s for s ≥ 0, r_hi·s below (r_lo ≤ r_hi)
+        top = (r_lo if s_hi >= 0.0 else r_hi) * s_hi
+        top -= pad
+        safe &= qz - zw_lo <= top
+        bottom = (r_hi if s_lo >= 0.0 else r_lo) * s_lo
+        bottom += pad
+        safe &= qz - zw_hi >= bottom
     safe = safe.reshape(-1)
     if rs.single_point:
         return away & safe, safe
@@ -273,9 +315,9 @@ def _range_head_codes(t: Targets, ln: _Line, code: NDArray[np.uint8], r: NDArray
         pu = rows[unsafe]
         zu = z_rows[unsafe] if len(z_rows) > 1 else z_rows
         qh, wh = ln.qh, np.take(ln.wh, pu // t.n_points, axis=0)
-        dz = qh[pu, -1].astype(F32)[:, None] - zu * wh[:, 2].astype(F32)[:, None]
-        dxy = ((qh[pu, 0].astype(F32)[:, None] - zu * wh[:, 0].astype(F32)[:, None],
-                qh[pu, 1].astype(F32)[:, None] - zu * wh[:, 1].astype(F32)[:, None]) if t.limit_az else None)
+        dz = qh[-1, pu].astype(F32)[:, None] - zu * wh[:, 2].astype(F32)[:, None]
+        dxy = ((qh[0, pu].astype(F32)[:, None] - zu * wh[:, 0].astype(F32)[:, None],
+                qh[1, pu].astype(F32)[:, None] - zu * wh[:, 1].astype(F32)[:, None]) if t.limit_az else None)
         ok_head = t.head_ok(dz, ru, dxy)
         if ok_head is not None:
             rh = np.where(ok_head | (rh != 255), rh, np.uint8(HEAD_LIMIT))
@@ -323,7 +365,8 @@ def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, z_lo: FloatArray
         own = rs.owner[rows]
         sub_starts = np.flatnonzero(np.concatenate([[True], own[1:] != own[:-1]]))
     zf = z.astype(F32)
-    z_rows = zf if n_g == 1 else np.take(zf, rows // t.n_points, axis=0)
+    row_group = rows // t.n_points  # per row, not per pair: the divisions once
+    z_rows = zf if n_g == 1 else np.take(zf, row_group, axis=0)
     r, worst = _worst_cosines(rs, ln, z_rows, rows, comp, sub_starts)
     code = np.where(worst >= rs.cos_delta_f[comp][:, None], np.uint8(VISIBLE), np.uint8(ANGLE))
     unsafe = np.flatnonzero(~safe[rows])
@@ -340,9 +383,8 @@ def stacked_feature_tests(t: Targets, rs: _Rows, z: FloatArray, z_lo: FloatArray
     if sub_starts is not None:
         cand = cand[np.repeat(np.arange(len(comp)), np.diff(np.append(sub_starts, len(rows))))]
     rr, zz = np.nonzero(cand)
-    row = np.take(rows, rr)
-    slot = (row // t.n_points) * n_z + zz if n_g > 1 else np.asarray(zz, np.int64)
-    return FeatureTests(stacked(fstat), stacked(finc), slot, row % t.n_points)
+    slot = np.take(row_group * n_z, rr) + zz if n_g > 1 else np.asarray(zz, np.int64)
+    return FeatureTests(stacked(fstat), stacked(finc), slot, np.take(rows - row_group * t.n_points, rr))
 
 
 def _feature_jitter(t: Targets, o: FloatArray, p: FloatArray, n: FloatArray
