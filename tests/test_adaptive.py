@@ -328,3 +328,48 @@ def test_count_only_solve_gives_the_minimal_count_in_a_feasible_order() -> None:
         assert (row & seen).sum() >= cell.n_s
         seen |= row
     assert is_feasible(sph, cell.n_s) and quick.cycle_time_s >= full.cycle_time_s - 1e-9
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), st.lists(st.integers(0, 12), min_size=1, max_size=5))
+def test_the_maximal_configurations_tracked_over_rounds_are_those_of_all(seed: int, batches: list[int]
+                                                                         ) -> None:
+    """The rounds keep the maximal rows (features ∪ spheres, a row seeing < N_s spheres
+    empty) from one dominance pass per round: after every round they are exactly the
+    maximal rows of all configurations so far (brute force: a strict superset, or an
+    equal earlier row), and a round's count of new combinations is what
+    adds_new_combination gives against the maximal rows before it."""
+    from lrplan.sampling.adaptive import _Samples, adds_new_combination
+    from lrplan.visibility.engine import Visibility
+
+    rng = np.random.default_rng(seed)
+    cell = validate_cell(simple_cell(spheres=_spheres((-60.0, -20.0, 20.0, 60.0))))
+    n_f = len(cell.features)
+
+    def vis(n: int) -> Visibility:
+        # few bits per row, so that subsets, supersets and repeats all occur
+        cov, sph = rng.random((n, n_f)) < 0.3, rng.random((n, len(cell.spheres))) < 0.7
+        conf = Configurations(rng.uniform(0, 500, n), rng.uniform(0, 360, n), 0, 0)
+        return Visibility(conf, cov, sph, np.zeros((n, n_f), np.float32), np.zeros((n, n_f), np.uint8),
+                          np.zeros(sph.shape, np.uint8))
+
+    def maximal(rows: np.ndarray) -> np.ndarray:
+        out = np.ones(len(rows), dtype=bool)
+        for i in range(len(rows)):
+            for j in range(len(rows)):
+                inside = bool(np.all(rows[i] <= rows[j]))
+                if i != j and inside and (not np.array_equal(rows[i], rows[j]) or j < i):
+                    out[i] = False
+        return out
+
+    first = vis(6)
+    s = _Samples(cell, first, np.ones(6), np.ones(6), np.zeros(6, np.uint8), np.zeros(6, dtype=bool),
+                 None, None, (1.0, 1.0))  # type: ignore[arg-type]
+    s.maximal = maximal(s.rows(first))
+    for n in batches:
+        new = vis(n)
+        old_rows = s.rows(s.vis, np.flatnonzero(s.maximal))
+        expected_fresh = int(adds_new_combination(old_rows, s.rows(new)).sum())
+        fresh = s.add(new, np.ones(n), np.ones(n), np.ones(n, np.uint8))
+        assert fresh == expected_fresh
+        np.testing.assert_array_equal(s.maximal, maximal(s.rows(s.vis)))
