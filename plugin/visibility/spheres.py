@@ -69,7 +69,13 @@ def feature_rays_vs_spheres(t: Targets, rays: Rays, rot_centre: FloatArray, e: F
         plane[:, k] = q[:, a] * wl[:, b] - q[:, b] * wl[:, a]
     plen = np.linalg.norm(plane, axis=1)
     slack = t.opt.robust_radius_mm if t.opt.robust else 0.0
-    dist = np.abs(plane @ t.sph_c.T - np.einsum("kj,kj->k", plane, pts)[:, None])
+    # (rows, S) by coordinate, not plane @ c.T: a matrix product that size is handed to BLAS's
+    # threads, which then spin for CPU time after it (the rows of scattered calls reach it)
+    dist = plane[:, :1] * t.sph_c[None, :, 0]
+    dist += plane[:, 1:2] * t.sph_c[None, :, 1]
+    dist += plane[:, 2:3] * t.sph_c[None, :, 2]
+    dist -= np.einsum("kj,kj->k", plane, pts)[:, None]
+    np.abs(dist, out=dist)
     reach = t.sph_r + slack + 1e-3
     near = (dist <= reach[None, :] * plen[:, None]) | (plen[:, None] < 1e-9)
     # ... and they lie in the triangle (p_k, λ(z_lo), λ(z_hi)): its box, grown by R, must hold
