@@ -57,6 +57,7 @@ class ChainFloor:
     features: int
     states: int
     stopped: str       # "covered", "met", "features", "states", "work", "size", "none"
+    path: IntArray | None = None   # the last programme's shortest path (rows), when it has one
 
 
 Blocks = Callable[[IntArray, IntArray], FloatArray]   # (a, b) → (|a|, |b|) travel (s)
@@ -123,6 +124,7 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray | Blocks, 
     if found is None:
         return ChainFloor(0.0, 1, MAX_CELLS // n, "states")
     (bound, path, states), stopped = found, "features"
+    last = path
     report = on_bound or (lambda _: None)
     report(min(bound, upper_s))
     while path is not None:
@@ -148,12 +150,13 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray | Blocks, 
             stopped = "states"
             break
         value, f, (_, path, states) = max(tries, key=lambda t: t[0])
+        last = path if path is not None else last
         chosen.append(f)
         bound = max(bound, value)
         report(min(bound, upper_s))
     if path is None:                   # nothing below upper_s: the best known is proven
         bound, stopped = upper_s, "met"
-    return ChainFloor(min(bound, upper_s), len(chosen), states, stopped)
+    return ChainFloor(min(bound, upper_s), len(chosen), states, stopped, last)
 
 
 def _programme(g: _Graph, cov: BoolArray, chosen: list[int], to_go: dict[int, FloatArray],

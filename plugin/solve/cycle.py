@@ -835,7 +835,9 @@ def shortest_cycle(cov: BoolArray, sph: BoolArray, conf: IntArray, n_s: int, mot
         _final_order(r, state, n_s, orderer)
     if not quick and not _met(state):
         known = [r.rows_of(state.best.stations)] + ([] if calib_set is None else [calib_set])
-        _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
+        skeleton = _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
+        if skeleton is not None and not _met(state):
+            _guided(r, n_s, state, measuring_s, skeleton, check, effort, orderer, time_left)
     if r.conf.size <= MAX_ENUM_ROWS and r.sph.shape[1] <= 64 and not _met(state):
         _exact_small(r, n_s, m, state, orderer, measuring_s, check)
     state.lower_bound_s = min(state.lower_bound_s, state.best.cycle_s)
@@ -858,15 +860,17 @@ def _final_order(r: _Rows, state: CycleResult, n_s: int, orderer: Orderer) -> No
 
 
 def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
-                 check: Check, known: list[IntArray]) -> None:
+                 check: Check, known: list[IntArray]) -> tuple[IntArray, IntArray] | None:
     """Raise the bound with the N_s-rule tour bound (:mod:`lrplan.solve.chainfloor`), run only
     while the gap is open, on the rows that can be a station of a minimal program
     (:mod:`lrplan.solve.coverrows`; ``known``: covering sets of m rows; where the plain set
     cover keeps every row, the test with the N_s rule); each bound it proves
     goes into ``state`` at once (a stop keeps it), its wall time into
-    ``state.timings_s["chain_floor"]``."""
+    ``state.timings_s["chain_floor"]``. Returns the rows it ran on and its last shortest
+    path (rows, in order: a skeleton for :func:`_guided`), or None."""
     t0 = time.perf_counter()
     state.stats.update({"chain_floor": "size", "chain_floor_s": 0.0})
+    skeleton = None
 
     def proven(travel_s: float) -> None:
         state.stats["chain_floor_s"] = travel_s
@@ -892,12 +896,54 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
+            if found.path is not None and found.path.size:
+                skeleton = rows, rows[found.path]
             # split by calibration where the plain set cover needs m rows too (elsewhere a
             # covering m-set has room, and the split raised no bound on the family)
             if can.dropped > 0 and rows.size <= MAX_CHAIN_NODES and not _met(state):
                 _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
+    return skeleton
+
+
+def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
+            skeleton: tuple[IntArray, IntArray], check: Check, effort: Effort, orderer: Orderer,
+            time_left: Callable[[], float]) -> None:
+    """One more candidate set, chosen along the tour bound's shortest path
+    (:mod:`lrplan.solve.guided`: m of the rows it ran on, least calibration + detour from
+    that path), ordered and improved like the others; kept when it shortens the cycle."""
+    from .guided import guided_set, insertion_costs
+
+    rows, path = skeleton
+    m = len(state.best.stations)
+    to_rows = _path_dist(r, np.concatenate([[-1], path, [-1]]), rows)        # (L + 2, |rows|)
+    h = r.home_dist(path)
+    inner = np.diag(r.dist(path[:-1], path[1:])) if path.size > 1 else np.zeros(0)
+    weight = r.calib[rows] + insertion_costs(to_rows, np.concatenate([h[:1], inner, h[-1:]]))
+    chosen = guided_set(r.cov[rows], r.sph[rows], n_s, m, weight, max(0.05, time_left()), check)
+    if chosen is None:
+        state.stats["guided"] = "none"
+        return
+    x = rows[chosen]
+    if np.array_equal(x, np.sort(r.rows_of(state.best.stations))):
+        state.stats["guided"] = "the best set"
+        return
+    check()
+    got = _screen(r, x, n_s, measuring_s, effort)
+    if got is None:
+        state.stats["guided"] = "effort"
+        return
+    cand, _ = _improve(r, got[0], n_s, measuring_s, check, effort, state.lower_bound_s)
+    state.stats["station_sets_compared"] += 1
+    state.stats["guided_cycle_s"] = cand.cycle_s
+    better = cand.cycle_s < state.best.cycle_s - _EPS * max(1.0, state.best.cycle_s)
+    state.stats["guided"] = "kept" if better else "longer"
+    if better:
+        state.best = cand
+        if not cand.sequence_proven:
+            check()
+            _final_order(r, state, n_s, orderer)
 
 
 def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
