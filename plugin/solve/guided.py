@@ -101,8 +101,7 @@ def _spine_cover(cov: BoolArray, weight: FloatArray, type_of: IntArray, allowed:
     """min Σ weight x over the ``allowed`` rows: every feature covered, Σ x ≤ m, one spine
     of the union chosen (u_P, Σ u = 1) and ≥ 1 row of each of its types: (value, rows),
     None unless the set found has m rows."""
-    from .cycle import _signed_csr
-    from .mip import INF, Mip
+    from .mip import INF, Mip, csr
 
     n, q = allowed.size, len(spine_types)
     if n < m or not cov[allowed].any(axis=0).all():
@@ -113,7 +112,11 @@ def _spine_cover(cov: BoolArray, weight: FloatArray, type_of: IntArray, allowed:
     types = np.array(sorted({t for p in spine_types for t in p}), dtype=np.int64)
     has = type_of[allowed][None, :] == types[:, None]                         # (T, n)
     holds = np.array([[t in p for p in spine_types] for t in types.tolist()])  # (T, q), few
-    mip.add_rows(np.zeros(types.size), np.full(types.size, INF), *_signed_csr(has, holds, n))
+    pr, pc = np.nonzero(has)                 # Σ_{rows of τ} x − Σ_{spines holding τ} u ≥ 0
+    mr, mc = np.nonzero(holds)
+    mip.add_rows(np.zeros(types.size), np.full(types.size, INF),
+                 *csr(np.concatenate([pr, mr]), np.concatenate([pc, mc + n]),
+                      np.concatenate([np.ones(pr.size), -np.ones(mr.size)]), types.size))
     mip.add_triplets(np.zeros(q, dtype=np.int64), n + np.arange(q), np.ones(q), 1, 1.0, 1.0)
     mip.add_triplets(np.zeros(n, dtype=np.int64), np.arange(n), np.ones(n), 1, -INF, float(m))
     mip.h.setOptionValue("mip_max_nodes", max(MIN_NODES, NODES_PER_ROW * n))
