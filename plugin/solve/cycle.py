@@ -910,40 +910,42 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
 def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
             skeleton: tuple[IntArray, IntArray], check: Check, effort: Effort, orderer: Orderer,
             time_left: Callable[[], float]) -> None:
-    """One more candidate set, chosen along the tour bound's shortest path
+    """More candidate sets, chosen along the tour bound's shortest path
     (:mod:`lrplan.solve.guided`: m of the rows it ran on, least calibration + detour from
-    that path), ordered and improved like the others; kept when it shortens the cycle."""
-    from .guided import guided_set, insertion_costs
+    that path, once per tie-break of ``guided.NEAR_WEIGHTS``), each ordered and improved
+    like the others; the best is kept when it shortens the cycle."""
+    from .guided import NEAR_WEIGHTS, guided_set, insertion_costs
 
     rows, path = skeleton
     m = len(state.best.stations)
     to_rows = _path_dist(r, np.concatenate([[-1], path, [-1]]), rows)        # (L + 2, |rows|)
     h = r.home_dist(path)
     inner = np.diag(r.dist(path[:-1], path[1:])) if path.size > 1 else np.zeros(0)
-    weight = r.calib[rows] + insertion_costs(to_rows, np.concatenate([h[:1], inner, h[-1:]]))
-    chosen = guided_set(r.cov[rows], r.sph[rows], n_s, m, weight, max(0.05, time_left()), check)
-    if chosen is None:
-        state.stats["guided"] = "none"
-        return
-    x = rows[chosen]
-    if np.array_equal(x, np.sort(r.rows_of(state.best.stations))):
-        state.stats["guided"] = "the best set"
-        return
-    check()
-    got = _screen(r, x, n_s, measuring_s, effort)
-    if got is None:
-        state.stats["guided"] = "effort"
-        return
-    cand, _ = _improve(r, got[0], n_s, measuring_s, check, effort, state.lower_bound_s)
-    state.stats["station_sets_compared"] += 1
-    state.stats["guided_cycle_s"] = cand.cycle_s
-    better = cand.cycle_s < state.best.cycle_s - _EPS * max(1.0, state.best.cycle_s)
-    state.stats["guided"] = "kept" if better else "longer"
-    if better:
-        state.best = cand
-        if not cand.sequence_proven:
-            check()
-            _final_order(r, state, n_s, orderer)
+    detour = insertion_costs(to_rows, np.concatenate([h[:1], inner, h[-1:]]))
+    near = to_rows[1:-1].min(axis=0)                   # to the path's nearest station
+    tried = [np.sort(r.rows_of(state.best.stations))]
+    found: list[float] = []
+    for near_weight in NEAR_WEIGHTS:
+        check()
+        weight = r.calib[rows] + detour + near_weight * near
+        chosen = guided_set(r.cov[rows], r.sph[rows], n_s, m, weight, max(0.05, time_left()), check)
+        if chosen is None or any(np.array_equal(rows[chosen], t) for t in tried):
+            continue
+        tried.append(rows[chosen])
+        got = _screen(r, rows[chosen], n_s, measuring_s, effort)
+        if got is None:
+            break
+        cand, _ = _improve(r, got[0], n_s, measuring_s, check, effort, state.lower_bound_s)
+        state.stats["station_sets_compared"] += 1
+        found.append(cand.cycle_s)
+        if cand.cycle_s < state.best.cycle_s - _EPS * max(1.0, state.best.cycle_s):
+            state.best = cand
+            if not cand.sequence_proven:
+                check()
+                _final_order(r, state, n_s, orderer)
+        if _met(state):
+            break
+    state.stats["guided_cycles_s"] = found
 
 
 def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,

@@ -9,8 +9,9 @@ can be in a minimal program gets the weight
 
     w(c) = calibration(c) + the cheapest insertion of c into the skeleton (home … home),
 
-d(a, c) + d(c, b) − d(a, b) over its legs (0 for a configuration on the way), and a
-HiGHS MIP picks at most m stations covering every feature with the N_s rule kept by a
+d(a, c) + d(c, b) − d(a, b) over its legs (0 for a configuration on the way; many are,
+so a tie-break adds ``NEAR_WEIGHTS`` × its travel to the skeleton's nearest station, one
+set per tie-break), and a HiGHS MIP picks at most m stations covering every feature with the N_s rule kept by a
 spine (:mod:`lrplan.solve.methods.spines`: the stations' sphere types hold one minimal
 spine, every other one has ≥ N_s spheres inside its union; every such set has an order
 under the rule) at least total weight: one MIP per spine union. Rows dominated by one
@@ -35,6 +36,10 @@ from ..arrays import BoolArray, FloatArray, IntArray
 from .bits import pack_rows
 
 MAX_SPINES = 64
+#: Tie-breaks, one set each: weight per second of travel from a row to the skeleton's
+#: nearest station, added to its detour (many rows lie on the way, at detour 0: 0 leaves
+#: HiGHS's choice among them, 0.02 prefers those near a station of the path).
+NEAR_WEIGHTS = (0.0, 0.02)
 NODES_PER_ROW = 10
 MIN_NODES = 200
 _BLOCK = 512            # rows per block of the dominance test
