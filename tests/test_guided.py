@@ -9,7 +9,6 @@ import itertools
 import numpy as np
 import pytest
 from _brute import coverable_target, feasible_sets, members, min_stations, random_instance
-from lrplan.solve.bits import pack_rows
 from lrplan.solve.guided import guided_set, insertion_costs, undominated
 
 
@@ -55,8 +54,7 @@ def test_undominated_rows_by_brute_force() -> None:
         cov = rng.random((n, int(rng.integers(1, 70)))) < 0.6   # past one 64-bit word too
         sph = rng.random((n, 3)) < 0.7
         weight = rng.integers(0, 4, n).astype(float)
-        words = pack_rows(sph)[:, 0]
-        got = undominated(cov, words, weight)
+        got = undominated(cov, sph, weight)
         for i in range(n):
             dominated = any(
                 j != i and (sph[j] == sph[i]).all() and (cov[j] >= cov[i]).all() and

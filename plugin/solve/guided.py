@@ -11,14 +11,14 @@ can be in a minimal program gets the weight
 
 d(a, c) + d(c, b) − d(a, b) over its legs (0 for a configuration on the way; many are,
 so a tie-break adds ``NEAR_WEIGHTS`` × its travel to the skeleton's nearest station, one
-set per tie-break), and a HiGHS MIP picks at most m stations covering every feature with the N_s rule kept by a
-spine (:mod:`lrplan.solve.methods.spines`: the stations' sphere types hold one minimal
-spine, every other one has ≥ N_s spheres inside its union; every such set has an order
-under the rule) at least total weight: one MIP per spine union. Rows dominated by one
-with the same spheres, every feature it sees and no more weight are left out first (a
-set holding one holds its dominator instead, at no more weight; with m the least
-station count no set needs both, so at most m is exactly m). The set is then ordered
-and improved by the cycle search like any other candidate.
+set per tie-break). A HiGHS MIP picks at most m stations covering every feature, the
+N_s rule kept by a spine (:mod:`lrplan.solve.methods.spines`: the stations' sphere
+types hold one minimal spine, every other station has ≥ N_s spheres inside its union;
+every such set has an order under the rule), at least total weight: one MIP per spine
+union. Rows dominated by one with the same spheres, every feature it sees and no more
+weight are left out first (a set holding one holds its dominator instead, at no more
+weight; with m the least station count no set needs both, so at most m is exactly m).
+The set is then ordered and improved by the cycle search like any other candidate.
 
 A heuristic for the upper side only: it changes the best program, never the bound.
 Its effort is counted: ≤ ``MAX_SPINES`` spines (more: no set), each MIP ≤
@@ -53,19 +53,20 @@ def insertion_costs(to_rows: FloatArray, legs: FloatArray) -> FloatArray:
     return np.asarray((to_rows[:-1] + to_rows[1:] - legs[:, None]).min(axis=0), dtype=np.float64)
 
 
-def undominated(cov: BoolArray, sphere_words: IntArray, weight: FloatArray) -> BoolArray:
+def undominated(cov: BoolArray, sph: BoolArray, weight: FloatArray) -> BoolArray:
     """(n,) bool: rows no other row dominates — the same sphere set, every feature and no
     more weight (ties: the one first in order of (weight, row) stays)."""
     words = pack_rows(cov)
+    _, sphere_set = np.unique(pack_rows(sph), axis=0, return_inverse=True)
+    sphere_set = sphere_set.reshape(-1)
     n = cov.shape[0]
     order = np.lexsort((np.arange(n), weight))
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
-    sph = np.asarray(sphere_words)
     keep = np.ones(n, dtype=bool)
     for a in range(0, n, _BLOCK):          # (block, n) at once: no n × n array
         i = np.arange(a, min(n, a + _BLOCK))
-        dom = (sph[i][:, None] == sph[None, :]) & (rank[None, :] < rank[i][:, None])
+        dom = (sphere_set[i][:, None] == sphere_set[None, :]) & (rank[None, :] < rank[i][:, None])
         for w in range(words.shape[1]):
             dom &= (words[i, w][:, None] & ~words[None, :, w]) == 0
         keep[i] = ~dom.any(axis=1)
@@ -78,10 +79,7 @@ def guided_set(cov: BoolArray, sph: BoolArray, n_s: int, m: int, weight: FloatAr
     least total ``weight`` (n,) found within the node limits: sorted rows, or None."""
     from .methods import spines
 
-    sphere_words = pack_rows(sph)[:, 0] if sph.shape[1] <= 64 else None
-    if sphere_words is None:
-        return None
-    keep = undominated(cov, sphere_words, weight)
+    keep = undominated(cov, sph, weight)
     found = spines.covering_spines(cov, sph, n_s)
     if found is None or len(found[0]) > MAX_SPINES:
         return None
