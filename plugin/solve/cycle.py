@@ -27,7 +27,9 @@ and covering); the best replacements are a shortest path through the layers of t
 order (node cost = calibration). Order and replacements alternate until neither gains;
 then (≤ ``MAX_SWAP_ROWS`` candidates) a station may be swapped for a row that sees the
 features only it covers, the new set ordered exactly; all of it stops once the proven
-bound is met.
+bound is met. Once the N_s-rule tour bound has run, its shortest path guides one more
+candidate set or two (:mod:`lrplan.solve.guided`: m stations of least calibration plus
+detour from that path), improved the same way.
 
 Small instances (≤ ``MAX_ENUM_ROWS`` configurations after pruning) are solved exactly:
 every covering feasible set of size m, in order of a per-set lower bound, is ordered
@@ -50,7 +52,7 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
-from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor, work_limit
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
@@ -71,6 +73,10 @@ MAX_SWAP_ROWS = 2000
 SEARCH_ORDERS_PER_M3 = 600
 POLISH_ORDERS_PER_M3 = 30
 SCREEN_EXACT_STATES = 12 << 12   # candidate sets of ≤ 12 stations are ordered exactly (Held-Karp)
+# the bound split by calibration runs a second tour bound, on fewer rows, with this many
+# times the work of one (chainfloor.work_limit of its rows): on the fine rib bay 1 gives
+# 136.725 s, 2 gives 138.825 s (the gap 2.05 % -> 1.88 %)
+LEVEL_WORK_FACTOR = 2
 _EPS = 1e-9
 
 
@@ -899,8 +905,9 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             if found.path is not None and found.path.size:
                 skeleton = rows, rows[found.path]
             # split by calibration where the plain set cover needs m rows too (elsewhere a
-            # covering m-set has room, and the split raised no bound on the family)
-            if can.dropped > 0 and rows.size <= MAX_CHAIN_NODES and not _met(state):
+            # covering m-set has room, and the split raised no bound on the family), on
+            # fine grids too (its travel then a block at a time, as above)
+            if can.dropped > 0 and not _met(state):
                 _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
@@ -971,8 +978,11 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     else:
         check()
         upper = state.best.cycle_s - measuring_s - k * per
-        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.dist(rows, rows),
-                            r.home_dist(rows), n_s, upper, check)
+        d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
+            (lambda a, b: r.dist(rows[a], rows[b]))
+        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
+                            r.home_dist(rows), n_s, upper, check,
+                            max_work=LEVEL_WORK_FACTOR * work_limit(rows.size))
         level = max(found.travel_s, travel_s)
         state.stats["level_chain_floor_s"] = found.travel_s
     bound = min(k * per + level, (k + 1) * per + travel_s) + measuring_s
