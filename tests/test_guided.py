@@ -8,7 +8,10 @@ import itertools
 
 import numpy as np
 import pytest
-from _brute import coverable_target, feasible_sets, members, min_stations, random_instance
+from _brute import (coverable_target, feasible_sets, members, min_cycle, min_stations, order_ok,
+                    random_instance)
+from lrplan.model.kinematics import Motion
+from lrplan.solve.flow import solve
 from lrplan.solve.guided import guided_set, insertion_costs, undominated
 
 
@@ -76,3 +79,41 @@ def test_insertion_costs_are_the_cheapest_detour_over_every_leg() -> None:
         assert got[c] == pytest.approx(want)
     assert got[skeleton] == pytest.approx(0.0)                  # on the skeleton: no detour
     assert (got >= -1e-12).all()                                # the triangle inequality
+
+
+def _instance(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, int, Motion]:
+    """More rows than the exact enumeration takes (cycle.MAX_ENUM_ROWS), few stations."""
+    n, s, f = int(rng.integers(18, 24)), 5, int(rng.integers(4, 9))
+    sph = rng.random((n, s)) < 0.7
+    cov = rng.random((n, f)) < 0.3
+    motion = Motion(rng.uniform(0, 1000, n), rng.uniform(-180, 180, n), speed_mm_s=100.0,
+                    speed_deg_s=10.0, time_per_sphere_s=2.0, time_per_point_s=0.5)
+    return cov, sph, 3, motion
+
+
+def test_the_cycle_search_keeps_a_guided_set_only_when_shorter(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Solves with and without the guided sets: both programs valid and minimal, the
+    guided one never longer, never below the brute-force shortest cycle, and the bound
+    never above it."""
+    import lrplan.solve.cycle as cycle_mod
+
+    rng = np.random.default_rng(7)
+    guided_ran = 0
+    for _ in range(12):
+        cov, sph, n_s, motion = _instance(rng)
+        with_guided = solve(cov, sph, n_s, motion, time_limit_s=60.0)
+        m, target = with_guided.n_stations, with_guided.covered   # the count: proven (test_solve)
+        if not with_guided.stations_proven or not 0 < m <= 4:
+            continue
+        with monkeypatch.context() as mp:
+            mp.setattr(cycle_mod, "_guided", lambda *a, **k: None)
+            without = solve(cov, sph, n_s, motion, time_limit_s=60.0)
+        best = min_cycle(cov, sph, n_s, target, m, motion) + 0.5 * target.sum()
+        for sol in (with_guided, without):
+            order = tuple(sol.stations.tolist())
+            assert len(order) == m and order_ok(sph, order, n_s)
+            assert cov[list(order)].any(axis=0)[target].all()
+            assert sol.cycle_lower_bound_s <= best + 1e-6 <= sol.cycle_time_s + 2e-6
+        assert with_guided.cycle_time_s <= without.cycle_time_s + 1e-9
+        guided_ran += "guided_cycles_s" in with_guided.stats["cycle"]
+    assert guided_ran >= 3
