@@ -8,8 +8,15 @@ import itertools
 
 import numpy as np
 import pytest
-from _brute import (coverable_target, feasible_sets, members, min_cycle, min_stations, order_ok,
-                    random_instance)
+from _brute import (
+    coverable_target,
+    feasible_sets,
+    members,
+    min_cycle,
+    min_stations,
+    order_ok,
+    random_instance,
+)
 from lrplan.model.kinematics import Motion
 from lrplan.solve.flow import solve
 from lrplan.solve.guided import guided_set, insertion_costs, undominated
