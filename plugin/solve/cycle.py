@@ -27,9 +27,10 @@ and covering); the best replacements are a shortest path through the layers of t
 order (node cost = calibration). Order and replacements alternate until neither gains;
 then (≤ ``MAX_SWAP_ROWS`` candidates) a station may be swapped for a row that sees the
 features only it covers, the new set ordered exactly; all of it stops once the proven
-bound is met. Once the N_s-rule tour bound has run, its shortest path guides one more
-candidate set or two (:mod:`lrplan.solve.guided`: m stations of least calibration plus
-detour from that path), improved the same way.
+bound is met. Once the N_s-rule tour bound has run (up to ``GUIDED_MAX_STATIONS``
+stations), its shortest path guides one more candidate set or two
+(:mod:`lrplan.solve.guided`: m stations of least calibration plus detour from that
+path), improved the same way.
 
 Small instances (≤ ``MAX_ENUM_ROWS`` configurations after pruning) are solved exactly:
 every covering feasible set of size m, in order of a per-set lower bound, is ordered
@@ -73,6 +74,11 @@ MAX_SWAP_ROWS = 2000
 SEARCH_ORDERS_PER_M3 = 600
 POLISH_ORDERS_PER_M3 = 30
 SCREEN_EXACT_STATES = 12 << 12   # candidate sets of ≤ 12 stations are ordered exactly (Held-Karp)
+# candidate sets along the tour bound's path (cycle._guided) up to this many stations:
+# Held-Karp's range, where the set it ends with is ordered exactly; beyond, each set costs
+# a polish and the final one a full local search (the 624-configuration nacelle's 26
+# stations: 0.6 s CPU more for 1446.5 -> 1433.25 s, its gap 1.05 % already met)
+GUIDED_MAX_STATIONS = 20
 # the bound split by calibration runs a second tour bound, on fewer rows, with this many
 # times the work of one (chainfloor.work_limit of its rows): on the fine rib bay 1 gives
 # 136.725 s, 2 gives 138.825 s (the gap 2.05 % -> 1.88 %)
@@ -842,7 +848,7 @@ def shortest_cycle(cov: BoolArray, sph: BoolArray, conf: IntArray, n_s: int, mot
     if not quick and not _met(state):
         known = [r.rows_of(state.best.stations)] + ([] if calib_set is None else [calib_set])
         skeleton = _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
-        if skeleton is not None and not _met(state):
+        if skeleton is not None and m <= GUIDED_MAX_STATIONS and not _met(state):
             _guided(r, n_s, state, measuring_s, skeleton, check, effort, orderer, time_left)
     if r.conf.size <= MAX_ENUM_ROWS and r.sph.shape[1] <= 64 and not _met(state):
         _exact_small(r, n_s, m, state, orderer, measuring_s, check)
