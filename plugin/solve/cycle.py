@@ -27,7 +27,10 @@ and covering); the best replacements are a shortest path through the layers of t
 order (node cost = calibration). Order and replacements alternate until neither gains;
 then (≤ ``MAX_SWAP_ROWS`` candidates) a station may be swapped for a row that sees the
 features only it covers, the new set ordered exactly; all of it stops once the proven
-bound is met.
+bound is met. Once the N_s-rule tour bound has run (up to ``GUIDED_MAX_STATIONS``
+stations), its shortest path guides one more candidate set or two
+(:mod:`lrplan.solve.guided`: m stations of least calibration plus detour from that
+path), improved the same way.
 
 Small instances (≤ ``MAX_ENUM_ROWS`` configurations after pruning) are solved exactly:
 every covering feasible set of size m, in order of a per-set lower bound, is ordered
@@ -50,7 +53,7 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
-from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor, work_limit
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
@@ -71,6 +74,15 @@ MAX_SWAP_ROWS = 2000
 SEARCH_ORDERS_PER_M3 = 600
 POLISH_ORDERS_PER_M3 = 30
 SCREEN_EXACT_STATES = 12 << 12   # candidate sets of ≤ 12 stations are ordered exactly (Held-Karp)
+# candidate sets along the tour bound's path (cycle._guided) up to this many stations:
+# Held-Karp's range, where the set it ends with is ordered exactly; beyond, each set costs
+# a polish and the final one a full local search (the 624-configuration nacelle's 26
+# stations: 0.6 s CPU more for 1446.5 -> 1433.25 s, its gap 1.05 % already met)
+GUIDED_MAX_STATIONS = 20
+# the bound split by calibration runs a second tour bound, on fewer rows, with this many
+# times the work of one (chainfloor.work_limit of its rows): on the fine rib bay 1 gives
+# 136.725 s, 2 gives 138.825 s (the gap 2.05 % -> 1.88 %)
+LEVEL_WORK_FACTOR = 2
 _EPS = 1e-9
 
 
@@ -835,7 +847,9 @@ def shortest_cycle(cov: BoolArray, sph: BoolArray, conf: IntArray, n_s: int, mot
         _final_order(r, state, n_s, orderer)
     if not quick and not _met(state):
         known = [r.rows_of(state.best.stations)] + ([] if calib_set is None else [calib_set])
-        _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
+        skeleton = _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
+        if skeleton is not None and m <= GUIDED_MAX_STATIONS and not _met(state):
+            _guided(r, n_s, state, measuring_s, skeleton, check, effort, orderer, time_left)
     if r.conf.size <= MAX_ENUM_ROWS and r.sph.shape[1] <= 64 and not _met(state):
         _exact_small(r, n_s, m, state, orderer, measuring_s, check)
     state.lower_bound_s = min(state.lower_bound_s, state.best.cycle_s)
@@ -858,15 +872,17 @@ def _final_order(r: _Rows, state: CycleResult, n_s: int, orderer: Orderer) -> No
 
 
 def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
-                 check: Check, known: list[IntArray]) -> None:
+                 check: Check, known: list[IntArray]) -> tuple[IntArray, IntArray] | None:
     """Raise the bound with the N_s-rule tour bound (:mod:`lrplan.solve.chainfloor`), run only
     while the gap is open, on the rows that can be a station of a minimal program
     (:mod:`lrplan.solve.coverrows`; ``known``: covering sets of m rows; where the plain set
     cover keeps every row, the test with the N_s rule); each bound it proves
     goes into ``state`` at once (a stop keeps it), its wall time into
-    ``state.timings_s["chain_floor"]``."""
+    ``state.timings_s["chain_floor"]``. Returns the rows it ran on and its last shortest
+    path (rows, in order: a skeleton for :func:`_guided`), or None."""
     t0 = time.perf_counter()
     state.stats.update({"chain_floor": "size", "chain_floor_s": 0.0})
+    skeleton = None
 
     def proven(travel_s: float) -> None:
         state.stats["chain_floor_s"] = travel_s
@@ -892,12 +908,57 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
                                 r.home_dist(rows), n_s, upper, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
+            if found.path is not None and found.path.size:
+                skeleton = rows, rows[found.path]
             # split by calibration where the plain set cover needs m rows too (elsewhere a
-            # covering m-set has room, and the split raised no bound on the family)
-            if can.dropped > 0 and rows.size <= MAX_CHAIN_NODES and not _met(state):
+            # covering m-set has room, and the split raised no bound on the family), on
+            # fine grids too (its travel then a block at a time, as above)
+            if can.dropped > 0 and not _met(state):
                 _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
+    return skeleton
+
+
+def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
+            skeleton: tuple[IntArray, IntArray], check: Check, effort: Effort, orderer: Orderer,
+            time_left: Callable[[], float]) -> None:
+    """More candidate sets, chosen along the tour bound's shortest path
+    (:mod:`lrplan.solve.guided`: m of the rows it ran on, least calibration + detour from
+    that path, once per tie-break of ``guided.NEAR_WEIGHTS``), each ordered and improved
+    like the others; the best is kept when it shortens the cycle."""
+    from .guided import NEAR_WEIGHTS, guided_set, insertion_costs
+
+    rows, path = skeleton
+    m = len(state.best.stations)
+    to_rows = _path_dist(r, np.concatenate([[-1], path, [-1]]), rows)        # (L + 2, |rows|)
+    h = r.home_dist(path)
+    inner = np.diag(r.dist(path[:-1], path[1:])) if path.size > 1 else np.zeros(0)
+    detour = insertion_costs(to_rows, np.concatenate([h[:1], inner, h[-1:]]))
+    near = to_rows[1:-1].min(axis=0)                   # to the path's nearest station
+    tried = [np.sort(r.rows_of(state.best.stations))]
+    found: list[float] = []
+    for near_weight in NEAR_WEIGHTS:
+        check()
+        weight = r.calib[rows] + detour + near_weight * near
+        chosen = guided_set(r.cov[rows], r.sph[rows], n_s, m, weight, max(0.05, time_left()), check)
+        if chosen is None or any(np.array_equal(rows[chosen], t) for t in tried):
+            continue
+        tried.append(rows[chosen])
+        got = _screen(r, rows[chosen], n_s, measuring_s, effort)
+        if got is None:
+            break
+        cand, _ = _improve(r, got[0], n_s, measuring_s, check, effort, state.lower_bound_s)
+        state.stats["station_sets_compared"] += 1
+        found.append(cand.cycle_s)
+        if cand.cycle_s < state.best.cycle_s - _EPS * max(1.0, state.best.cycle_s):
+            state.best = cand
+            if not cand.sequence_proven:
+                check()
+                _final_order(r, state, n_s, orderer)
+        if _met(state):
+            break
+    state.stats["guided_cycles_s"] = found
 
 
 def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
@@ -923,8 +984,11 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     else:
         check()
         upper = state.best.cycle_s - measuring_s - k * per
-        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.dist(rows, rows),
-                            r.home_dist(rows), n_s, upper, check)
+        d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
+            (lambda a, b: r.dist(rows[a], rows[b]))
+        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
+                            r.home_dist(rows), n_s, upper, check,
+                            max_work=LEVEL_WORK_FACTOR * work_limit(rows.size))
         level = max(found.travel_s, travel_s)
         state.stats["level_chain_floor_s"] = found.travel_s
     bound = min(k * per + level, (k + 1) * per + travel_s) + measuring_s
