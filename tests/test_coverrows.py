@@ -309,3 +309,21 @@ def test_tour_bound_on_chain_rows_never_above_a_minimal_program() -> None:
         assert got <= exact + 1e-9
         checked += 1
     assert checked >= 20
+
+
+def test_greedy_words_is_greedy_cover_on_packed_rows() -> None:
+    """The row filter's quick certificate over bit-packed rows: the very cover greedy_cover
+    gives on the same rows and features (its picks, ties and redundant-row removal), on 300
+    random instances, rows wider than one word included."""
+    from lrplan.solve.bits import pack_rows
+    from lrplan.solve.bounds import greedy_cover
+    from lrplan.solve.coverrows import greedy_words
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n, f = int(rng.integers(1, 60)), int(rng.integers(1, 200))
+        cov = rng.random((n, f)) < rng.uniform(0.02, 0.4)
+        rest = rng.random(f) < 0.7
+        every = pack_rows(np.ones((1, f), dtype=bool))[0]
+        got = greedy_words(pack_rows(cov), every & pack_rows(rest[None])[0])
+        assert np.array_equal(got, greedy_cover(cov[:, rest]))

@@ -35,7 +35,6 @@ from numpy.typing import NDArray
 
 from ..arrays import BoolArray, FloatArray, IntArray
 from .bits import pack_rows
-from .bounds import greedy_cover
 from .mip import Mip
 
 TESTS_PER_STATION = 3     # set-cover MIPs per station of the minimal program (see test_limit)
@@ -77,6 +76,33 @@ def _replaceable(words: NDArray[np.uint64], types: BoolArray, x: IntArray) -> Bo
     sub = types[x]
     private = sub & (sub.sum(axis=0) == 1)[None, :]
     return np.asarray(_contains(words, pack_rows(private)).any(axis=0), dtype=bool)
+
+
+def greedy_words(words: NDArray[np.uint64], todo: NDArray[np.uint64]) -> IntArray:
+    """:func:`~.bounds.greedy_cover` with unit costs over bit-packed rows: the same cover of
+    the features ``todo`` (W,) by the rows ``words`` (n, W), its picks (the first of the most
+    new features) and its redundant-row removal alike, by popcounts of whole words instead
+    of an (n, F) slice and product per call."""
+    todo = todo & np.bitwise_or.reduce(words, axis=0)
+    want = todo.copy()
+    chosen: list[int] = []
+    while todo.any():
+        gain = np.bitwise_count(words & todo[None]).sum(axis=1, dtype=np.int64)
+        i = int(np.argmax(np.where(gain > 0, gain, -1)))
+        chosen.append(i)
+        todo = todo & ~words[i]
+    sel = np.array(chosen, dtype=np.int64)
+
+    def covered(rows: IntArray) -> int:
+        if rows.size == 0:
+            return 0
+        return int(np.bitwise_count(np.bitwise_or.reduce(words[rows], axis=0) & want).sum())
+
+    for i in sel.copy():                       # unit costs: in the order chosen (greedy_cover's)
+        rest = sel[sel != i]
+        if covered(rest) == covered(sel):
+            sel = rest
+    return np.sort(sel)
 
 
 def cover_within(cov: BoolArray, size: int) -> tuple[bool | None, IntArray | None]:
@@ -129,6 +155,8 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
     # a cover may take maximal types only (a row inside another is replaceable by it)
     maximal = np.flatnonzero(inside.sum(axis=1) == 1)
     tests = 0
+    every = pack_rows(np.ones((1, cov.shape[1]), dtype=bool))[0]
+    maximal_words = words[maximal]
     # the fewest features first (the row that sees nothing decides everything when the
     # plain set cover needs fewer than m rows), then the most
     order = np.argsort(types.sum(axis=1), kind="stable")
@@ -136,7 +164,7 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
         if state[t] != 0:
             continue
         rest = ~types[t]
-        cover = maximal[greedy_cover(types[maximal][:, rest])]   # a quick certificate: in
+        cover = maximal[greedy_words(maximal_words, every & ~words[t])]   # a quick certificate: in
         found: IntArray | None = None
         if cover.size <= m - 1:
             out: bool | None = False
