@@ -78,18 +78,6 @@ def _displacement_operator(x: FloatArray, c: FloatArray) -> FloatArray:
     return a
 
 
-def _hull_vertices(points: FloatArray) -> FloatArray:
-    """The vertices of the points' convex hull (all points when it is degenerate)."""
-    if len(points) < 5:
-        return points
-    from scipy.spatial import ConvexHull, QhullError  # here: scipy.spatial costs `import lrplan` 0.4 s
-
-    try:
-        return points[ConvexHull(points).vertices]
-    except QhullError:  # flat or collinear: every point
-        return points
-
-
 def _displaced_cov(x: FloatArray, centroid: FloatArray, cov6: FloatArray) -> FloatArray:
     """Covariances (T, P, 3, 3) of the displacements A(x) ξ_t at the points x (P, 3), for
     each transform t (centroids (T, 3), covariances (T, 6, 6)): A Σ Aᵀ, one einsum."""
@@ -101,19 +89,21 @@ def _displaced_cov(x: FloatArray, centroid: FloatArray, cov6: FloatArray) -> Flo
 def _registration_u95(chain: Chain, centroid: FloatArray, cov6: FloatArray,
                       broken: NDArray[np.bool_]) -> tuple[FloatArray, FloatArray]:
     """Per station (95 % radius, k = 2 worst-direction figure) (mm) of its transform's
-    displacement at the part's worst feature point. The k = 2 figure 2 max_v |vᵀA(x)L| is
-    convex in x, so its maximum is at a vertex of the points' convex hull; the radius is not
-    known to be, so it is evaluated at every point (vectorised over stations and points: the
-    table's figure picks each station's worst point, the exact figure is taken there)."""
+    displacement at the part's worst feature point, both evaluated at every point
+    (vectorised over stations and points: the table's radius picks each station's worst
+    point, the exact radius is taken there). The k = 2 figure 2 max_v |vᵀA(x)L| is convex
+    in x, so its maximum over the points is at a vertex of their convex hull; no hull is
+    computed for it (scipy.spatial's import cost a command ~0.3 s CPU): the covariances at
+    every point are those of the radius, and the maximum over all points is the maximum
+    over the hull's vertices (tests/test_accuracy.py compares the two)."""
     part = chain.points if len(chain.points) else chain.centres
-    hull = _hull_vertices(part)
     r95, k2 = np.full(len(cov6), np.inf), np.full(len(cov6), np.inf)
     ok = np.flatnonzero(~broken)
     if ok.size:
         cov = _displaced_cov(part, centroid[ok], cov6[ok])
         worst = np.argmax(radius95(cov, exact=False), axis=1)
         r95[ok] = radius95(cov[np.arange(ok.size), worst])
-        k2[ok] = k2_worst(_displaced_cov(hull, centroid[ok], cov6[ok])).max(axis=1)
+        k2[ok] = k2_worst(cov).max(axis=1)
     return r95, k2
 
 
