@@ -79,7 +79,12 @@ def test_every_feature_meets_its_tolerance_budget_or_is_reported_unmeetable(ctc0
         else:
             assert mc.feature_u95_mm[k] <= expected[k], fm.feature
             assert fm.u95_mm <= expected[k], fm.feature
-    assert np.allclose(mc.feature_u95_mm, result.monte_carlo.feature_u95_mm)  # the planner's own check
+    # the planner's own check: the Monte Carlo of the whole program, sample for sample, on the
+    # features within their target by the linearised figure (the others are not met either way)
+    verified = result.linearised.feature_u95_mm <= result.target_mm
+    assert np.allclose(mc.feature_u95_mm[verified], result.monte_carlo.feature_u95_mm[verified])
+    assert np.isnan(result.monte_carlo.feature_u95_mm[~verified]).all()
+    assert np.allclose(mc.registration_u95_mm, result.monte_carlo.registration_u95_mm)
     # the station count: proven where it reaches the relaxation's bound (a set cover over the
     # pairs within budget, with the N_s rule), else that bound and the gap are reported
     assert program.n_stations >= result.relaxation_bound

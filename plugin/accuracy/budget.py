@@ -140,7 +140,15 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     while rounds < max_rounds:
         rounds += 1
         met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
-        got = _round_solution(solver, count_solver, allowed, met_with)
+        if best_run is not None and early_stop and count_solver is not None:
+            if not _probe_keeps(prob, count_solver, allowed, met_with, best_run[0],
+                                prob.seen & ~impossible & ~unshown):
+                log.info("budget round %d: its count-only program, repaired, is no better than the best "
+                         "program; not solved in full", rounds)
+                break
+            got: Solution | None = solver(allowed)
+        else:
+            got = _round_solution(solver, count_solver, allowed, met_with)
         if got is None:
             break  # the solver needs no fewer stations than the best program (logged there)
         sol = got
@@ -162,9 +170,9 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         lin_key = (int((prob.seen & ~impossible & ~unshown & (best > target)).sum()), len(order))
         if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
                                                       or not early_stop):
-            assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
-            mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)
-            fail = (mc > budget) & ~prob.exempt & prob.seen
+            assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
+            mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
+            fail = ~(mc <= budget) & ~prob.exempt & prob.seen
         # the round's score counts every feature held to its target, exempted by a round or not
         held = prob.seen & ~impossible & ~unshown
         over_now = held & ((best > target) | (fail if assessed is not None else False))
@@ -185,7 +193,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     assert best_run is not None
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
-        assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
+        assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
     met = (np.where(fs >= 0, assessed[0].feature_u95_mm, np.inf) <= target) & \
         ((np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget) | (not verify_monte_carlo))
     # held to the target, or exempted by a round (its pairs all dropped), and over in the program kept
@@ -243,6 +251,33 @@ def _round_solution(solver: Solver, count_solver: Solver | None, allowed: BoolAr
                  len(sol.stations), met_with)
         return None
     return solver(allowed) if count_solver is not None else sol
+
+
+def _probe_keeps(prob: _Problem, count_solver: Solver, allowed: BoolArray, met_with: int | None,
+                 best_key: tuple[int, int], held: BoolArray) -> bool:
+    """Whether a later round is worth its full solve (the cycle-time search, most of a solve):
+    its count-only program (:func:`_round_solution`'s count, in a feasible order), repaired
+    (and, under ``network``, completed) as the round's would be, must beat the best program's
+    ``best_key`` (features held to their target over it, stations) by the linearised check
+    (the Monte Carlo only adds failures); with a best program meeting every feature
+    (``met_with`` stations), with fewer stations. A heuristic look-ahead like the round itself:
+    the round kept is always one solved in full. Its repair runs within the plan's work limit
+    but is not charged to it (the round's own repair then has the same work left as without
+    the look-ahead)."""
+    spent = prob.work
+    try:
+        sol = count_solver(allowed)
+        if met_with is not None and len(sol.stations) >= met_with:
+            return False
+        order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
+        if met_with is not None and len(order) >= met_with:
+            return False
+        if prob.cell.registration.strategy == "network":
+            order = network_complete(prob, order, allowed, completion_limit(len(order)))
+        best = prob.evaluate(order, allowed)[1]
+        return (int((held & (best > prob.budget)).sum()), len(order)) < best_key
+    finally:
+        prob.work = spent
 
 
 def _chain_witness(prob: _Problem, allowed: BoolArray,

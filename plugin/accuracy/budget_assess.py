@@ -135,12 +135,18 @@ def _pair_u95(cache: _NoiseCache, conf_of: IntArray, cov6: FloatArray, centroid:
 
 
 def assess(cell: Cell, inst: Instrument, conf: Configurations, spheres: BoolArray, order: IntArray,
-           feature_station: IntArray, samples: int, seed: int) -> tuple[Accuracy, Accuracy]:
+           feature_station: IntArray, samples: int, seed: int,
+           target: FloatArray | None = None) -> tuple[Accuracy, Accuracy]:
     """Linearised and Monte Carlo accuracy of the stations ``order`` (configuration indices)
-    measuring every seen sphere and the features assigned to them."""
+    measuring every seen sphere and the features assigned to them. With ``target`` (F,),
+    the Monte Carlo forms the errors of the features whose linearised u95 is within it only
+    (a feature over it is not met whatever the Monte Carlo gives; its Monte Carlo figure is
+    NaN): the figures it forms are those of the full run (:func:`~.montecarlo.monte_carlo`)."""
     chain = build_chain(cell, inst, conf.z_mm[order], conf.theta_deg[order],
                         [np.flatnonzero(spheres[c]) for c in order], feature_station)
-    return linearised(chain), monte_carlo(chain, samples, seed)
+    lin = linearised(chain)
+    verify = None if target is None else np.asarray(lin.feature_u95_mm <= target, dtype=bool)
+    return lin, monte_carlo(chain, samples, seed, features=verify)
 
 
 def _assign(u95: FloatArray) -> tuple[IntArray, FloatArray]:

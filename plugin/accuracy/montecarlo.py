@@ -39,14 +39,20 @@ def _apply(m: NDArray[np.floating[Any]], v: NDArray[np.floating[Any]]) -> FloatA
     return out
 
 
-def _sample(rng: np.random.Generator, cov: FloatArray, n: int, dtype: type = np.float64) -> FloatArray:
+def _sample(rng: np.random.Generator, cov: FloatArray, n: int, dtype: type = np.float64,
+            keep: IntArray | None = None) -> FloatArray:
     """n samples (n, k, 3) of zero-mean normal errors with covariances (k, 3, 3).
 
     ``dtype`` float32 serves the feature points' errors (µm-sized: 7 digits are plenty,
-    and it halves the memory traffic); sphere centres stay float64 for the fits."""
+    and it halves the memory traffic); sphere centres stay float64 for the fits. ``keep``:
+    only those of the k (n, len(keep), 3), the same values as in the full draw (every
+    normal is drawn, so the generator's stream and what follows stay the same)."""
+    z = rng.standard_normal((n, len(cov), 3), dtype=dtype)
+    if keep is not None:
+        cov, z = cov[keep], z[:, keep]
     lam, vec = np.linalg.eigh(cov)
     root = (vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]).astype(dtype)
-    return _apply(root[None], rng.standard_normal((n, len(cov), 3), dtype=dtype))
+    return _apply(root[None], z)
 
 
 def _smallest_eigenvector(c: FloatArray, guess: FloatArray, steps: int = 3) -> FloatArray:
@@ -130,13 +136,17 @@ def _scan_errors(rng: np.random.Generator, chain: Chain, t: int, n: int) -> Floa
     return out
 
 
-def monte_carlo(chain: Chain, samples: int = 2000, seed: int = 0, per_scan: bool = False) -> Accuracy:
+def monte_carlo(chain: Chain, samples: int = 2000, seed: int = 0, per_scan: bool = False,
+                features: NDArray[np.bool_] | None = None) -> Accuracy:
     """Sample every reading of the program (and the spheres' calibration errors) and run the
     actual non-linear fits of its strategy: the chain's sequential Kabsch fits, each
     station's Kabsch fit onto the calibrated nominals, or the bundle adjustment; sample
     covariances of the transforms and the features. ``per_scan``: every sphere reading is a
     simulated scan with its own random pattern and fit (:func:`_scan_errors`) instead of a
-    Gaussian draw from the model's centre covariance (the model should then be ``random``)."""
+    Gaussian draw from the model's centre covariance (the model should then be ``random``).
+    ``features`` (F,) bool: only those features' errors are formed (the others' figures NaN);
+    every reading is still drawn, so theirs are the figures of the full run, sample for sample,
+    and so are the stations'."""
     reg = _plan_registration(chain)
     geo = _feature_geometry(chain)
     rng = np.random.default_rng(seed)
@@ -164,11 +174,19 @@ def monte_carlo(chain: Chain, samples: int = 2000, seed: int = 0, per_scan: bool
         xi[t, :, 3:] = _apply(r, c - pb) + qb - c
         rows = chain.station_points[t]
         if rows.size:
-            err = _sample(rng, chain.point_cov[t], n, np.float32)
+            keep = None if features is None else np.flatnonzero(features[chain.owner[rows]])
+            err = _sample(rng, chain.point_cov[t], n, np.float32, keep)
+            if keep is not None:
+                rows = rows[keep]
+            if rows.size == 0:
+                continue
             feats, pos, nrm = _feature_errors(chain, geo, rows, err, r, pb, qb)
             pos_cov[feats] = _sample_cov(pos)
             nrm_cov[feats] = _sample_cov(nrm)
     cov6 = _sample_cov(np.swapaxes(xi, 0, 1)) if chain.n_stations else np.zeros((0, 6, 6))
+    if features is not None:
+        pos_cov[~features] = np.nan
+        nrm_cov[~features] = np.nan
     return _finish("monte_carlo", chain, reg, cov6, pos_cov, nrm_cov, n)
 
 
