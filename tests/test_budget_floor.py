@@ -125,3 +125,22 @@ def test_met_where_achievable_against_brute_force(small: tuple, strategy: str) -
     assert res.solution.station_lower_bound == res.relaxation_bound
     if res.proven:
         assert len(res.solution.stations) == fewest
+
+
+def test_the_registration_terms_are_the_displacement_operators_products() -> None:
+    """A Σ Aᵀ entry by entry (:func:`registration_terms`, in blocks) is the matrix product of
+    the displacement operator A(x − c) with Σ, across block boundaries and for points sharing Σ."""
+    from lrplan.accuracy.budget_floor import TERMS_BLOCK, registration_terms
+    from lrplan.accuracy.linearised import _displacement_operator
+
+    rng = np.random.default_rng(7)
+    n, k = 2 * TERMS_BLOCK + 17, 5
+    x, c = rng.normal(size=(n, 3)) * 800.0, rng.normal(size=(k, 3)) * 50.0
+    root = rng.normal(size=(k, 6, 6)) * np.array([1e-5] * 3 + [1e-3] * 3)[:, None]
+    cov6 = root @ np.swapaxes(root, 1, 2)
+    which = rng.integers(0, k, n)
+    a = _displacement_operator(x, c[which])
+    expected = a @ cov6[which] @ np.swapaxes(a, 1, 2)
+    got = registration_terms(x - c[which], cov6, which)
+    assert np.allclose(got, expected, rtol=1e-12, atol=1e-15 * np.abs(expected).max())
+    assert np.array_equal(got, np.swapaxes(got, 1, 2))  # symmetric exactly

@@ -1,11 +1,12 @@
-"""The budgeted planning loop ends a round as soon as it cannot be kept, with the same result.
+"""The budgeted planning loop's later rounds, and its Monte Carlo verification.
 
 On the demo cell with a 0.025 mm budget under ``chain`` the first round meets every feature
 it holds only with stations the repair inserted, so a second round re-solves looking for
-fewer stations; that round cannot be kept. With ``early_stop`` (the default) the loop stops
-it early (the solver's count, then the repaired program's count, reach the best program's)
-and does not verify it by Monte Carlo: the program, its figures and its notes must be
-exactly those of the loop run to every round's end, for less solver and Monte Carlo work.
+fewer stations. With ``early_stop`` (the default) a later round plays its count-only program
+first (no cycle-time search): one that cannot beat the best program ends the round, one that
+beats it with inserted stations is the round's program, one that beats it as the solver gave
+it is solved in full. The Monte Carlo verification samples only the features within their
+target by the linearised figure, with the full run's figures on them.
 """
 
 from __future__ import annotations
@@ -55,22 +56,39 @@ def _plan(demo: tuple, monkeypatch: pytest.MonkeyPatch, **kw: Any) -> tuple[Any,
     return res, calls
 
 
-def test_a_round_that_cannot_be_kept_stops_early_with_the_same_result(
-        demo: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_later_rounds_play_their_count_only_program_first(demo: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every round to its end (``early_stop=False``: each solved in full) against the default,
+    where a later round first plays its count-only program: on the demo the second round's
+    count-only program, repaired, meets every feature it holds with fewer stations than the
+    first round's (10 against 11), so it is kept without a full solve; the third round's
+    cannot beat it and ends there. The program kept is honest: its figures are those of an
+    assessment of it from scratch, and it claims neither a minimal count nor a shortest order."""
     slow, slow_calls = _plan(demo, monkeypatch, early_stop=False)
     fast, fast_calls = _plan(demo, monkeypatch)
-    assert slow.rounds == fast.rounds == 2                       # the case this test is about
-    assert len(slow.solution.stations) > slow.relaxation_bound    # met with inserted stations
-    assert np.array_equal(slow.solution.stations, fast.solution.stations)
-    assert slow.over_budget == fast.over_budget and slow.stats == fast.stats
-    assert slow.solution.cycle_time_s == fast.solution.cycle_time_s
-    for a, b in ((slow.linearised, fast.linearised), (slow.monte_carlo, fast.monte_carlo)):
+    assert slow.rounds == 2 and fast.rounds == 3                 # the case this test is about
+    assert slow_calls == {"full": 2, "count": 0, "monte_carlo": 2}
+    # only the first round solved in full; later rounds count-only, the last ending at its count
+    assert fast_calls["full"] == 1 and fast_calls["count"] == 2 and fast_calls["monte_carlo"] == 2
+    held = ~np.isin(np.arange(len(fast.budget_mm)), list(fast.over_budget))
+    n_slow, n_fast = len(slow.solution.stations), len(fast.solution.stations)
+    assert n_fast < n_slow and len(fast.over_budget) <= len(slow.over_budget)
+    assert n_fast > fast.relaxation_bound and not fast.proven and not fast.solution.stations_proven
+    assert fast.solution.status != "optimal" and not fast.solution.sequence_proven
+    assert fast.solution.stats["cycle"]["search"] == "none (count only)"
+    cell, conf, vis, _ = demo
+    lin, mc = ASSESS(cell, cell.instrument, conf, vis.spheres, fast.solution.stations,
+                     _stations_of(fast, vis), 500, cell.budget.seed, fast.target_mm)
+    for a, b in ((lin, fast.linearised), (mc, fast.monte_carlo)):
         assert np.array_equal(a.feature_u95_mm, b.feature_u95_mm, equal_nan=True)
         assert np.array_equal(a.registration_u95_mm, b.registration_u95_mm)
-    assert slow_calls == {"full": 2, "count": 0, "monte_carlo": 2}
-    # the second round: its count asked first, its program repaired only up to the best's count,
-    # and the only Monte Carlo the one of the program kept
-    assert fast_calls["count"] == 1 and fast_calls["full"] <= 2 and fast_calls["monte_carlo"] == 1
+    assert np.all(lin.feature_u95_mm[held] <= fast.target_mm[held])
+    assert np.all(mc.feature_u95_mm[held] <= fast.budget_mm[held])
+
+
+def _stations_of(res: Any, vis: Any) -> np.ndarray:
+    """Each feature's station (index into the program; −1: not measured), from the assignment."""
+    cov = res.assignment_visibility.coverage[res.solution.stations]
+    return np.where(cov.any(axis=0) & vis.coverage.any(axis=0), np.argmax(cov, axis=0), -1)
 
 
 @pytest.mark.parametrize("strategy", ["chain", "network"])

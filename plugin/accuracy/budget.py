@@ -140,41 +140,26 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     while rounds < max_rounds:
         rounds += 1
         met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
-        if best_run is not None and early_stop and count_solver is not None:
-            if not _probe_keeps(prob, count_solver, allowed, met_with, best_run[0],
-                                prob.seen & ~impossible & ~unshown):
-                log.info("budget round %d: its count-only program, repaired, is no better than the best "
-                         "program; not solved in full", rounds)
-                break
-            got: Solution | None = solver(allowed)
-        else:
-            got = _round_solution(solver, count_solver, allowed, met_with)
+        held = prob.seen & ~impossible & ~unshown  # held to the target (exempted by a round or not)
+        got = _round_program(prob, solver, count_solver if early_stop else None, allowed, met_with,
+                             None if best_run is None else best_run[0], held)
         if got is None:
-            break  # the solver needs no fewer stations than the best program (logged there)
-        sol = got
+            break  # the round cannot be kept (logged there)
+        sol, order = got
         if rounds == 1:
             bound, proven = sol.station_lower_bound, sol.stations_proven
-        # a best program meeting every feature is beaten only with fewer stations (_round_solution)
-        order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
-        if met_with is not None and len(order) >= met_with:
-            log.info("budget round %d: %d stations after the repair, no fewer than the best program's",
-                     rounds, len(order))
-            break
-        if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
-            order = network_complete(prob, order, allowed, completion_limit(len(order)))
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
         # the Monte Carlo can only add failures: a round no better by the linearised check alone
         # is no better with it (the round is not kept), so it is verified only when it could be
-        lin_key = (int((prob.seen & ~impossible & ~unshown & (best > target)).sum()), len(order))
+        lin_key = (int((held & (best > target)).sum()), len(order))
         if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
                                                       or not early_stop):
             assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
             mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
             fail = ~(mc <= budget) & ~prob.exempt & prob.seen
         # the round's score counts every feature held to its target, exempted by a round or not
-        held = prob.seen & ~impossible & ~unshown
         over_now = held & ((best > target) | (fail if assessed is not None else False))
         log.info("budget round %d: %d stations, %d features over budget", rounds, len(order),
                  int(over_now.sum()))
@@ -253,31 +238,62 @@ def _round_solution(solver: Solver, count_solver: Solver | None, allowed: BoolAr
     return solver(allowed) if count_solver is not None else sol
 
 
-def _probe_keeps(prob: _Problem, count_solver: Solver, allowed: BoolArray, met_with: int | None,
-                 best_key: tuple[int, int], held: BoolArray) -> bool:
-    """Whether a later round is worth its full solve (the cycle-time search, most of a solve):
-    its count-only program (:func:`_round_solution`'s count, in a feasible order), repaired
-    (and, under ``network``, completed) as the round's would be, must beat the best program's
+def _round_program(prob: _Problem, solver: Solver, count_solver: Solver | None, allowed: BoolArray,
+                   met_with: int | None, best_key: tuple[int, int] | None,
+                   held: BoolArray) -> tuple[Solution, IntArray] | None:
+    """The round's solution and program (its stations in order after the repair and, under
+    ``network``, the completion); None when the round cannot be kept. A later round (a
+    ``best_key`` to beat, a ``count_solver``) first plays its count-only program
+    (:func:`_probe`): when that cannot beat the best program the round ends there; when it
+    beats it with stations the repair inserted, it is the round's program (a repaired program
+    claims no minimal count nor shortest order: no cycle-time search is needed for it); when
+    the count-only program beats it as it is, the round is solved in full (a program kept as
+    the solver gives it carries the solver's full cycle-time search) and played as the first."""
+    if best_key is not None and count_solver is not None:
+        probe = _probe(prob, count_solver, allowed, met_with, best_key, held)
+        if probe is None:
+            log.info("budget round: its count-only program, repaired, is no better than the best program")
+            return None
+        sol, order, work = probe
+        if not np.array_equal(order, sol.stations):
+            return sol, order
+        prob.work -= work  # the round is played again from its full solve, with the work it had
+        got: Solution | None = solver(allowed)
+    else:
+        got = _round_solution(solver, count_solver, allowed, met_with)
+    if got is None:
+        return None  # the solver needs no fewer stations than the best program (logged there)
+    # a best program meeting every feature is beaten only with fewer stations (_round_solution)
+    order = _repair(prob, np.asarray(got.stations, dtype=np.int64), allowed, stop_at=met_with)
+    if met_with is not None and len(order) >= met_with:
+        log.info("budget round: %d stations after the repair, no fewer than the best program's", len(order))
+        return None
+    if prob.cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
+        order = network_complete(prob, order, allowed, completion_limit(len(order)))
+    return got, order
+
+
+def _probe(prob: _Problem, count_solver: Solver, allowed: BoolArray, met_with: int | None,
+           best_key: tuple[int, int], held: BoolArray) -> tuple[Solution, IntArray, int] | None:
+    """A later round's count-only program (:func:`_round_solution`'s count, in a feasible
+    order, no cycle-time search), repaired (and, under ``network``, completed) as the round's
+    would be: (solution, program, the work it took) when the program beats the best one's
     ``best_key`` (features held to their target over it, stations) by the linearised check
-    (the Monte Carlo only adds failures); with a best program meeting every feature
-    (``met_with`` stations), with fewer stations. A heuristic look-ahead like the round itself:
-    the round kept is always one solved in full. Its repair runs within the plan's work limit
-    but is not charged to it (the round's own repair then has the same work left as without
-    the look-ahead)."""
+    (the Monte Carlo only adds failures), with a best program meeting every feature
+    (``met_with`` stations) with fewer stations; else None."""
     spent = prob.work
-    try:
-        sol = count_solver(allowed)
-        if met_with is not None and len(sol.stations) >= met_with:
-            return False
-        order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
-        if met_with is not None and len(order) >= met_with:
-            return False
-        if prob.cell.registration.strategy == "network":
-            order = network_complete(prob, order, allowed, completion_limit(len(order)))
-        best = prob.evaluate(order, allowed)[1]
-        return (int((held & (best > prob.budget)).sum()), len(order)) < best_key
-    finally:
-        prob.work = spent
+    sol = count_solver(allowed)
+    if met_with is not None and len(sol.stations) >= met_with:
+        return None
+    order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
+    if met_with is not None and len(order) >= met_with:
+        return None
+    if prob.cell.registration.strategy == "network":
+        order = network_complete(prob, order, allowed, completion_limit(len(order)))
+    best = prob.evaluate(order, allowed)[1]
+    if (int((held & (best > prob.budget)).sum()), len(order)) >= best_key:
+        return None
+    return sol, order, prob.work - spent
 
 
 def _chain_witness(prob: _Problem, allowed: BoolArray,

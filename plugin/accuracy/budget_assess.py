@@ -19,9 +19,9 @@ from ..model.kinematics import Configurations
 from ..solve.bits import pack_rows
 from ..solve.flow import Solution
 from ..visibility.engine import Visibility
-from .budget_floor import configuration_sphere_covariances, pair_noise
+from .budget_floor import configuration_sphere_covariances, pair_noise, registration_terms
 from .chain import Accuracy, build_chain
-from .linearised import _displacement_operator, linearised
+from .linearised import linearised
 from .montecarlo import monte_carlo
 from .network_plan import NetworkCache
 from .quantile import radius95
@@ -129,8 +129,8 @@ def _pair_u95(cache: _NoiseCache, conf_of: IntArray, cov6: FloatArray, centroid:
     out = np.empty(station.size)
     for a0 in range(0, station.size, U95_CHUNK):
         st, rw = station[a0:a0 + U95_CHUNK], rows[a0:a0 + U95_CHUNK]
-        a = _displacement_operator(cache.mean[feats[rw]], centroid[st])
-        out[a0:a0 + U95_CHUNK] = radius95(noise[rw] + a @ cov6[st] @ np.swapaxes(a, 1, 2), exact=False)
+        reg = registration_terms(cache.mean[feats[rw]] - centroid[st], cov6, st)
+        out[a0:a0 + U95_CHUNK] = radius95(noise[rw] + reg, exact=False)
     return station, feats[rows], out
 
 

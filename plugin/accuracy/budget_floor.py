@@ -34,7 +34,7 @@ TABLE_SLACK = 1e-4
 
 
 #: Point-pairs evaluated at once by :func:`instrument_u95` (bounds the temporaries).
-PAIR_CHUNK = 400_000
+PAIR_CHUNK = 100_000
 
 
 def _rotate(rot: FloatArray, v: FloatArray) -> FloatArray:
@@ -269,6 +269,41 @@ def first_station_registration(cell: Cell, inst: Instrument, conf: Configuration
     return out, centroid
 
 
+def _cross(d: tuple[FloatArray, FloatArray, FloatArray], v: tuple[FloatArray, FloatArray, FloatArray]
+           ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """d × v, vectors given by their components."""
+    return d[1] * v[2] - d[2] * v[1], d[2] * v[0] - d[0] * v[2], d[0] * v[1] - d[1] * v[0]
+
+
+#: points per block of :func:`registration_terms` (its ~80 elementwise temporaries stay in cache)
+TERMS_BLOCK = 8192
+
+
+def registration_terms(d: FloatArray, cov6: FloatArray, which: IntArray) -> FloatArray:
+    """(n, 3, 3) A Σ Aᵀ of n points at offsets ``d`` (n, 3) from their registration's point,
+    Σ = ``cov6[which]`` (6 × 6 about that point), A = [−[d]×, I] (the displacement operator):
+    S Σ_ωω Sᵀ − S Σ_ωτ − (S Σ_ωτ)ᵀ + Σ_ττ with S v = d × v, entry by entry over blocks of
+    TERMS_BLOCK points (the figure of the (3 × 6)(6 × 6)(6 × 3) products, within rounding,
+    without gathering a 6 × 6 block per point)."""
+    comp = np.ascontiguousarray(np.asarray(cov6, dtype=np.float64).reshape(len(cov6), 36).T)  # (36, N)
+    out = np.empty((len(d), 3, 3))
+    for a in range(0, len(d), TERMS_BLOCK):
+        _terms_block(d[a:a + TERMS_BLOCK], comp[:, which[a:a + TERMS_BLOCK]], out[a:a + TERMS_BLOCK])
+    return out
+
+
+def _terms_block(d: FloatArray, comp: FloatArray, out: FloatArray) -> None:
+    """:func:`registration_terms` of one block, Σ's 36 entries per point ``comp`` (36, n), into ``out``."""
+    dd = (d[:, 0], d[:, 1], d[:, 2])
+    s_rr = [_cross(dd, (comp[j], comp[6 + j], comp[12 + j])) for j in range(3)]     # columns of S Σ_ωω
+    s_rt = [_cross(dd, (comp[3 + j], comp[9 + j], comp[15 + j])) for j in range(3)]  # of S Σ_ωτ
+    for j in range(3):
+        col = _cross(dd, (s_rr[0][j], s_rr[1][j], s_rr[2][j]))   # column j of S Σ_ωω Sᵀ
+        for i in range(j, 3):
+            out[:, i, j] = col[i] - s_rt[j][i] - s_rt[i][j] + comp[6 * (3 + i) + 3 + j]
+            out[:, j, i] = out[:, i, j]
+
+
 def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
                   regs: list[tuple[FloatArray, FloatArray]], exact: bool = False) -> list[FloatArray]:
     """(N, F) per registration ``(cov6 (N, 6, 6), centroid (N, 3))`` the u95 (tabulated radius)
@@ -282,14 +317,13 @@ def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: 
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     mean = np.add.reduceat(pts, starts, axis=0) / counts[:, None] if len(pts) else np.zeros((0, 3))
     outs = [np.full(coverage.shape, np.inf, dtype=np.float64) for _ in regs]
+    finite = [np.asarray(np.isfinite(c).all(axis=(1, 2)), dtype=bool) for c, _ in regs]
+    regs = [(np.where(fin[:, None, None], c, 0.0), x) for (c, x), fin in zip(regs, finite, strict=True)]
     for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
         noise = pair_noise(cell, inst, conf, pc[pair], rows, first, pn)
-        for out, (reg_cov, reg_c) in zip(outs, regs, strict=True):
-            a = _displacement_operator(mean[pf], reg_c[pc])
-            fin = np.asarray(np.isfinite(reg_cov[pc]).all(axis=(1, 2)), dtype=bool)
-            reg_term: FloatArray = a @ np.where(fin[:, None, None], reg_cov[pc], 0.0) @ np.swapaxes(a, 1, 2)
-            total = noise + reg_term
-            out[pc, pf] = np.where(fin, radius95(total, exact=exact), np.inf)
+        for out, (reg_cov, reg_c), fin in zip(outs, regs, finite, strict=True):
+            total = noise + registration_terms(mean[pf] - reg_c[pc], reg_cov, pc)
+            out[pc, pf] = np.where(fin[pc], radius95(total, exact=exact), np.inf)
     return outs
 
 
