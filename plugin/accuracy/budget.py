@@ -129,7 +129,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     seen = vis.coverage.any(axis=0)
     impossible = seen & (best_achievable > target)
     allowed = vis.coverage & ((lower <= target[None]) | impossible[None])
-    prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(), _NoiseCache(cell, inst, conf))
+    prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(),
+                    _NoiseCache(cell, inst, conf, coverage=vis.coverage))
     over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m,
                                                        float(floor_best[k]))
                             for k in np.flatnonzero(impossible)}
@@ -263,14 +264,26 @@ def _round_program(prob: _Problem, solver: Solver, count_solver: Solver | None, 
         got = _round_solution(solver, count_solver, allowed, met_with)
     if got is None:
         return None  # the solver needs no fewer stations than the best program (logged there)
-    # a best program meeting every feature is beaten only with fewer stations (_round_solution)
-    order = _repair(prob, np.asarray(got.stations, dtype=np.int64), allowed, stop_at=met_with)
-    if met_with is not None and len(order) >= met_with:
-        log.info("budget round: %d stations after the repair, no fewer than the best program's", len(order))
+    order = _repaired(prob, got, allowed, met_with)
+    if order is None:
+        log.info("budget round: no program of fewer stations than the best one's after the repair")
         return None
-    if prob.cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
-        order = network_complete(prob, order, allowed, completion_limit(len(order)))
     return got, order
+
+
+def _repaired(prob: _Problem, sol: Solution, allowed: BoolArray, met_with: int | None) -> IntArray | None:
+    """The solution's program repaired and, under ``network``, completed (stations that tighten
+    the network, :mod:`.network_budget`); None when a best program meets every feature with
+    ``met_with`` stations and this one cannot beat it: a round is then kept only with fewer
+    stations, and the repair inserts none that would reach that count, so a program still
+    failing after it would need one (the completion only appends)."""
+    order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
+    if met_with is not None and (len(order) >= met_with or
+                                 prob.failing(prob.evaluate(order, allowed)[1]).any()):
+        return None
+    if prob.cell.registration.strategy == "network":
+        order = network_complete(prob, order, allowed, completion_limit(len(order)))
+    return order
 
 
 def _probe(prob: _Problem, count_solver: Solver, allowed: BoolArray, met_with: int | None,
@@ -285,11 +298,9 @@ def _probe(prob: _Problem, count_solver: Solver, allowed: BoolArray, met_with: i
     sol = count_solver(allowed)
     if met_with is not None and len(sol.stations) >= met_with:
         return None
-    order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
-    if met_with is not None and len(order) >= met_with:
+    order = _repaired(prob, sol, allowed, met_with)
+    if order is None:
         return None
-    if prob.cell.registration.strategy == "network":
-        order = network_complete(prob, order, allowed, completion_limit(len(order)))
     best = prob.evaluate(order, allowed)[1]
     if (int((held & (best > prob.budget)).sum()), len(order)) >= best_key:
         return None

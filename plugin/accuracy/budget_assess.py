@@ -19,7 +19,7 @@ from ..model.kinematics import Configurations
 from ..solve.bits import pack_rows
 from ..solve.flow import Solution
 from ..visibility.engine import Visibility
-from .budget_floor import configuration_sphere_covariances, pair_noise, registration_terms
+from .budget_floor import configuration_sphere_covariances, pair_noise, radius95_blocks, registration_terms
 from .chain import Accuracy, build_chain
 from .linearised import linearised
 from .montecarlo import monte_carlo
@@ -68,6 +68,9 @@ class _NoiseCache:
     inst: Instrument
     conf: Configurations
     store: dict[int, tuple[IntArray, FloatArray]] = field(default_factory=dict)
+    #: (N, F) the pairs ever asked for (rows asked are subsets of its rows): a configuration's
+    #: noise is computed once for every feature it covers; None: for the features asked
+    coverage: BoolArray | None = None
 
     def __post_init__(self) -> None:
         pts, _, owner, _ = feature_points(self.cell)
@@ -79,6 +82,11 @@ class _NoiseCache:
         """(features allowed from c, their noise covariances (f, 3, 3))."""
         feats = np.flatnonzero(allowed_row)
         have = self.store.get(int(c))
+        if self.coverage is not None:
+            if have is None:
+                every = np.flatnonzero(self.coverage[int(c)])
+                have = self.store[int(c)] = (every, self._compute(int(c), every))
+            return feats, have[1][np.searchsorted(have[0], feats)]
         if have is None or not np.isin(feats, have[0]).all():
             have = (feats, self._compute(int(c), feats))
             self.store[int(c)] = have
@@ -130,7 +138,7 @@ def _pair_u95(cache: _NoiseCache, conf_of: IntArray, cov6: FloatArray, centroid:
     for a0 in range(0, station.size, U95_CHUNK):
         st, rw = station[a0:a0 + U95_CHUNK], rows[a0:a0 + U95_CHUNK]
         reg = registration_terms(cache.mean[feats[rw]] - centroid[st], cov6, st)
-        out[a0:a0 + U95_CHUNK] = radius95(noise[rw] + reg, exact=False)
+        out[a0:a0 + U95_CHUNK] = radius95_blocks(noise[rw] + reg)
     return station, feats[rows], out
 
 

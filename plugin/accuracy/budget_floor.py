@@ -304,6 +304,15 @@ def _terms_block(d: FloatArray, comp: FloatArray, out: FloatArray) -> None:
             out[:, j, i] = out[:, i, j]
 
 
+def radius95_blocks(cov: FloatArray, exact: bool = False) -> FloatArray:
+    """:func:`~.quantile.radius95` of covariances (n, 3, 3) in blocks of TERMS_BLOCK (its
+    elementwise temporaries stay in cache; the same figures)."""
+    if len(cov) <= TERMS_BLOCK:
+        return radius95(cov, exact=exact)
+    return np.concatenate([radius95(cov[a:a + TERMS_BLOCK], exact=exact)
+                           for a in range(0, len(cov), TERMS_BLOCK)])
+
+
 def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
                   regs: list[tuple[FloatArray, FloatArray]], exact: bool = False) -> list[FloatArray]:
     """(N, F) per registration ``(cov6 (N, 6, 6), centroid (N, 3))`` the u95 (tabulated radius)
@@ -323,7 +332,7 @@ def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: 
         noise = pair_noise(cell, inst, conf, pc[pair], rows, first, pn)
         for out, (reg_cov, reg_c), fin in zip(outs, regs, finite, strict=True):
             total = noise + registration_terms(mean[pf] - reg_c[pc], reg_cov, pc)
-            out[pc, pf] = np.where(fin[pc], radius95(total, exact=exact), np.inf)
+            out[pc, pf] = np.where(fin[pc], radius95_blocks(total, exact=exact), np.inf)
     return outs
 
 

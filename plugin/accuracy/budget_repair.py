@@ -134,9 +134,9 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
 
     Each step screens the insertions cheaply (:func:`_screen`), then evaluates the best
     EXACT_PER_STEP exactly on every station and feature (:meth:`_Problem.u95`, the shared
-    prefix copied); ties go to the first in screening order. ``stop_at``: stop once the program
-    has that many stations (a caller that keeps a program only if it has fewer). Deterministic:
-    no clock."""
+    prefix copied); ties go to the first in screening order. ``stop_at``: no insertion that
+    would give the program that many stations (a caller that keeps a program only if it has
+    fewer); the moves are still tried. Deterministic: no clock."""
     u95 = prob.evaluate(order, allowed)[2]
     best = u95.min(axis=0, initial=np.inf)
     chain = prob.cell.registration.strategy == "chain"
@@ -160,6 +160,8 @@ def _repair(prob: _Problem, order: IntArray, allowed: BoolArray, max_insertions:
                 log.debug("repair step: %d failing; a station moved to position %d leaves %d", count,
                           int(moved_at[j]), int(counts_m[j]))
                 continue
+        if stop_at is not None and len(order) + 1 >= stop_at:
+            break  # an insertion would reach stop_at: the caller would not keep it
         trials, at = _screen(prob, order, allowed, best, states)
         if len(trials) == 0:
             break
