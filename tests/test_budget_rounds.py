@@ -56,7 +56,8 @@ def _plan(demo: tuple, monkeypatch: pytest.MonkeyPatch, **kw: Any) -> tuple[Any,
     return res, calls
 
 
-def test_later_rounds_play_their_count_only_program_first(demo: tuple, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_later_rounds_play_their_count_only_program_first(demo: tuple,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     """Every round to its end (``early_stop=False``: each solved in full) against the default,
     where a later round first plays its count-only program: on the demo the second round's
     count-only program, repaired, meets every feature it holds with fewer stations than the

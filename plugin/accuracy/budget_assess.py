@@ -24,7 +24,6 @@ from .chain import Accuracy, build_chain
 from .linearised import linearised
 from .montecarlo import monte_carlo
 from .network_plan import NetworkCache
-from .quantile import radius95
 from .registration import Registrations, chain_continued, chain_prefix_states, registrations
 
 
