@@ -264,11 +264,11 @@ def _round_program(prob: _Problem, solver: Solver, count_solver: Solver | None, 
         got = _round_solution(solver, count_solver, allowed, met_with)
     if got is None:
         return None  # the solver needs no fewer stations than the best program (logged there)
-    order = _repaired(prob, got, allowed, met_with)
-    if order is None:
+    repaired = _repaired(prob, got, allowed, met_with)
+    if repaired is None:
         log.info("budget round: no program of fewer stations than the best one's after the repair")
         return None
-    return got, order
+    return got, repaired
 
 
 def _repaired(prob: _Problem, sol: Solution, allowed: BoolArray, met_with: int | None) -> IntArray | None:
