@@ -246,17 +246,18 @@ def _round_program(prob: _Problem, solver: Solver, count_solver: Solver | None, 
     ``network``, the completion); None when the round cannot be kept. A later round (a
     ``best_key`` to beat, a ``count_solver``) first plays its count-only program
     (:func:`_probe`): when that cannot beat the best program the round ends there; when it
-    beats it with stations the repair inserted, it is the round's program (a repaired program
-    claims no minimal count nor shortest order: no cycle-time search is needed for it); when
-    the count-only program beats it as it is, the round is solved in full (a program kept as
-    the solver gives it carries the solver's full cycle-time search) and played as the first."""
+    beats it with stations the repair inserted (or the completion appended), it is the
+    round's program (more stations than the solver's minimum: it claims no minimal count, and
+    its order is the repair's, so no cycle-time search is owed to it); when it beats it with
+    the solver's count (as given, or with stations moved), the round is solved in full and
+    played as the first (a program of the minimal count carries the full cycle-time search)."""
     if best_key is not None and count_solver is not None:
         probe = _probe(prob, count_solver, allowed, met_with, best_key, held)
         if probe is None:
             log.info("budget round: its count-only program, repaired, is no better than the best program")
             return None
         sol, order, work = probe
-        if not np.array_equal(order, sol.stations):
+        if len(order) > len(sol.stations):  # stations inserted or appended: not the solver's count
             return sol, order
         prob.work -= work  # the round is played again from its full solve, with the work it had
         got: Solution | None = solver(allowed)
