@@ -283,7 +283,8 @@ def _repaired(prob: _Problem, sol: Solution, allowed: BoolArray, met_with: int |
                                  prob.failing(prob.evaluate(order, allowed)[1]).any()):
         return None
     if prob.cell.registration.strategy == "network":
-        order = network_complete(prob, order, allowed, completion_limit(len(order)))
+        order = network_complete(prob, order, allowed,
+                                 completion_limit(len(order), prob.cell.budget.completion_stations))
     return order
 
 
@@ -367,10 +368,13 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
                                      f"{where} the target; later stations carry the earlier ones' errors")
     if prob.cell.registration.strategy == "network":
         best = prob.lower.min(axis=0, initial=np.inf)
+        declared = prob.cell.budget.completion_stations
+        limit = (f"at most {declared} stations (accuracy.completion_stations)" if declared is not None else
+                 f"at most a quarter of the program's stations (at least {COMPLETION_MIN_ADDED}; "
+                 f"accuracy.completion_stations sets another limit)")
         for k in ks:
             lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
-                                 f"{best[k]:.4f} mm; the completion appends at most a quarter of the "
-                                 f"program's stations (at least {COMPLETION_MIN_ADDED}) and did not reach it")
+                                 f"{best[k]:.4f} mm; the completion appends {limit} and did not reach it")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]
