@@ -92,7 +92,7 @@ from .budget_repair import _moves as _moves
 from .budget_repair import _repair as _repair
 from .budget_repair import _screen as _screen
 from .chain import Accuracy
-from .network_budget import COMPLETION_MIN_ADDED, completion_limit, network_complete, network_floor
+from .network_budget import network_complete, network_floor
 
 log = logging.getLogger(__name__)
 
@@ -276,15 +276,14 @@ def _repaired(prob: _Problem, sol: Solution, allowed: BoolArray, met_with: int |
     """The solution's program repaired and, under ``network``, completed (stations that tighten
     the network, :mod:`.network_budget`); None when a best program meets every feature with
     ``met_with`` stations and this one cannot beat it: a round is then kept only with fewer
-    stations, and the repair inserts none that would reach that count, so a program still
-    failing after it would need one (the completion only appends)."""
+    stations, and the repair inserts none that would reach that count, so a program one
+    station short of it and still failing would need one (the completion only appends)."""
     order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
-    if met_with is not None and (len(order) >= met_with or
-                                 prob.failing(prob.evaluate(order, allowed)[1]).any()):
+    if met_with is not None and (len(order) >= met_with or (len(order) + 1 >= met_with and prob.failing(
+            prob.evaluate(order, allowed)[1]).any())):
         return None
     if prob.cell.registration.strategy == "network":
-        order = network_complete(prob, order, allowed,
-                                 completion_limit(len(order), prob.cell.budget.completion_stations))
+        order = network_complete(prob, order, allowed, prob.cell.budget.completion_stations)
     return order
 
 
@@ -369,12 +368,12 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
     if prob.cell.registration.strategy == "network":
         best = prob.lower.min(axis=0, initial=np.inf)
         declared = prob.cell.budget.completion_stations
-        limit = (f"at most {declared} stations (accuracy.completion_stations)" if declared is not None else
-                 f"at most a quarter of the program's stations (at least {COMPLETION_MIN_ADDED}; "
-                 f"accuracy.completion_stations sets another limit)")
+        limit = (f"appends at most {declared} stations (accuracy.completion_stations) and did not reach it"
+                 if declared is not None
+                 else "found no further station that improves it (or spent the plan's work limit)")
         for k in ks:
             lines[int(k)].append(f"under network its best u95 (every configuration measured) is "
-                                 f"{best[k]:.4f} mm; the completion appends {limit} and did not reach it")
+                                 f"{best[k]:.4f} mm; the completion {limit}")
     cal = prob.cell.registration.calibration_mm(prob.cell.sphere_names)
     others = [s for s in ("network", "nominal") if s != prob.cell.registration.strategy
               and (s != "nominal" or bool(np.isfinite(cal).all()))]
