@@ -129,7 +129,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     seen = vis.coverage.any(axis=0)
     impossible = seen & (best_achievable > target)
     allowed = vis.coverage & ((lower <= target[None]) | impossible[None])
-    prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(), _NoiseCache(cell, inst, conf))
+    prob = _Problem(cell, inst, conf, vis, target, lower, impossible.copy(),
+                    _NoiseCache(cell, inst, conf, coverage=vis.coverage))
     over: dict[int, str] = {int(k): _impossible_reason(float(best_achievable[k]), float(budget[k]), m,
                                                        float(floor_best[k]))
                             for k in np.flatnonzero(impossible)}
@@ -140,33 +141,26 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     while rounds < max_rounds:
         rounds += 1
         met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
-        got = _round_solution(solver, count_solver, allowed, met_with)
+        held = prob.seen & ~impossible & ~unshown  # held to the target (exempted by a round or not)
+        got = _round_program(prob, solver, count_solver if early_stop else None, allowed, met_with,
+                             None if best_run is None else best_run[0], held)
         if got is None:
-            break  # the solver needs no fewer stations than the best program (logged there)
-        sol = got
+            break  # the round cannot be kept (logged there)
+        sol, order = got
         if rounds == 1:
             bound, proven = sol.station_lower_bound, sol.stations_proven
-        # a best program meeting every feature is beaten only with fewer stations (_round_solution)
-        order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
-        if met_with is not None and len(order) >= met_with:
-            log.info("budget round %d: %d stations after the repair, no fewer than the best program's",
-                     rounds, len(order))
-            break
-        if cell.registration.strategy == "network":  # stations that tighten the network (.network_budget)
-            order = network_complete(prob, order, allowed, cell.budget.completion_stations)
         fs, best, u95 = prob.evaluate(order, allowed)
         fail = prob.failing(best)
         assessed = None
         # the Monte Carlo can only add failures: a round no better by the linearised check alone
         # is no better with it (the round is not kept), so it is verified only when it could be
-        lin_key = (int((prob.seen & ~impossible & ~unshown & (best > target)).sum()), len(order))
+        lin_key = (int((held & (best > target)).sum()), len(order))
         if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
                                                       or not early_stop):
-            assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
-            mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)
-            fail = (mc > budget) & ~prob.exempt & prob.seen
+            assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
+            mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
+            fail = ~(mc <= budget) & ~prob.exempt & prob.seen
         # the round's score counts every feature held to its target, exempted by a round or not
-        held = prob.seen & ~impossible & ~unshown
         over_now = held & ((best > target) | (fail if assessed is not None else False))
         log.info("budget round %d: %d stations, %d features over budget", rounds, len(order),
                  int(over_now.sum()))
@@ -185,7 +179,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     assert best_run is not None
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
-        assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed)
+        assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
     met = (np.where(fs >= 0, assessed[0].feature_u95_mm, np.inf) <= target) & \
         ((np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget) | (not verify_monte_carlo))
     # held to the target, or exempted by a round (its pairs all dropped), and over in the program kept
@@ -243,6 +237,75 @@ def _round_solution(solver: Solver, count_solver: Solver | None, allowed: BoolAr
                  len(sol.stations), met_with)
         return None
     return solver(allowed) if count_solver is not None else sol
+
+
+def _round_program(prob: _Problem, solver: Solver, count_solver: Solver | None, allowed: BoolArray,
+                   met_with: int | None, best_key: tuple[int, int] | None,
+                   held: BoolArray) -> tuple[Solution, IntArray] | None:
+    """The round's solution and program (its stations in order after the repair and, under
+    ``network``, the completion); None when the round cannot be kept. A later round (a
+    ``best_key`` to beat, a ``count_solver``) first plays its count-only program
+    (:func:`_probe`): when that cannot beat the best program the round ends there; when it
+    beats it with stations the repair inserted (or the completion appended), it is the
+    round's program (more stations than the solver's minimum: it claims no minimal count, and
+    its order is the repair's, so no cycle-time search is owed to it); when it beats it with
+    the solver's count (as given, or with stations moved), the round is solved in full and
+    played as the first (a program of the minimal count carries the full cycle-time search)."""
+    if best_key is not None and count_solver is not None:
+        probe = _probe(prob, count_solver, allowed, met_with, best_key, held)
+        if probe is None:
+            log.info("budget round: its count-only program, repaired, is no better than the best program")
+            return None
+        sol, order, work = probe
+        if len(order) > len(sol.stations):  # stations inserted or appended: not the solver's count
+            return sol, order
+        prob.work -= work  # the round is played again from its full solve, with the work it had
+        got: Solution | None = solver(allowed)
+    else:
+        got = _round_solution(solver, count_solver, allowed, met_with)
+    if got is None:
+        return None  # the solver needs no fewer stations than the best program (logged there)
+    repaired = _repaired(prob, got, allowed, met_with)
+    if repaired is None:
+        log.info("budget round: no program of fewer stations than the best one's after the repair")
+        return None
+    return got, repaired
+
+
+def _repaired(prob: _Problem, sol: Solution, allowed: BoolArray, met_with: int | None) -> IntArray | None:
+    """The solution's program repaired and, under ``network``, completed (stations that tighten
+    the network, :mod:`.network_budget`); None when a best program meets every feature with
+    ``met_with`` stations and this one cannot beat it: a round is then kept only with fewer
+    stations, and the repair inserts none that would reach that count, so a program one
+    station short of it and still failing would need one (the completion only appends)."""
+    order = _repair(prob, np.asarray(sol.stations, dtype=np.int64), allowed, stop_at=met_with)
+    if met_with is not None and (len(order) >= met_with or (len(order) + 1 >= met_with and prob.failing(
+            prob.evaluate(order, allowed)[1]).any())):
+        return None
+    if prob.cell.registration.strategy == "network":
+        order = network_complete(prob, order, allowed, prob.cell.budget.completion_stations)
+    return order
+
+
+def _probe(prob: _Problem, count_solver: Solver, allowed: BoolArray, met_with: int | None,
+           best_key: tuple[int, int], held: BoolArray) -> tuple[Solution, IntArray, int] | None:
+    """A later round's count-only program (:func:`_round_solution`'s count, in a feasible
+    order, no cycle-time search), repaired (and, under ``network``, completed) as the round's
+    would be: (solution, program, the work it took) when the program beats the best one's
+    ``best_key`` (features held to their target over it, stations) by the linearised check
+    (the Monte Carlo only adds failures), with a best program meeting every feature
+    (``met_with`` stations) with fewer stations; else None."""
+    spent = prob.work
+    sol = count_solver(allowed)
+    if met_with is not None and len(sol.stations) >= met_with:
+        return None
+    order = _repaired(prob, sol, allowed, met_with)
+    if order is None:
+        return None
+    best = prob.evaluate(order, allowed)[1]
+    if (int((held & (best > prob.budget)).sum()), len(order)) >= best_key:
+        return None
+    return sol, order, prob.work - spent
 
 
 def _chain_witness(prob: _Problem, allowed: BoolArray,

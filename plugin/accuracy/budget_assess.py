@@ -19,12 +19,11 @@ from ..model.kinematics import Configurations
 from ..solve.bits import pack_rows
 from ..solve.flow import Solution
 from ..visibility.engine import Visibility
-from .budget_floor import configuration_sphere_covariances, pair_noise
+from .budget_floor import configuration_sphere_covariances, pair_noise, radius95_blocks, registration_terms
 from .chain import Accuracy, build_chain
-from .linearised import _displacement_operator, linearised
+from .linearised import linearised
 from .montecarlo import monte_carlo
 from .network_plan import NetworkCache
-from .quantile import radius95
 from .registration import Registrations, chain_continued, chain_prefix_states, registrations
 
 
@@ -68,6 +67,9 @@ class _NoiseCache:
     inst: Instrument
     conf: Configurations
     store: dict[int, tuple[IntArray, FloatArray]] = field(default_factory=dict)
+    #: (N, F) the pairs ever asked for (rows asked are subsets of its rows): a configuration's
+    #: noise is computed once for every feature it covers; None: for the features asked
+    coverage: BoolArray | None = None
 
     def __post_init__(self) -> None:
         pts, _, owner, _ = feature_points(self.cell)
@@ -79,6 +81,11 @@ class _NoiseCache:
         """(features allowed from c, their noise covariances (f, 3, 3))."""
         feats = np.flatnonzero(allowed_row)
         have = self.store.get(int(c))
+        if self.coverage is not None:
+            if have is None:
+                every = np.flatnonzero(self.coverage[int(c)])
+                have = self.store[int(c)] = (every, self._compute(int(c), every))
+            return feats, have[1][np.searchsorted(have[0], feats)]
         if have is None or not np.isin(feats, have[0]).all():
             have = (feats, self._compute(int(c), feats))
             self.store[int(c)] = have
@@ -129,18 +136,24 @@ def _pair_u95(cache: _NoiseCache, conf_of: IntArray, cov6: FloatArray, centroid:
     out = np.empty(station.size)
     for a0 in range(0, station.size, U95_CHUNK):
         st, rw = station[a0:a0 + U95_CHUNK], rows[a0:a0 + U95_CHUNK]
-        a = _displacement_operator(cache.mean[feats[rw]], centroid[st])
-        out[a0:a0 + U95_CHUNK] = radius95(noise[rw] + a @ cov6[st] @ np.swapaxes(a, 1, 2), exact=False)
+        reg = registration_terms(cache.mean[feats[rw]] - centroid[st], cov6, st)
+        out[a0:a0 + U95_CHUNK] = radius95_blocks(noise[rw] + reg)
     return station, feats[rows], out
 
 
 def assess(cell: Cell, inst: Instrument, conf: Configurations, spheres: BoolArray, order: IntArray,
-           feature_station: IntArray, samples: int, seed: int) -> tuple[Accuracy, Accuracy]:
+           feature_station: IntArray, samples: int, seed: int,
+           target: FloatArray | None = None) -> tuple[Accuracy, Accuracy]:
     """Linearised and Monte Carlo accuracy of the stations ``order`` (configuration indices)
-    measuring every seen sphere and the features assigned to them."""
+    measuring every seen sphere and the features assigned to them. With ``target`` (F,),
+    the Monte Carlo forms the errors of the features whose linearised u95 is within it only
+    (a feature over it is not met whatever the Monte Carlo gives; its Monte Carlo figure is
+    NaN): the figures it forms are those of the full run (:func:`~.montecarlo.monte_carlo`)."""
     chain = build_chain(cell, inst, conf.z_mm[order], conf.theta_deg[order],
                         [np.flatnonzero(spheres[c]) for c in order], feature_station)
-    return linearised(chain), monte_carlo(chain, samples, seed)
+    lin = linearised(chain)
+    verify = None if target is None else np.asarray(lin.feature_u95_mm <= target, dtype=bool)
+    return lin, monte_carlo(chain, samples, seed, features=verify)
 
 
 def _assign(u95: FloatArray) -> tuple[IntArray, FloatArray]:
