@@ -50,8 +50,11 @@ def _sample(rng: np.random.Generator, cov: FloatArray, n: int, dtype: type = np.
     z = rng.standard_normal((n, len(cov), 3), dtype=dtype)
     if keep is not None:
         cov, z = cov[keep], z[:, keep]
+    # the principal square root V √Λ Vᵀ: unique, so the samples do not depend on which
+    # eigenvectors LAPACK returns (their signs, a rotation within a repeated eigenvalue:
+    # the CPU's BLAS kernel picks them; V √Λ alone gave other draws on another machine)
     lam, vec = np.linalg.eigh(cov)
-    root = (vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]).astype(dtype)
+    root = np.einsum("kij,kj,klj->kil", vec, np.sqrt(np.maximum(lam, 0.0)), vec).astype(dtype)
     return _apply(root[None], z)
 
 
