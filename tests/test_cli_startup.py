@@ -183,3 +183,45 @@ def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tm
         from lrplan import exporters
 
         assert exporters.read(out).n_stations == 4, seen
+
+
+def _import_swallowing_the_interrupt(args: object) -> int:
+    """A command whose lazy import of a C extension takes the Ctrl-C: the KeyboardInterrupt the
+    handler raises comes out as that import's ImportError, as numpy's C-extension import does
+    (``PyCapsule_Import could not import module "datetime"``, seen at 0.092 s into a plan)."""
+    from lrplan.app import cli
+
+    try:
+        cli._interrupt(signal.SIGINT, None)
+    except KeyboardInterrupt:
+        raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+    return 0
+
+
+def _import_failing(args: object) -> int:
+    raise ImportError("a module that is really missing")
+
+
+@pytest.mark.parametrize("json_flag", [False, True])
+def test_a_ctrl_c_turned_into_an_import_error_is_the_interrupt(
+        json_flag: bool, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    from lrplan.app import cli
+
+    monkeypatch.setattr(cli, "cmd_check", _import_swallowing_the_interrupt)
+    argv = ["check", "cell.yaml"] + (["--json"] if json_flag else [])
+    before = signal.getsignal(signal.SIGINT)
+    assert cli.main(argv) == 3
+    captured = capsys.readouterr()
+    assert captured.err.strip() == "lrplan: interrupted; nothing written"
+    if json_flag:
+        assert json.loads(captured.out) == {"status": "interrupted", "error": "interrupted; nothing written",
+                                            "exit_code": 3}
+    assert signal.getsignal(signal.SIGINT) is before              # the caller's handler is back
+
+
+def test_an_import_error_without_a_ctrl_c_is_not_an_interrupt(monkeypatch: pytest.MonkeyPatch) -> None:
+    from lrplan.app import cli
+
+    monkeypatch.setattr(cli, "cmd_check", _import_failing)
+    with pytest.raises(ImportError, match="really missing"):
+        cli.main(["check", "cell.yaml"])

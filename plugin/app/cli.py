@@ -675,9 +675,22 @@ def _interrupted_again(signum: int, frame: Any) -> None:
     os._exit(EXIT_LIMIT)
 
 
+#: set by the command's SIGINT handler: a Ctrl-C arrived (see :func:`_interrupted_into`)
+_CTRL_C = threading.Event()
+
+
 def _interrupt(signum: int, frame: Any) -> None:
+    _CTRL_C.set()
     signal.signal(signal.SIGINT, _interrupted_again)
     raise KeyboardInterrupt
+
+
+def _interrupted_into(exc: Exception) -> bool:
+    """Whether ``exc`` stands for the Ctrl-C that arrived: the KeyboardInterrupt raised while
+    a C extension was being imported becomes that import's error (numpy's C-extension import
+    turns it into ``ImportError: PyCapsule_Import could not import module "datetime"``), so
+    it reaches the command as an ImportError; with a Ctrl-C on record it is the interrupt."""
+    return _CTRL_C.is_set() and isinstance(exc, ImportError)
 
 
 def _fail(args_json: bool, message: str, code: int, status: str = "error") -> int:
@@ -694,9 +707,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     on_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _interrupt) if on_main else None  # first: Ctrl-C at any instant
     wants_json = "--json" in (sys.argv[1:] if argv is None else argv)
+    _CTRL_C.clear()
     try:
         return _main(argv, wants_json)
     except KeyboardInterrupt:  # while parsing or importing: nothing was written
+        return _fail(wants_json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
+    except ImportError as exc:  # a Ctrl-C inside a C extension's import (_interrupted_into)
+        if not _interrupted_into(exc):
+            raise
         return _fail(wants_json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
     finally:
         if on_main:  # a real command ends here: a late Ctrl-C (interpreter shutdown) is ignored
@@ -724,6 +742,10 @@ def _main(argv: Sequence[str] | None, wants_json: bool) -> int:
         status = "interrupted" if "interrupt" in str(exc) else "time_limit"
         return _fail(args.json, str(exc), EXIT_LIMIT, status)
     except KeyboardInterrupt:
+        return _fail(args.json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
+    except ImportError as exc:  # a Ctrl-C inside a C extension's import (_interrupted_into)
+        if not _interrupted_into(exc):
+            raise
         return _fail(args.json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
     except BrokenPipeError:  # `lrplan … --json | head`: the reader left; not an error
         # Python flushes stdout at exit: point it at devnull so that raises nothing more
