@@ -34,6 +34,39 @@ def pairwise_travel(z_a: FloatArray, theta_a: FloatArray, z_b: FloatArray, theta
     return np.maximum(dt, dz, out=dt)
 
 
+class GridTravel:
+    """:func:`pairwise_travel` among fixed positions, by lookup: the few distinct z and θ
+    values of a grid give two small tables (|Δθ|/ω, |Δz|/v), and a block is the larger of
+    two gathers — the same floats (each entry is computed as pairwise_travel computes it),
+    about 3× less work than computing it. Beyond ``max_values`` distinct values on an axis
+    (positions not on a grid) it computes the blocks instead."""
+
+    def __init__(self, z_mm: FloatArray, theta_deg: FloatArray, *, speed_mm_s: float,
+                 speed_deg_s: float, continuous: bool, max_values: int = 2048):
+        self.z = np.asarray(z_mm, dtype=np.float64)
+        self.theta = np.asarray(theta_deg, dtype=np.float64)
+        self.speeds = (float(speed_mm_s), float(speed_deg_s), bool(continuous))
+        uz, zi = np.unique(self.z, return_inverse=True)
+        ut, ti = np.unique(self.theta, return_inverse=True)
+        self.tables: tuple[FloatArray, FloatArray, IntArray, IntArray] | None = None
+        if uz.size <= max_values and ut.size <= max_values:
+            dz = np.abs(uz[:, None] - uz[None, :])
+            dz /= speed_mm_s
+            dt = theta_distance_deg(ut[:, None], ut[None, :], continuous)
+            dt /= speed_deg_s
+            self.tables = (dz, dt, zi.reshape(-1).astype(np.intp), ti.reshape(-1).astype(np.intp))
+
+    def __call__(self, a: IntArray, b: IntArray) -> FloatArray:
+        """(len(a), len(b)) travel (s) between positions ``a`` and ``b`` (indices)."""
+        if self.tables is None:
+            v, w, c = self.speeds
+            return pairwise_travel(self.z[a], self.theta[a], self.z[b], self.theta[b],
+                                   speed_mm_s=v, speed_deg_s=w, continuous=c)
+        dz, dt, zi, ti = self.tables
+        out = np.take(dt[ti[a]], ti[b], axis=1)
+        return np.maximum(out, np.take(dz[zi[a]], zi[b], axis=1), out=out)
+
+
 @dataclass
 class Motion:
     """What sequencing needs of the cell, without geometry: positions, speeds, times.

@@ -304,13 +304,16 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
         if to.size == 0:
             continue
         g.work[0] += alive.size * to.size
+        if g.work[0] > limit and table.heap:
+            return None       # the next pop would stop on the limit: no need to do this step
         if alive.size == 1:
             arg = np.zeros(to.size, dtype=np.int64)
             arrive = row[alive[0]] + g.block(alive[:1], to)[0]
-        else:
-            step = row[alive][:, None] + g.block(alive, to)
-            arg = np.argmin(step, axis=0)
-            arrive = step[arg, np.arange(to.size)]
+        else:     # (targets, sources): the argmin runs along contiguous rows (d is symmetric)
+            step = g.block(to, alive)
+            step += row[alive][None, :]
+            arg = np.argmin(step, axis=1)
+            arrive = step[np.arange(to.size), arg]
         nm = fm[to] | mask
         unc = ((nm[None, :] >> bits[:, None]) & 1) == 0                 # (k, T) still to cover
         after = np.where(unc, to_go[:, to], g.home[to][None, :]).max(axis=0)

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arrays import BoolArray, FloatArray, IntArray
-from ..motion import Motion, pairwise_travel, theta_distance_deg
+from ..motion import GridTravel, Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
 from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor, work_limit
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
@@ -456,6 +456,9 @@ class _Rows:
         self.calib = self.sph.sum(axis=1) * self.motion.time_per_sphere_s
         self.z = self.motion.z_mm[self.conf]
         self.theta = self.motion.theta_deg[self.conf]
+        mo = self.motion
+        self._travel = GridTravel(self.z, self.theta, speed_mm_s=mo.speed_mm_s,
+                                  speed_deg_s=mo.speed_deg_s, continuous=mo.continuous)
 
     def rows_of(self, conf: IntArray) -> IntArray:
         """Rows of the original configurations ``conf`` (each one of ``self.conf``)."""
@@ -466,10 +469,8 @@ class _Rows:
         return at.astype(np.int64)
 
     def dist(self, a: IntArray, b: IntArray) -> FloatArray:
-        mo = self.motion
-        return pairwise_travel(self.z[a], self.theta[a], self.z[b], self.theta[b],
-                               speed_mm_s=mo.speed_mm_s, speed_deg_s=mo.speed_deg_s,
-                               continuous=mo.continuous)
+        """(|a|, |b|) travel (s) between rows (by lookup on a grid: the same floats)."""
+        return self._travel(np.asarray(a, dtype=np.intp), np.asarray(b, dtype=np.intp))
 
     def home_dist(self, a: IntArray) -> FloatArray:
         mo = self.motion
@@ -974,6 +975,11 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
         return
     m = len(state.best.stations)
     k = int(np.ceil(calib_lb / per - 1e-9))
+    if (k + 1) * per + travel_s + measuring_s <= state.lower_bound_s:
+        # the bound below is at most this (the case with more spheres): it cannot raise
+        # the bound proven already (the industrial example: no tour bound, per < travel floor)
+        state.stats["level_bound"] = "cannot raise"
+        return
     fewest, tests = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
     rows = np.flatnonzero(fewest <= k + 1e-9).astype(np.int64)
     state.stats.update({"level_spheres": k, "level_rows": int(rows.size), "level_tests": tests})
