@@ -282,6 +282,11 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
     if start is not None and start[0] < best:
         best = start[0]
     bits = np.arange(to_go.shape[0], dtype=np.int64)
+    # per feature subset / sphere union, what every state of it recomputed (at most one
+    # array per state of the table: bounded by MAX_CELLS as the table is)
+    rest_of: dict[int, FloatArray] = {}                    # travel still needed, by subset
+    adds_of: dict[int, BoolArray] = {}                     # rows adding a tracked feature
+    moves_of: dict[int, tuple[BoolArray, BoolArray]] = {}  # (shares ≥ N_s, adds a sphere)
     while table.heap:
         if len(table.cost) * n > MAX_CELLS or g.work[0] > limit:
             return None
@@ -289,8 +294,10 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
         s = table.index[key]
         row = table.cost[s]
         mask, union = key >> ub, key & ((1 << ub) - 1)
-        need = to_go[((mask >> bits) & 1) == 0]
-        rest = need.max(axis=0) if need.size else g.home
+        rest = rest_of.get(mask)
+        if rest is None:
+            need = to_go[((mask >> bits) & 1) == 0]
+            rest = rest_of[mask] = need.max(axis=0) if need.size else g.home
         alive = np.flatnonzero(row + rest < best)           # can still end below the best
         if alive.size == 0:
             continue
@@ -299,8 +306,14 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
             best, best_at = float(row[k] + g.home[k]), (s, k)
             continue
         u = np.int64(union)
-        ok = bit_count((g.spheres & u).astype(np.uint64)) >= g.n_s
-        to = np.flatnonzero(ok & (((fm | mask) != mask) | ((g.spheres | u) != u)))
+        moves = moves_of.get(union)
+        if moves is None:
+            moves = moves_of[union] = (bit_count((g.spheres & u).astype(np.uint64)) >= g.n_s,
+                                       (g.spheres | u) != u)
+        adds = adds_of.get(mask)
+        if adds is None:
+            adds = adds_of[mask] = (fm | mask) != mask
+        to = np.flatnonzero(moves[0] & (adds | moves[1]))
         if to.size == 0:
             continue
         g.work[0] += alive.size * to.size
@@ -319,10 +332,14 @@ def _shortest_path(g: _Graph, fm: IntArray, to_go: FloatArray, upper_s: float,
         after = np.where(unc, to_go[:, to], g.home[to][None, :]).max(axis=0)
         keep = arrive + after < best
         to, arrive, src, nm = to[keep], arrive[keep], alive[arg[keep]], nm[keep]
+        if to.size == 0:
+            continue
         new = (nm << ub) | (g.spheres[to] | u)
-        for key2 in np.unique(new).tolist():
-            sel = new == key2
-            table.improve(int(key2), to[sel], arrive[sel], s, src[sel])
+        by = np.argsort(new, kind="stable")               # per new key, its targets in order
+        new, to, arrive, src = new[by], to[by], arrive[by], src[by]
+        cut = np.flatnonzero(new[1:] != new[:-1]) + 1
+        for a, b in zip(np.r_[0, cut].tolist(), np.r_[cut, new.size].tolist(), strict=True):
+            table.improve(int(new[a]), to[a:b], arrive[a:b], s, src[a:b])
     if best_at is not None:
         return best, table.path(*best_at), len(table.cost)
     if start is not None and start[0] < upper_s:

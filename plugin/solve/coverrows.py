@@ -105,13 +105,38 @@ def greedy_words(words: NDArray[np.uint64], todo: NDArray[np.uint64]) -> IntArra
     return np.sort(sel)
 
 
-def cover_within(cov: BoolArray, size: int) -> tuple[bool | None, IntArray | None]:
+def cover_lp(cov: BoolArray) -> float:
+    """The LP relaxation of the set cover of the columns of ``cov`` (each seen by some
+    row): a lower bound on the rows of every cover (∞ when HiGHS proves none)."""
+    if cov.shape[1] == 0:
+        return 0.0
+    rows = np.flatnonzero(cov.any(axis=1))
+    n = rows.size
+    lp = Mip(np.ones(n), np.zeros(n), np.ones(n))
+    lp.add_bool_rows(np.ascontiguousarray(cov[rows].T), 1.0, np.inf)
+    res = lp.solve(3600.0)   # an LP of a few hundred columns: the time is only a stop
+    if res.status == "interrupted":
+        raise KeyboardInterrupt
+    if res.status == "infeasible":
+        return np.inf
+    return float(res.value) if res.status == "optimal" else 0.0
+
+
+LP_MARGIN = 1e-6    # an LP value above size + this proves no cover of ≤ size rows
+
+
+def cover_within(cov: BoolArray, size: int, lp_first: bool = False
+                 ) -> tuple[bool | None, IntArray | None]:
     """Whether the columns of ``cov`` (each seen by some row) have a cover of ≤ ``size``
     rows: (True, such a cover) / (False, None) when none exists (proven) / (None, None)
-    when the MIP stopped on its node limit first."""
+    when the MIP stopped on its node limit first. ``lp_first``: the LP relaxation
+    (:func:`cover_lp`) first, a proof of "none" when it exceeds ``size`` (the MIP then
+    not run: about a fifth of its time)."""
     if cov.shape[1] == 0:
         return True, np.zeros(0, dtype=np.int64)
     if size <= 0 or not cov.any(axis=0).all():
+        return False, None
+    if lp_first and cover_lp(cov) > size + LP_MARGIN:
         return False, None
     rows = np.flatnonzero(cov.any(axis=1))    # HiGHS's presolve drops dominated, equal ones
     n = rows.size
@@ -157,6 +182,11 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
     tests = 0
     every = pack_rows(np.ones((1, cov.shape[1]), dtype=bool))[0]
     maximal_words = words[maximal]
+    # a type's remainder has an LP of at least the whole one's − 1 (the type covers the
+    # rest at x = 1): where the whole LP leaves less than one row of room below m, the LP
+    # often proves a remainder needs ≥ m rows alone (the industrial example: 30 of 33
+    # tests), so each test tries it first; elsewhere it never can and is not tried
+    lp_first = cover_lp(types[maximal]) > m - 1 + LP_MARGIN
     # the fewest features first (the row that sees nothing decides everything when the
     # plain set cover needs fewer than m rows), then the most
     order = np.argsort(types.sum(axis=1), kind="stable")
@@ -171,7 +201,7 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
             found = np.union1d(cover, [t])
         elif tests < limit:
             tests += 1
-            within, got = cover_within(types[maximal][:, rest], m - 1)
+            within, got = cover_within(types[maximal][:, rest], m - 1, lp_first)
             out = None if within is None else not within
             if got is not None:
                 found = np.union1d(maximal[got], [t])
