@@ -20,7 +20,7 @@ from _brute import (
 from lrplan.model.kinematics import Motion
 from lrplan.solve.bits import pack_rows
 from lrplan.solve.chainfloor import chain_floor
-from lrplan.solve.coverrows import chain_rows, cover_within, fewest_spheres, minimal_cover_rows
+from lrplan.solve.coverrows import chain_rows, cover_lp, cover_within, fewest_spheres, minimal_cover_rows
 from lrplan.solve.flow import solve
 
 
@@ -89,11 +89,13 @@ def test_cover_within_against_brute_force() -> None:
         if cov.shape[1] == 0:
             continue
         k = _cover_number(cov)
+        assert cover_lp(cov) <= k + 1e-9                  # a relaxation: never above a cover
         for size in (k - 1, k):
-            found, rows = cover_within(cov, size)
-            assert found is (size >= k)
-            if found:
-                assert rows is not None and rows.size <= size and cov[rows].any(axis=0).all()
+            for lp_first in (False, True):                 # the LP's proof of none, or the MIP
+                found, rows = cover_within(cov, size, lp_first)
+                assert found is (size >= k)
+                if found:
+                    assert rows is not None and rows.size <= size and cov[rows].any(axis=0).all()
 
 
 def test_tour_bound_on_kept_rows_never_above_a_minimal_program() -> None:
