@@ -22,6 +22,7 @@ from lrplan.solve.sequence import (
     assignment_bound,
     held_karp,
     held_karp_bytes,
+    insertions_feasible,
     is_metric,
     local_search,
     one_tree_bound,
@@ -367,3 +368,24 @@ def test_is_metric() -> None:
     assert is_metric(d)
     d[0, 1] = d[1, 0] = 10.0  # longer than going through node 2
     assert not is_metric(d)
+
+
+def test_insertions_feasible_is_orders_feasible_on_every_insertion() -> None:
+    """The N_s rule of every order ``rest`` with one row inserted, without building them,
+    against orders_feasible on each of those orders (one and two sphere words, N_s 1-3)."""
+    rng = np.random.default_rng(11)
+    checked = feasible = 0
+    for _ in range(300):
+        n_words, n = int(rng.integers(1, 3)), 24
+        masks = sphere_masks(rng.random((n, 64 * n_words)) < rng.uniform(0.03, 0.2))
+        n_s, k = int(rng.integers(1, 4)), int(rng.integers(0, 7))
+        rest, new = rng.choice(n, k, replace=False), rng.integers(0, n, 6)
+        got = insertions_feasible(masks[rest], masks[new], n_s)
+        assert got.shape == (k + 1, new.size)
+        for p in range(k + 1):
+            orders = np.array([np.concatenate([rest[:p], [c], rest[p:]]) for c in new], dtype=np.int64)
+            want = orders_feasible(orders, masks, n_s)
+            assert np.array_equal(got[p], want)
+            checked += want.size
+            feasible += int(want.sum())
+    assert 0 < feasible < checked

@@ -548,7 +548,7 @@ def _best_move(r: _Rows, order: IntArray, n_s: int) -> tuple[IntArray, float] | 
     """The best single move: take a station out and put in any row (any spheres) that sees
     the features assigned to it, at any position, keeping the N_s rule; the gain (s) in
     travel + calibration, or None when no move gains. Vectorised over rows × positions."""
-    from .sequence import orders_feasible
+    from .sequence import insertions_feasible
 
     m = order.size
     sees = _contains(r.cov_words, pack_rows(_assigned(r, order)))     # (m, n)
@@ -572,22 +572,18 @@ def _best_move(r: _Rows, order: IntArray, n_s: int) -> tuple[IntArray, float] | 
         d = to_rows[:, cand][nodes]                                           # (m+1, C)
         insert = d[:-1] + d[1:] - nodes_d[nodes[:-1], nodes[1:]][:, None]     # (m, C)
         gain = total + r.calib[order[t]] - (base + insert + r.calib[cand][None, :])
-        pos, c = np.nonzero(gain > _EPS * max(1.0, total))
+        # the move of largest gain that keeps the rule (ties: the first in (position, row)
+        # order); the rule for every position and row at once, no order built
+        ok = (gain > _EPS * max(1.0, total)) & \
+            insertions_feasible(r.sph_words[rest], r.sph_words[cand], n_s)
+        if best is not None:             # only a larger gain replaces the best move so far
+            ok &= gain > best[0]
+        pos, c = np.nonzero(ok)
         if pos.size == 0:
             continue
-        orders = np.empty((pos.size, m), dtype=np.int64)
-        for p in np.unique(pos):                       # positions ≤ m: build rows by slot
-            sel = pos == p
-            orders[sel] = np.concatenate([np.repeat(rest[None, :p], sel.sum(), axis=0),
-                                          cand[c[sel]][:, None],
-                                          np.repeat(rest[None, p:], sel.sum(), axis=0)], axis=1)
-        feas = orders_feasible(orders, r.sph_words, n_s)
-        if not feas.any():
-            continue
-        g = gain[pos, c]
-        k = int(np.flatnonzero(feas)[np.argmax(g[feas])])
-        if best is None or g[k] > best[0]:
-            best = (float(g[k]), orders[k].copy())
+        k = int(np.argmax(gain[pos, c]))
+        p = int(pos[k])
+        best = (float(gain[p, c[k]]), np.concatenate([rest[:p], cand[c[k]:c[k] + 1], rest[p:]]).astype(np.int64))
     return None if best is None else (best[1], best[0])
 
 

@@ -86,6 +86,33 @@ def orders_feasible(orders: IntArray, masks: MaskArray, n_s: int) -> BoolArray:
     return ok
 
 
+def insertions_feasible(rest: MaskArray, new: MaskArray, n_s: int) -> BoolArray:
+    """(k + 1, C) bool: does the order ``rest`` (k, W sphere words) with ``new[c]`` (C, W)
+    inserted at position p obey the N_s rule? The same answer as :func:`orders_feasible` on
+    each of those (k + 1)·C orders, without building them: the stations before p keep their
+    own test, the new one shares ≥ N_s with the union before it, and each station after it
+    with its union before plus the new one's spheres (only those that fail without the new
+    one, and the first, can change)."""
+    rest = np.asarray(rest, dtype=np.uint64).reshape(-1, np.asarray(new).shape[-1])
+    new = np.asarray(new, dtype=np.uint64)
+    k, w = rest.shape
+    before = np.zeros((k + 1, w), dtype=np.uint64)              # before[j]: union of rest[:j]
+    if k:
+        before[1:] = np.bitwise_or.accumulate(rest, axis=0)
+    own = popcount(rest & before[:k]) >= n_s                    # rest[j] after rest[:j] alone
+    if k:
+        own[0] = popcount(rest[0]) >= n_s                       # the first one: N_s spheres
+    prefix = np.concatenate([[True], np.logical_and.accumulate(own)])       # (k + 1,)
+    new_ok = popcount(new[None, :, :] & before[:, None, :]) >= n_s          # (k + 1, C)
+    new_ok[0] = popcount(new) >= n_s
+    after = np.ones((k + 1, new.shape[0]), dtype=bool)         # row k: nothing after
+    fragile = np.flatnonzero(~own | (np.arange(k) == 0))
+    if fragile.size:
+        after[fragile] = popcount(rest[fragile, None, :] & (before[fragile, None, :] | new[None, :, :])) >= n_s
+    suffix = np.logical_and.accumulate(after[::-1], axis=0)[::-1]        # all of rest[p:] hold
+    return np.asarray(prefix[:, None] & new_ok & suffix, dtype=bool)
+
+
 def tour_costs(orders: IntArray, travel: FloatArray) -> FloatArray:
     """Travel (s) home → orders[c] → home for each row (C, m) of station positions."""
     o = np.asarray(orders, dtype=np.int64)
