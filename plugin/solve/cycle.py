@@ -901,8 +901,13 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
             d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
                 (lambda a, b: r.dist(rows[a], rows[b]))
-            found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
-                                r.home_dist(rows), n_s, upper, check, proven)
+            args = (r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d, r.home_dist(rows), n_s, upper)
+            fewest = None
+            if can.dropped > 0 and r.motion.time_per_sphere_s > 0.0:
+                found, fewest = _floor_beside_fewest(r, state, measuring_s, calib_lb, can.keep, m, args,
+                                                     check, proven)
+            else:
+                found = chain_floor(*args, check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
             if found.path is not None and found.path.size:
@@ -911,10 +916,73 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             # covering m-set has room, and the split raised no bound on the family), on
             # fine grids too (its travel then a block at a time, as above)
             if can.dropped > 0 and not _met(state):
-                _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
+                _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check, fewest)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
     return skeleton
+
+
+def _level_spheres(calib_lb: float, per_sphere_s: float) -> int:
+    """K: the fewest spheres a minimal program calibrates (the calibration model's bound)."""
+    return int(np.ceil(calib_lb / per_sphere_s - 1e-9))
+
+
+def _floor_beside_fewest(r: _Rows, state: CycleResult, measuring_s: float, calib_lb: float,
+                         keep: BoolArray, m: int, args: tuple[Any, ...], check: Check,
+                         proven: Callable[[float], None]) -> tuple[Any, tuple[FloatArray, int] | None]:
+    """The tour bound (``chain_floor(*args)``) in a worker thread and, once its first
+    programme has proven a bound that lets the bound split by calibration raise the bound
+    (:func:`_level_bound`, which then runs for sure unless the best is met), that split's
+    fewest-spheres MIPs (:func:`lrplan.solve.coverrows.fewest_spheres`) in this thread
+    meanwhile: HiGHS releases the GIL while it waits, so the two share the 2 cores. Both
+    are what they would be one after the other (neither reads the other's result): the
+    same bounds, sooner. A stop (time limit, Ctrl-C) stops the worker at its next check.
+    Returns (the tour bound's result, the MIPs' result or None)."""
+    import threading
+
+    per = r.motion.time_per_sphere_s
+    k = _level_spheres(calib_lb, per)
+    before = state.lower_bound_s
+    first = threading.Event()
+    stop = threading.Event()
+    bounds: list[float] = []
+    out: dict[str, Any] = {}
+
+    def report(travel_s: float) -> None:
+        proven(travel_s)
+        bounds.append(travel_s)
+        first.set()
+
+    def stopped() -> None:
+        if stop.is_set():
+            raise TimeUp
+        check()
+
+    def work() -> None:
+        try:
+            out["found"] = chain_floor(*args, stopped, report)
+        except BaseException as e:   # re-raised in the caller's thread
+            out["error"] = e
+        finally:
+            first.set()
+
+    worker = threading.Thread(target=work, name="lrplan-chain-floor", daemon=True)
+    worker.start()
+    fewest = None
+    try:
+        while not first.wait(0.1):
+            pass
+        # the tour bound only rises from its first value: this split is not skipped then
+        if bounds and (k + 1) * per + bounds[0] + measuring_s > before:
+            fewest = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
+    except BaseException:
+        stop.set()
+        worker.join()
+        raise
+    worker.join()
+    if "error" in out:
+        raise out["error"]
+    return out["found"], fewest
 
 
 def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
@@ -959,7 +1027,8 @@ def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
 
 
 def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
-                 travel_s: float, keep: BoolArray, check: Check) -> None:
+                 travel_s: float, keep: BoolArray, check: Check,
+                 fewest_of: tuple[FloatArray, int] | None = None) -> None:
     """The bound split by calibration: a program's calibration is a whole number of spheres
     × the time per sphere, at least K of them (the calibration model's bound). A program
     with exactly K has only rows whose covering m-sets can see K spheres
@@ -970,13 +1039,14 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     if per <= 0.0:
         return
     m = len(state.best.stations)
-    k = int(np.ceil(calib_lb / per - 1e-9))
+    k = _level_spheres(calib_lb, per)
     if (k + 1) * per + travel_s + measuring_s <= state.lower_bound_s:
         # the bound below is at most this (the case with more spheres): it cannot raise
         # the bound proven already (the industrial example: no tour bound, per < travel floor)
         state.stats["level_bound"] = "cannot raise"
         return
-    fewest, tests = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
+    # computed beside the tour bound (_floor_beside_fewest), or here
+    fewest, tests = fewest_of if fewest_of is not None else fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
     rows = np.flatnonzero(fewest <= k + 1e-9).astype(np.int64)
     state.stats.update({"level_spheres": k, "level_rows": int(rows.size), "level_tests": tests})
     if rows.size == 0:
