@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import GridTravel, Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
-from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor, work_limit
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, ChainFloor, chain_floor, work_limit
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
@@ -583,7 +583,8 @@ def _best_move(r: _Rows, order: IntArray, n_s: int) -> tuple[IntArray, float] | 
             continue
         k = int(np.argmax(gain[pos, c]))
         p = int(pos[k])
-        best = (float(gain[p, c[k]]), np.concatenate([rest[:p], cand[c[k]:c[k] + 1], rest[p:]]).astype(np.int64))
+        j = int(cand[c[k]])
+        best = (float(gain[p, c[k]]), np.concatenate([rest[:p], [j], rest[p:]]).astype(np.int64))
     return None if best is None else (best[1], best[0])
 
 
@@ -901,13 +902,17 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
             d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
                 (lambda a, b: r.dist(rows[a], rows[b]))
-            args = (r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d, r.home_dist(rows), n_s, upper)
+            sub_cov, sub_sph, home = r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.home_dist(rows)
+
+            def floor(stop: Check, report: Callable[[float], None]) -> ChainFloor:
+                return chain_floor(sub_cov, sub_sph, d, home, n_s, upper, stop, report)
+
             fewest = None
             if can.dropped > 0 and r.motion.time_per_sphere_s > 0.0:
-                found, fewest = _floor_beside_fewest(r, state, measuring_s, calib_lb, can.keep, m, args,
+                found, fewest = _floor_beside_fewest(r, state, measuring_s, calib_lb, can.keep, m, floor,
                                                      check, proven)
             else:
-                found = chain_floor(*args, check, proven)
+                found = floor(check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
             if found.path is not None and found.path.size:
@@ -928,9 +933,10 @@ def _level_spheres(calib_lb: float, per_sphere_s: float) -> int:
 
 
 def _floor_beside_fewest(r: _Rows, state: CycleResult, measuring_s: float, calib_lb: float,
-                         keep: BoolArray, m: int, args: tuple[Any, ...], check: Check,
-                         proven: Callable[[float], None]) -> tuple[Any, tuple[FloatArray, int] | None]:
-    """The tour bound (``chain_floor(*args)``) in a worker thread and, once its first
+                         keep: BoolArray, m: int,
+                         floor: Callable[[Check, Callable[[float], None]], ChainFloor], check: Check,
+                         proven: Callable[[float], None]) -> tuple[ChainFloor, tuple[FloatArray, int] | None]:
+    """The tour bound (``floor(check, report)``) in a worker thread and, once its first
     programme has proven a bound that lets the bound split by calibration raise the bound
     (:func:`_level_bound`, which then runs for sure unless the best is met), that split's
     fewest-spheres MIPs (:func:`lrplan.solve.coverrows.fewest_spheres`) in this thread
@@ -960,7 +966,7 @@ def _floor_beside_fewest(r: _Rows, state: CycleResult, measuring_s: float, calib
 
     def work() -> None:
         try:
-            out["found"] = chain_floor(*args, stopped, report)
+            out["found"] = floor(stopped, report)
         except BaseException as e:   # re-raised in the caller's thread
             out["error"] = e
         finally:

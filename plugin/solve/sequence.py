@@ -108,7 +108,8 @@ def insertions_feasible(rest: MaskArray, new: MaskArray, n_s: int) -> BoolArray:
     after = np.ones((k + 1, new.shape[0]), dtype=bool)         # row k: nothing after
     fragile = np.flatnonzero(~own | (np.arange(k) == 0))
     if fragile.size:
-        after[fragile] = popcount(rest[fragile, None, :] & (before[fragile, None, :] | new[None, :, :])) >= n_s
+        union = before[fragile, None, :] | new[None, :, :]            # (fragile, C, W)
+        after[fragile] = popcount(rest[fragile, None, :] & union) >= n_s
     suffix = np.logical_and.accumulate(after[::-1], axis=0)[::-1]        # all of rest[p:] hold
     return np.asarray(prefix[:, None] & new_ok & suffix, dtype=bool)
 
