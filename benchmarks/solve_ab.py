@@ -8,6 +8,10 @@ many-station family (``benchmarks/family.py``, ``FEATURES`` features) at ``--ste
 100 mm × 15°: 624 configurations), visibility computed once with this tree.
 
     python benchmarks/solve_ab.py --base REV [--json] [--runs 3] [--shapes nacelle rib_bay door]
+        [--steps 10 9] [--industrial]
+
+``--industrial`` adds the generated industrial example (``generate_cell(0, "industrial")``,
+10,836 configurations, as ``benchmarks/plan.py --cells industrial`` plans it).
 """
 
 from __future__ import annotations
@@ -57,15 +61,22 @@ def main() -> int:
     ap.add_argument("--base", required=True, help="the older revision (a commit, branch or tag)")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--shapes", nargs="+", default=list(SHAPES), choices=SHAPES)
+    ap.add_argument("--shapes", nargs="*", default=list(SHAPES), choices=SHAPES)
     ap.add_argument("--steps", nargs=2, type=float, default=(100.0, 15.0), metavar=("Z_MM", "THETA_DEG"))
+    ap.add_argument("--industrial", action="store_true", help="add the industrial example")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         old = old_solver(args.base, Path(tmp))
-        for shape in args.shapes:
-            cell = family_cell(shape, 0, features=FEATURES, z_step_mm=args.steps[0],
-                               theta_step_deg=args.steps[1])
+        for shape in args.shapes + (["industrial"] if args.industrial else []):
+            if shape == "industrial":
+                sys.path.insert(0, str(ROOT / "examples"))      # the example-cell generator
+                from example_cells import generate_cell
+
+                cell = generate_cell(0, "industrial")
+            else:
+                cell = family_cell(shape, 0, features=FEATURES, z_step_mm=args.steps[0],
+                                   theta_step_deg=args.steps[1])
             conf = grid(cell)
             vis = compute_visibility(cell, conf)
             motion = motion_of(cell, conf)
