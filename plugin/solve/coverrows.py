@@ -92,17 +92,16 @@ def greedy_words(words: NDArray[np.uint64], todo: NDArray[np.uint64]) -> IntArra
         chosen.append(i)
         todo = todo & ~words[i]
     sel = np.array(chosen, dtype=np.int64)
-
-    def covered(rows: IntArray) -> int:
-        if rows.size == 0:
-            return 0
-        return int(np.bitwise_count(np.bitwise_or.reduce(words[rows], axis=0) & want).sum())
-
-    for i in sel.copy():                       # unit costs: in the order chosen (greedy_cover's)
-        rest = sel[sel != i]
-        if covered(rest) == covered(sel):
-            sel = rest
-    return np.sort(sel)
+    # a row is redundant when every wanted feature it sees is seen by another row still
+    # chosen (then the rest covers what the set covers): per feature, the rows seeing it
+    seen = np.unpackbits((words[sel] & want[None]).view(np.uint8), axis=1, bitorder="little").astype(bool)
+    count = seen.sum(axis=0)
+    keep = np.ones(sel.size, dtype=bool)
+    for j in range(sel.size):                  # unit costs: in the order chosen (greedy_cover's)
+        if (count[seen[j]] >= 2).all():
+            keep[j] = False
+            count -= seen[j]
+    return np.sort(sel[keep])
 
 
 def cover_lp(cov: BoolArray) -> float:
