@@ -64,12 +64,16 @@ def undominated(cov: BoolArray, sph: BoolArray, weight: FloatArray) -> BoolArray
     rank = np.empty(n, dtype=np.int64)
     rank[order] = np.arange(n)
     keep = np.ones(n, dtype=bool)
-    for a in range(0, n, _BLOCK):          # (block, n) at once: no n × n array
-        i = np.arange(a, min(n, a + _BLOCK))
-        dom = (sphere_set[i][:, None] == sphere_set[None, :]) & (rank[None, :] < rank[i][:, None])
-        for w in range(words.shape[1]):
-            dom &= (words[i, w][:, None] & ~words[None, :, w]) == 0
-        keep[i] = ~dom.any(axis=1)
+    by_set = np.argsort(sphere_set, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(sphere_set[by_set]) != 0])
+    for g0, g1 in zip(starts.tolist(), np.r_[starts[1:], n].tolist(), strict=True):
+        group = by_set[g0:g1]              # one sphere set: only these can dominate each other
+        for a in range(0, group.size, _BLOCK):     # (block, group) at once: no n × n array
+            i = group[a:a + _BLOCK]
+            dom = rank[group][None, :] < rank[i][:, None]
+            for w in range(words.shape[1]):
+                dom &= (words[i, w][:, None] & ~words[group, w][None, :]) == 0
+            keep[i] = ~dom.any(axis=1)
     return keep
 
 
