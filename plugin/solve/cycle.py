@@ -51,9 +51,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..arrays import BoolArray, FloatArray, IntArray
-from ..motion import Motion, pairwise_travel, theta_distance_deg
+from ..motion import GridTravel, Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
-from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, chain_floor, work_limit
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, ChainFloor, chain_floor, work_limit
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
@@ -456,6 +456,9 @@ class _Rows:
         self.calib = self.sph.sum(axis=1) * self.motion.time_per_sphere_s
         self.z = self.motion.z_mm[self.conf]
         self.theta = self.motion.theta_deg[self.conf]
+        mo = self.motion
+        self._travel = GridTravel(self.z, self.theta, speed_mm_s=mo.speed_mm_s,
+                                  speed_deg_s=mo.speed_deg_s, continuous=mo.continuous)
 
     def rows_of(self, conf: IntArray) -> IntArray:
         """Rows of the original configurations ``conf`` (each one of ``self.conf``)."""
@@ -466,10 +469,8 @@ class _Rows:
         return at.astype(np.int64)
 
     def dist(self, a: IntArray, b: IntArray) -> FloatArray:
-        mo = self.motion
-        return pairwise_travel(self.z[a], self.theta[a], self.z[b], self.theta[b],
-                               speed_mm_s=mo.speed_mm_s, speed_deg_s=mo.speed_deg_s,
-                               continuous=mo.continuous)
+        """(|a|, |b|) travel (s) between rows (by lookup on a grid: the same floats)."""
+        return self._travel(np.asarray(a, dtype=np.intp), np.asarray(b, dtype=np.intp))
 
     def home_dist(self, a: IntArray) -> FloatArray:
         mo = self.motion
@@ -547,7 +548,7 @@ def _best_move(r: _Rows, order: IntArray, n_s: int) -> tuple[IntArray, float] | 
     """The best single move: take a station out and put in any row (any spheres) that sees
     the features assigned to it, at any position, keeping the N_s rule; the gain (s) in
     travel + calibration, or None when no move gains. Vectorised over rows × positions."""
-    from .sequence import orders_feasible
+    from .sequence import insertions_feasible
 
     m = order.size
     sees = _contains(r.cov_words, pack_rows(_assigned(r, order)))     # (m, n)
@@ -571,22 +572,19 @@ def _best_move(r: _Rows, order: IntArray, n_s: int) -> tuple[IntArray, float] | 
         d = to_rows[:, cand][nodes]                                           # (m+1, C)
         insert = d[:-1] + d[1:] - nodes_d[nodes[:-1], nodes[1:]][:, None]     # (m, C)
         gain = total + r.calib[order[t]] - (base + insert + r.calib[cand][None, :])
-        pos, c = np.nonzero(gain > _EPS * max(1.0, total))
+        # the move of largest gain that keeps the rule (ties: the first in (position, row)
+        # order); the rule for every position and row at once, no order built
+        ok = (gain > _EPS * max(1.0, total)) & \
+            insertions_feasible(r.sph_words[rest], r.sph_words[cand], n_s)
+        if best is not None:             # only a larger gain replaces the best move so far
+            ok &= gain > best[0]
+        pos, c = np.nonzero(ok)
         if pos.size == 0:
             continue
-        orders = np.empty((pos.size, m), dtype=np.int64)
-        for p in np.unique(pos):                       # positions ≤ m: build rows by slot
-            sel = pos == p
-            orders[sel] = np.concatenate([np.repeat(rest[None, :p], sel.sum(), axis=0),
-                                          cand[c[sel]][:, None],
-                                          np.repeat(rest[None, p:], sel.sum(), axis=0)], axis=1)
-        feas = orders_feasible(orders, r.sph_words, n_s)
-        if not feas.any():
-            continue
-        g = gain[pos, c]
-        k = int(np.flatnonzero(feas)[np.argmax(g[feas])])
-        if best is None or g[k] > best[0]:
-            best = (float(g[k]), orders[k].copy())
+        k = int(np.argmax(gain[pos, c]))
+        p = int(pos[k])
+        j = int(cand[c[k]])
+        best = (float(gain[p, c[k]]), np.concatenate([rest[:p], [j], rest[p:]]).astype(np.int64))
     return None if best is None else (best[1], best[0])
 
 
@@ -904,8 +902,17 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
             d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
                 (lambda a, b: r.dist(rows[a], rows[b]))
-            found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
-                                r.home_dist(rows), n_s, upper, check, proven)
+            sub_cov, sub_sph, home = r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.home_dist(rows)
+
+            def floor(stop: Check, report: Callable[[float], None]) -> ChainFloor:
+                return chain_floor(sub_cov, sub_sph, d, home, n_s, upper, stop, report)
+
+            fewest = None
+            if can.dropped > 0 and r.motion.time_per_sphere_s > 0.0:
+                found, fewest = _floor_beside_fewest(r, state, measuring_s, calib_lb, can.keep, m, floor,
+                                                     check, proven)
+            else:
+                found = floor(check, proven)
             state.stats.update({"chain_floor": found.stopped, "chain_floor_features": found.features,
                                 "chain_floor_states": found.states})
             if found.path is not None and found.path.size:
@@ -914,10 +921,74 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             # covering m-set has room, and the split raised no bound on the family), on
             # fine grids too (its travel then a block at a time, as above)
             if can.dropped > 0 and not _met(state):
-                _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check)
+                _level_bound(r, n_s, state, measuring_s, calib_lb, found.travel_s, can.keep, check, fewest)
     finally:
         state.timings_s["chain_floor"] = time.perf_counter() - t0
     return skeleton
+
+
+def _level_spheres(calib_lb: float, per_sphere_s: float) -> int:
+    """K: the fewest spheres a minimal program calibrates (the calibration model's bound)."""
+    return int(np.ceil(calib_lb / per_sphere_s - 1e-9))
+
+
+def _floor_beside_fewest(r: _Rows, state: CycleResult, measuring_s: float, calib_lb: float,
+                         keep: BoolArray, m: int,
+                         floor: Callable[[Check, Callable[[float], None]], ChainFloor], check: Check,
+                         proven: Callable[[float], None]) -> tuple[ChainFloor, tuple[FloatArray, int] | None]:
+    """The tour bound (``floor(check, report)``) in a worker thread and, once its first
+    programme has proven a bound that lets the bound split by calibration raise the bound
+    (:func:`_level_bound`, which then runs for sure unless the best is met), that split's
+    fewest-spheres MIPs (:func:`lrplan.solve.coverrows.fewest_spheres`) in this thread
+    meanwhile: HiGHS releases the GIL while it waits, so the two share the 2 cores. Both
+    are what they would be one after the other (neither reads the other's result): the
+    same bounds, sooner. A stop (time limit, Ctrl-C) stops the worker at its next check.
+    Returns (the tour bound's result, the MIPs' result or None)."""
+    import threading
+
+    per = r.motion.time_per_sphere_s
+    k = _level_spheres(calib_lb, per)
+    before = state.lower_bound_s
+    first = threading.Event()
+    stop = threading.Event()
+    bounds: list[float] = []
+    out: dict[str, Any] = {}
+
+    def report(travel_s: float) -> None:
+        proven(travel_s)
+        bounds.append(travel_s)
+        first.set()
+
+    def stopped() -> None:
+        if stop.is_set():
+            raise TimeUp
+        check()
+
+    def work() -> None:
+        try:
+            out["found"] = floor(stopped, report)
+        except BaseException as e:   # re-raised in the caller's thread
+            out["error"] = e
+        finally:
+            first.set()
+
+    worker = threading.Thread(target=work, name="lrplan-chain-floor", daemon=True)
+    worker.start()
+    fewest = None
+    try:
+        while not first.wait(0.1):
+            pass
+        # the tour bound only rises from its first value: this split is not skipped then
+        if bounds and (k + 1) * per + bounds[0] + measuring_s > before:
+            fewest = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
+    except BaseException:
+        stop.set()
+        worker.join()
+        raise
+    worker.join()
+    if "error" in out:
+        raise out["error"]
+    return out["found"], fewest
 
 
 def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
@@ -962,7 +1033,8 @@ def _guided(r: _Rows, n_s: int, state: CycleResult, measuring_s: float,
 
 
 def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, calib_lb: float,
-                 travel_s: float, keep: BoolArray, check: Check) -> None:
+                 travel_s: float, keep: BoolArray, check: Check,
+                 fewest_of: tuple[FloatArray, int] | None = None) -> None:
     """The bound split by calibration: a program's calibration is a whole number of spheres
     × the time per sphere, at least K of them (the calibration model's bound). A program
     with exactly K has only rows whose covering m-sets can see K spheres
@@ -973,8 +1045,14 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     if per <= 0.0:
         return
     m = len(state.best.stations)
-    k = int(np.ceil(calib_lb / per - 1e-9))
-    fewest, tests = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
+    k = _level_spheres(calib_lb, per)
+    if (k + 1) * per + travel_s + measuring_s <= state.lower_bound_s:
+        # the bound below is at most this (the case with more spheres): it cannot raise
+        # the bound proven already (the industrial example: no tour bound, per < travel floor)
+        state.stats["level_bound"] = "cannot raise"
+        return
+    # computed beside the tour bound (_floor_beside_fewest), or here
+    fewest, tests = fewest_of if fewest_of is not None else fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
     rows = np.flatnonzero(fewest <= k + 1e-9).astype(np.int64)
     state.stats.update({"level_spheres": k, "level_rows": int(rows.size), "level_tests": tests})
     if rows.size == 0:
