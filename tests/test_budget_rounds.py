@@ -6,7 +6,10 @@ fewer stations. With ``early_stop`` (the default) a later round plays its count-
 first (no cycle-time search): one that cannot beat the best program ends the round, one that
 beats it with inserted stations is the round's program, one that beats it as the solver gave
 it is solved in full. The Monte Carlo verification samples only the features within their
-target by the linearised figure, with the full run's figures on them.
+target by the linearised figure, with the full run's figures on them, and is deferred to the
+program kept (a failure there takes the plan back to that round). The 500-sample Monte Carlo
+fails one feature of the demo's 10-station chain program, the 2,000-sample one (the plan's)
+none: the tests of the rounds use 2,000.
 """
 
 from __future__ import annotations
@@ -38,9 +41,11 @@ def demo() -> tuple:
 def _plan(demo: tuple, monkeypatch: pytest.MonkeyPatch, **kw: Any) -> tuple[Any, dict[str, int]]:
     cell, conf, vis, motion = demo
     calls = {"full": 0, "count": 0, "monte_carlo": 0}
+    inner = kw.pop("assess", ASSESS)
+
     def counted_assess(*a: Any, **k: Any) -> Any:
         calls["monte_carlo"] += 1
-        return ASSESS(*a, **k)
+        return inner(*a, **k)
 
     def solver(cov: np.ndarray) -> Any:
         calls["full"] += 1
@@ -52,7 +57,7 @@ def _plan(demo: tuple, monkeypatch: pytest.MonkeyPatch, **kw: Any) -> tuple[Any,
 
     monkeypatch.setattr(budget_module, "assess", counted_assess)
     res = plan_with_budget(cell, cell.instrument, conf, vis, np.full(len(cell.features), 0.025), solver,
-                           samples=500, count_solver=count_solver, **kw)
+                           count_solver=count_solver, **{"samples": 500, **kw})
     return res, calls
 
 
@@ -64,12 +69,17 @@ def test_later_rounds_play_their_count_only_program_first(demo: tuple,
     first round's (10 against 11), so it is kept without a full solve; the third round's
     cannot beat it and ends there. The program kept is honest: its figures are those of an
     assessment of it from scratch, and it claims neither a minimal count nor a shortest order."""
-    slow, slow_calls = _plan(demo, monkeypatch, early_stop=False)
-    fast, fast_calls = _plan(demo, monkeypatch)
+    slow, slow_calls = _plan(demo, monkeypatch, early_stop=False, samples=2000)
+    fast, fast_calls = _plan(demo, monkeypatch, samples=2000)
     assert slow.rounds == 2 and fast.rounds == 3                 # the case this test is about
     assert slow_calls == {"full": 2, "count": 0, "monte_carlo": 2}
-    # only the first round solved in full; later rounds count-only, the last ending at its count
-    assert fast_calls["full"] == 1 and fast_calls["count"] == 2 and fast_calls["monte_carlo"] == 2
+    # only the first round solved in full; later rounds count-only, the last ending at its count;
+    # the Monte Carlo only on the program kept, at the end
+    assert fast_calls["full"] == 1 and fast_calls["count"] == 2 and fast_calls["monte_carlo"] == 1
+    each, each_calls = _plan(demo, monkeypatch, defer_monte_carlo=False, samples=2000)
+    assert each_calls == {"full": 1, "count": 2, "monte_carlo": 2}
+    assert np.array_equal(each.solution.stations, fast.solution.stations)
+    assert each.over_budget == fast.over_budget
     held = ~np.isin(np.arange(len(fast.budget_mm)), list(fast.over_budget))
     n_slow, n_fast = len(slow.solution.stations), len(fast.solution.stations)
     assert n_fast < n_slow and len(fast.over_budget) <= len(slow.over_budget)
@@ -78,7 +88,7 @@ def test_later_rounds_play_their_count_only_program_first(demo: tuple,
     assert fast.solution.stats["cycle"]["search"] == "none (count only)"
     cell, conf, vis, _ = demo
     lin, mc = ASSESS(cell, cell.instrument, conf, vis.spheres, fast.solution.stations,
-                     _stations_of(fast, vis), 500, cell.budget.seed, fast.target_mm)
+                     _stations_of(fast, vis), 2000, cell.budget.seed, fast.target_mm)
     for a, b in ((lin, fast.linearised), (mc, fast.monte_carlo)):
         assert np.array_equal(a.feature_u95_mm, b.feature_u95_mm, equal_nan=True)
         assert np.array_equal(a.registration_u95_mm, b.registration_u95_mm)
@@ -119,3 +129,34 @@ def test_the_monte_carlo_of_some_features_is_the_full_runs_on_them(demo: tuple, 
         assert np.isnan(b[~some]).all() and np.isfinite(a[fs >= 0]).all(), name
     assert np.array_equal(full.registration_u95_mm, part.registration_u95_mm)
     assert np.array_equal(full.transform_cov, part.transform_cov)
+
+
+@pytest.mark.parametrize("strategy", ["chain", "network"])
+def test_a_deferred_monte_carlo_that_fails_takes_the_plan_back_to_its_round(
+        demo: tuple, monkeypatch: pytest.MonkeyPatch, strategy: str) -> None:
+    """The Monte Carlo is deferred to the program kept; when it fails there, the plan goes
+    back to that round with the failures and verifies every round from then on. With a Monte
+    Carlo that finds every feature over in the program the plan would keep (and in no other),
+    the deferred plan is the plan verifying each round in its turn, and keeps another program."""
+    import dataclasses
+
+    cell, conf, vis, motion = demo
+    cell = dataclasses.replace(cell, registration=dataclasses.replace(cell.registration, strategy=strategy))
+    d = (cell, conf, vis, motion)
+    plain, _ = _plan(d, monkeypatch, samples=2000)
+    kept = np.asarray(plain.solution.stations)
+    assert len(kept) > plain.relaxation_bound  # rounds after the first: the case this test is about
+
+    def failing_assess(*a: Any, **k: Any) -> Any:
+        lin, mc = ASSESS(*a, **k)
+        if np.array_equal(np.asarray(a[4]), kept):
+            mc = dataclasses.replace(mc, feature_u95_mm=mc.feature_u95_mm * 1.5)
+        return lin, mc
+
+    fast, fast_calls = _plan(d, monkeypatch, assess=failing_assess, samples=2000)
+    each, each_calls = _plan(d, monkeypatch, assess=failing_assess, defer_monte_carlo=False, samples=2000)
+    assert not np.array_equal(fast.solution.stations, kept)
+    assert np.array_equal(fast.solution.stations, each.solution.stations)
+    assert fast.over_budget == each.over_budget and fast.rounds == each.rounds
+    assert np.array_equal(fast.monte_carlo.feature_u95_mm, each.monte_carlo.feature_u95_mm, equal_nan=True)
+    assert fast_calls["monte_carlo"] <= each_calls["monte_carlo"]

@@ -104,7 +104,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
                      budget_mm: FloatArray, solver: Solver, *, samples: int = 2000, seed: int = 0,
                      max_rounds: int = 5, verify_monte_carlo: bool = True,
                      margin: float | None = None, count_solver: Solver | None = None,
-                     early_stop: bool = True) -> BudgetResult:
+                     early_stop: bool = True, defer_monte_carlo: bool = True) -> BudgetResult:
     """The fewest stations whose every feature meets ``budget_mm`` (F,) (module docstring).
 
     ``solver(coverage)`` returns a :class:`~lrplan.solve.flow.Solution` for a coverage matrix
@@ -116,7 +116,12 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     repaired program reaches that program's count (:func:`_round_solution`); a round no better
     by the linearised check alone is not verified by Monte Carlo (which only adds failures).
     False runs every round to its end. ``count_solver`` (optional) returns ``solver``'s count
-    for less work (no cycle-time search): such a round asks it first."""
+    for less work (no cycle-time search): such a round asks it first. ``defer_monte_carlo``
+    (with ``early_stop``): a round that meets every feature by the linearised check is taken
+    as verified and only the program kept is run through the Monte Carlo, at the end; when it
+    fails there, the plan goes back to that round with its failures and verifies every round
+    from then on (the same as verifying each round, unless a round it superseded would have
+    failed). False verifies each such round in its turn."""
     budget = np.asarray(budget_mm, dtype=np.float64)
     m = cell.budget.budget_margin if margin is None else float(margin)
     target = budget * (1.0 - m)
@@ -138,28 +143,19 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     prob.exempt |= unshown  # not held to the target: no program is known to meet it (listed if over)
     bound, proven, rounds = 0, False, 0
     best_run: tuple[tuple[int, int], Solution, IntArray, IntArray, BoolArray, Any] | None = None
-    while rounds < max_rounds:
-        rounds += 1
-        met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
-        held = prob.seen & ~impossible & ~unshown  # held to the target (exempted by a round or not)
-        got = _round_program(prob, solver, count_solver if early_stop else None, allowed, met_with,
-                             None if best_run is None else best_run[0], held)
-        if got is None:
-            break  # the round cannot be kept (logged there)
-        sol, order = got
-        if rounds == 1:
-            bound, proven = sol.station_lower_bound, sol.stations_proven
-        fs, best, u95 = prob.evaluate(order, allowed)
-        fail = prob.failing(best)
-        assessed = None
-        # the Monte Carlo can only add failures: a round no better by the linearised check alone
-        # is no better with it (the round is not kept), so it is verified only when it could be
-        lin_key = (int((held & (best > target)).sum()), len(order))
-        if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
-                                                      or not early_stop):
-            assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
-            mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
-            fail = ~(mc <= budget) & ~prob.exempt & prob.seen
+    held = prob.seen & ~impossible & ~unshown  # held to the target (exempted by a round or not)
+    # the Monte Carlo of a round meeting every feature by the linearised check is deferred: the
+    # round is taken as verified and the plan goes on; the best program is verified at the end,
+    # and when it fails there the plan is taken back to that round (``pending``) and goes on
+    # from it with the failures, verifying every round from then on (the rounds as before)
+    defer = verify_monte_carlo and early_stop and defer_monte_carlo
+    pending: tuple[Any, ...] | None = None
+    resume: tuple[Any, ...] | None = None
+
+    def settle(sol: Solution, order: IntArray, fs: IntArray, u95: FloatArray, fail: BoolArray,
+               assessed: Any, best: FloatArray) -> bool:
+        """The round's outcome kept or not, and the next round's pairs; True: stop."""
+        nonlocal best_run
         # the round's score counts every feature held to its target, exempted by a round or not
         over_now = held & ((best > target) | (fail if assessed is not None else False))
         log.info("budget round %d: %d stations, %d features over budget", rounds, len(order),
@@ -169,13 +165,66 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
         if improved:
             best_run = (key, sol, order, fs, fail, assessed)
         if not improved or (not fail.any() and len(order) <= bound):  # no better, or proven: stop
-            break
+            return True
         if not fail.any():  # met with stations inserted: drop what failed before the repair, re-solve
             order = np.asarray(sol.stations, dtype=np.int64)
             u95 = prob.evaluate(order, allowed)[2]
             if not prob.failing(u95.min(axis=0, initial=np.inf)).any():
-                break  # the solver's own program met it (its count is the solver's best)
+                return True  # the solver's own program met it (its count is the solver's best)
         _drop_failed(prob, allowed, order, u95, fs, fail, impossible)  # heuristic step; re-solve
+        return False
+
+    while True:
+        stop = False
+        if resume is not None:  # the deferred Monte Carlo failed: that round again, with its failures
+            sol, order, fs, u95, fail, assessed, best = resume
+            resume = None
+            stop = settle(sol, order, fs, u95, fail, assessed, best)
+        while not stop and rounds < max_rounds:
+            rounds += 1
+            met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
+            got = _round_program(prob, solver, count_solver if early_stop else None, allowed, met_with,
+                                 None if best_run is None else best_run[0], held)
+            if got is None:
+                break  # the round cannot be kept (logged there)
+            sol, order = got
+            if rounds == 1:
+                bound, proven = sol.station_lower_bound, sol.stations_proven
+            fs, best, u95 = prob.evaluate(order, allowed)
+            fail = prob.failing(best)
+            assessed = None
+            # the Monte Carlo can only add failures: a round no better by the linearised check alone
+            # is no better with it (the round is not kept), so it is verified only when it could be
+            lin_key = (int((held & (best > target)).sum()), len(order))
+            if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
+                                                          or not early_stop):
+                if defer:  # taken back to here if the Monte Carlo fails it at the end
+                    pending = (rounds, allowed.copy(), prob.exempt.copy(), prob.work, best_run,
+                               (sol, order, fs, u95, best))
+                else:
+                    assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
+                    mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over, not sampled
+                    fail = ~(mc <= budget) & ~prob.exempt & prob.seen
+            stop = settle(sol, order, fs, u95, fail, assessed, best)
+        assert best_run is not None
+        if not defer or best_run[5] is not None or best_run[4].any():
+            break
+        # the best program, taken as verified in its round: its Monte Carlo now
+        assert pending is not None and pending[5][1] is best_run[2]
+        _, sol, order, fs, _, _ = best_run
+        assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
+        mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
+        fail = ~(mc <= budget) & ~pending[2] & prob.seen             # held as in its round
+        if not fail.any():
+            best_run = (best_run[0], sol, order, fs, fail, assessed)
+            break
+        log.info("budget: the Monte Carlo fails %d features of round %d's program; the plan goes on from it",
+                 int(fail.sum()), pending[0])
+        rounds, allowed, prob.exempt, prob.work, best_run = pending[:5]
+        allowed, prob.exempt = allowed.copy(), prob.exempt.copy()
+        sol, order, fs, u95, best = pending[5]
+        resume = (sol, order, fs, u95, fail, assessed, best)
+        defer = False
     assert best_run is not None
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
