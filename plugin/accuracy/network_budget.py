@@ -148,6 +148,10 @@ class _Screen:
         self.broken = ~np.isfinite(cond) | (cond > ILL_CONDITIONED)
         cal = cell.registration.calibration_mm(cell.sphere_names)
         self.cal_w = _calibration_weights(cal, len(prob.centres))
+        # K_t placed on the spheres' unknowns: E_t (3S, 6), K_t Q[slots] K_tᵀ = E_tᵀ Q E_t
+        n_c, n_s = len(self.js), len(prob.centres)
+        onehot = ((self.js[..., None] == np.arange(n_s)) & self.valid[..., None]).astype(np.float64)
+        self.e = np.einsum("cis,caik->cska", onehot, self.k.reshape(n_c, 6, n, 3)).reshape(n_c, 3 * n_s, 6)
 
 
 def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
@@ -155,8 +159,9 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     """(B, F) the best u95 of the features ``feats`` (+inf elsewhere) in the program ``order``
     with one of ``cands`` (B,) added: N_red plus the candidate's block, one batched 3S × 3S
     inverse (a pseudo-inverse where the candidate adds a sphere), then Cov ξ_t = N_ξξ⁻¹ + K_t Q K_tᵀ at the
-    stations (and the candidate) that may measure them (``allowed`` pairs). Counted in the
-    plan's work."""
+    stations (and the candidate) that may measure them (``allowed`` pairs), as E_tᵀ Q E_t with
+    K_t placed on the spheres' unknowns (``_Screen.e``): Q E of every candidate and station in
+    one matrix product. Counted in the plan's work."""
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
@@ -180,11 +185,17 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     if adds.any():  # a sphere the program did not measure: another datum, the pseudo-inverse
         q[adds] = _pinv_sym(mat[adds])
     stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
-    confs = np.concatenate([np.broadcast_to(stations, (len(cands), len(stations))), cands[:, None]], 1)
-    rows = (3 * net.js[confs][..., None] + np.arange(3)).reshape(*confs.shape, -1)   # (B, m', 3n)
-    qs = q[np.arange(len(cands))[:, None, None, None], rows[..., :, None], rows[..., None, :]]
-    kk = net.k[confs]
-    cov6 = net.n_inv[confs] + kk @ qs @ np.swapaxes(kk, -1, -2)                  # (B, m', 6, 6)
+    b_n, m_s = len(cands), len(stations)
+    confs = np.concatenate([np.broadcast_to(stations, (b_n, m_s)), cands[:, None]], 1)
+    # the program's stations: E_tᵀ Q E_t, Q E for every candidate in one product, then the
+    # stations' 6 × 6 blocks as one batch per station; the candidate's own block apart
+    e_st = np.moveaxis(net.e[stations], 0, 1).reshape(dim, 6 * m_s)           # (3S, 6 m')
+    qe = (q.reshape(b_n * dim, dim) @ e_st).reshape(b_n, dim, m_s, 6)
+    qe = np.moveaxis(qe, 2, 0).reshape(m_s, b_n, dim, 6)                        # (m', B, 3S, 6)
+    reg_st = np.swapaxes(net.e[stations], 1, 2)[:, None] @ qe                  # (m', B, 6, 6)
+    e_c = net.e[cands]
+    reg_c = np.swapaxes(e_c, 1, 2) @ q @ e_c                                     # (B, 6, 6)
+    cov6 = net.n_inv[confs] + np.concatenate([np.swapaxes(reg_st, 0, 1), reg_c[:, None]], 1)
     only = allowed & feats[None]
     use = ~net.broken[confs]
     use[:, -1] &= allowed[cands][:, feats].any(axis=1)                          # the candidate's own pairs
@@ -194,6 +205,17 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     out = np.full((len(cands), len(feats)), np.inf)
     np.minimum.at(out, (bi[st], f), u)
     return out
+
+
+def _scores(prob: _Problem, got: FloatArray, cols: IntArray) -> tuple[IntArray, FloatArray]:
+    """:meth:`_Problem.score` of programs whose best u95 are ``got`` (B, f) on the failing
+    features ``cols`` (f,) and the program's elsewhere (within their target, or not held):
+    the same figures, the excess summed over every feature as there (bit for bit)."""
+    over = got > prob.budget[cols][None]                                        # held: they fail now
+    excess = np.zeros((len(got), len(prob.budget)))
+    excess[:, cols] = np.where(over, got - prob.budget[cols][None], 0.0)
+    out: FloatArray = excess.sum(axis=-1)
+    return over.sum(axis=-1), out
 
 
 def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
@@ -228,15 +250,18 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
         cands = pool[orders_feasible(trials, prob.masks, prob.cell.n_s)] if len(pool) else pool
         if len(cands) == 0:
             break
+        cols = np.flatnonzero(fail)
         got = np.concatenate([_with_candidates(prob, screen, order, cands[a:a + CANDIDATE_CHUNK], fail,
-                                               allowed) for a in range(0, len(cands), CANDIDATE_CHUNK)])
-        got = np.where(fail[None], np.minimum(best[None], got), best[None])
-        counts, excesses = prob.score(got)
+                                               allowed)[:, cols]
+                              for a in range(0, len(cands), CANDIDATE_CHUNK)])
+        got = np.minimum(best[cols][None], got)                                 # the failing features
+        counts, excesses = _scores(prob, got, cols)
         rank = np.lexsort((cands, excesses, counts))
         j = rank[0]
         if not (counts[j] < count or excesses[j] < excess):
             break
-        order, best = np.append(order, cands[j]), got[j]
+        order, best = np.append(order, cands[j]), best.copy()
+        best[cols] = got[j]
         if counts[j] < count:
             kept = len(order)
         fail = prob.failing(best)
