@@ -181,6 +181,7 @@ class _Problem:
     readings: dict[int, tuple[IntArray, FloatArray]] = field(default_factory=dict)
 
     network: NetworkCache | None = None   # the network's per-configuration terms, on first use
+    screen: Any = None         # the network completion's terms of every configuration, on first use
     work: int = 0              # (station, feature) pairs evaluated so far (the repair's effort)
     work_limit: int = 0
 

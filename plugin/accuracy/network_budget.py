@@ -152,56 +152,83 @@ class _Screen:
         n_c, n_s = len(self.js), len(prob.centres)
         onehot = ((self.js[..., None] == np.arange(n_s)) & self.valid[..., None]).astype(np.float64)
         self.e = np.einsum("cis,caik->cska", onehot, self.k.reshape(n_c, 6, n, 3)).reshape(n_c, 3 * n_s, 6)
+        # each configuration's block on the spheres' unknowns (3S, 3S)
+        dim = 3 * n_s
+        rows = (3 * self.js[..., None] + np.arange(3)).reshape(n_c, -1)
+        lin = np.arange(n_c)[:, None, None] * dim * dim + rows[:, :, None] * dim + rows[:, None, :]
+        self.block = np.bincount(lin.ravel(), weights=self.red.ravel(),
+                                 minlength=n_c * dim * dim).reshape(n_c, dim, dim)
+
+
+def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
+    """(B, t, 6, 6) the blocks Xᵀ a⁻¹ X of the column blocks X of ``rhs`` (B, d, t, 6), ``a``
+    (B, d, d) symmetric positive definite: Y = L⁻¹ rhs (a = L Lᵀ, the Cholesky factor and the
+    forward substitution column by column), then Yᵀ Y per block; vectorised over the batch,
+    which runs along the last axis (contiguous), with no per-matrix LAPACK call."""
+    b_n, dim, n_t, _ = rhs.shape
+    at = np.ascontiguousarray(np.moveaxis(a, 0, -1))                            # (d, d, B)
+    yt = np.ascontiguousarray(np.moveaxis(rhs, 0, -1))                          # (d, t, 6, B)
+    for j in range(dim):
+        d = np.sqrt(at[j, j])
+        col = at[j + 1:, j] / d                                                  # L[j+1:, j]
+        yt[j] /= d
+        yt[j + 1:] -= col[:, None, None, :] * yt[j][None]
+        at[j + 1:, j + 1:] -= col[:, None, :] * col[None, :, :]
+    out = np.zeros((n_t, 6, 6, b_n))
+    for i in range(dim):
+        out += yt[i][:, :, None, :] * yt[i][:, None, :, :]
+    return np.moveaxis(out, -1, 0)
 
 
 def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
-                     allowed: BoolArray) -> FloatArray:
-    """(B, F) the best u95 of the features ``feats`` (+inf elsewhere) in the program ``order``
-    with one of ``cands`` (B,) added: N_red plus the candidate's block, one batched 3S × 3S
-    inverse (a pseudo-inverse where the candidate adds a sphere), then Cov ξ_t = N_ξξ⁻¹ + K_t Q K_tᵀ at the
-    stations (and the candidate) that may measure them (``allowed`` pairs), as E_tᵀ Q E_t with
-    K_t placed on the spheres' unknowns (``_Screen.e``): Q E of every candidate and station in
-    one matrix product. Counted in the plan's work."""
+                     allowed: BoolArray, compact: bool = False) -> FloatArray:
+    """(B, F) the best u95 of the features ``feats`` (+inf elsewhere; ``compact``: (B, f), the
+    columns of ``feats`` alone) in the program ``order``
+    with one of ``cands`` (B,) added: N_red plus the candidate's block, then Cov ξ_t =
+    N_ξξ⁻¹ + K_t Q K_tᵀ at the stations (and the candidate) that may measure them (``allowed``
+    pairs), as E_tᵀ Q E_t with K_t placed on the spheres' unknowns (``_Screen.e``), through
+    a Cholesky factor of N_red + α Z Zᵀ vectorised over the candidates (a pseudo-inverse where
+    the candidate adds a sphere). Counted in the plan's work."""
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
     terms = StationTerms(net.n_inv[order][None], net.k[order][None], net.red[order][None],
                          net.centroid[order][None])
     m0 = reduced_matrix(terms, net.js[order][None], n_s, net.cal_w)             # (1, 3S, 3S)
-    rows_c = (3 * net.js[cands][..., None] + np.arange(3)).reshape(len(cands), -1)   # (B, 3n)
-    lin = np.arange(len(cands))[:, None, None] * dim * dim + rows_c[:, :, None] * dim + rows_c[:, None, :]
-    add = np.bincount(lin.ravel(), weights=net.red[cands].ravel(), minlength=len(cands) * dim * dim)
     # a candidate adding no sphere has a block vanishing on the base's datum directions Z, so
     # Q = (N_red + α Z Zᵀ)⁻¹ − Z Zᵀ / α (α the largest eigenvalue: rounding in Z stays small),
-    # an inverse instead of an eigendecomposition per candidate
+    # a Cholesky factor instead of an eigendecomposition per candidate
     lam, vec = np.linalg.eigh(m0[0])
     alpha = max(float(lam[-1]), 1e-300)
     z = vec[:, lam <= DATUM_RTOL * alpha]
-    zz = z @ z.T
-    mat = m0 + add.reshape(len(cands), dim, dim)
-    q = np.linalg.inv(mat + alpha * zz) - zz / alpha                            # (B, 3S, 3S)
-    measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
-    adds = (prob.vis.spheres[cands] & ~measured[None]).any(axis=1)
-    if adds.any():  # a sphere the program did not measure: another datum, the pseudo-inverse
-        q[adds] = _pinv_sym(mat[adds])
     stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
     b_n, m_s = len(cands), len(stations)
     confs = np.concatenate([np.broadcast_to(stations, (b_n, m_s)), cands[:, None]], 1)
-    # the program's stations: E_tᵀ Q E_t, Q E for every candidate in one product, then the
-    # stations' 6 × 6 blocks as one batch per station; the candidate's own block apart
-    e_st = np.moveaxis(net.e[stations], 0, 1).reshape(dim, 6 * m_s)           # (3S, 6 m')
-    qe = (q.reshape(b_n * dim, dim) @ e_st).reshape(b_n, dim, m_s, 6)
-    qe = np.moveaxis(qe, 2, 0).reshape(m_s, b_n, dim, 6)                        # (m', B, 3S, 6)
-    reg_st = np.swapaxes(net.e[stations], 1, 2)[:, None] @ qe                  # (m', B, 6, 6)
-    e_c = net.e[cands]
-    reg_c = np.swapaxes(e_c, 1, 2) @ q @ e_c                                     # (B, 6, 6)
-    cov6 = net.n_inv[confs] + np.concatenate([np.swapaxes(reg_st, 0, 1), reg_c[:, None]], 1)
+    # E_tᵀ Q E_t = (L⁻¹E_t)ᵀ(L⁻¹E_t) − (ZᵀE_t)ᵀ(ZᵀE_t)/α, every station and the candidate at once
+    e_all = np.concatenate([np.broadcast_to(np.moveaxis(net.e[stations], 0, 1).reshape(1, dim, 6 * m_s),
+                                            (b_n, dim, 6 * m_s)), net.e[cands]], axis=2)  # (B, 3S, 6 m'')
+    e_all = e_all.reshape(b_n, dim, m_s + 1, 6)
+    measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
+    adds = np.flatnonzero((prob.vis.spheres[cands] & ~measured[None]).any(axis=1))
+    regular = net.block[cands] + (m0[0] + alpha * (z @ z.T))                  # (B, 3S, 3S)
+    regular[adds] = np.eye(dim)                                                  # apart, below
+    w = np.einsum("ik,bita->btka", z, e_all)                                     # Zᵀ E_t (B, m'', k, 6)
+    reg = _cholesky_gram(regular, e_all) - np.swapaxes(w, -1, -2) @ w / alpha
+    if adds.size:  # a sphere the program did not measure: another datum, the pseudo-inverse
+        q = _pinv_sym(m0 + net.block[cands[adds]])
+        ea = e_all[adds]
+        reg[adds] = np.einsum("bita,bij,bjtc->btac", ea, q, ea)
+    cov6 = net.n_inv[confs] + reg
     only = allowed & feats[None]
     use = ~net.broken[confs]
     use[:, -1] &= allowed[cands][:, feats].any(axis=1)                          # the candidate's own pairs
     bi, ti = np.nonzero(use)
     st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
     prob.work += u.size
+    if compact:
+        out = np.full((len(cands), int(feats.sum())), np.inf)
+        np.minimum.at(out, (bi[st], (np.cumsum(feats) - 1)[f]), u)
+        return out
     out = np.full((len(cands), len(feats)), np.inf)
     np.minimum.at(out, (bi[st], f), u)
     return out
@@ -238,7 +265,9 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
     measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
     pool = np.flatnonzero(~(prob.vis.spheres & ~measured[None]).any(axis=1))
     pool = pool[~np.isin(pool, order)]
-    screen = _Screen(prob)
+    if prob.screen is None:  # every configuration's terms, once for the plan
+        prob.screen = _Screen(prob)
+    screen = prob.screen
     every, step = pool, 0
     start, kept = len(order), len(order)
     limit = np.inf if max_added is None else start + max_added
@@ -252,7 +281,7 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
             break
         cols = np.flatnonzero(fail)
         got = np.concatenate([_with_candidates(prob, screen, order, cands[a:a + CANDIDATE_CHUNK], fail,
-                                               allowed)[:, cols]
+                                               allowed, compact=True)
                               for a in range(0, len(cands), CANDIDATE_CHUNK)])
         got = np.minimum(best[cols][None], got)                                 # the failing features
         counts, excesses = _scores(prob, got, cols)
