@@ -157,7 +157,7 @@ def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple)
     figures: the screened figure of every candidate equals the full solve of the program with
     it (to rounding), and the completion appends stations until every feature the network can
     meet (by its bound) is within the target."""
-    from lrplan.accuracy.network_budget import _Screen, _with_candidates, network_complete
+    from lrplan.accuracy.network_budget import _Reduced, _Screen, _with_candidates, network_complete
 
     cell, conf, vis = small
     cell, floor, prob = _problem(cell, conf, vis, None)
@@ -179,6 +179,17 @@ def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple)
     fin = np.isfinite(got[:, fail])
     assert fin.any()
     assert np.allclose(got[:, fail][fin], full[:, fail][fin], rtol=1e-9)
+    # on the datum's complement (the completion's way; a candidate adding a sphere as above)
+    from lrplan.accuracy.network import StationTerms, reduced_matrix
+    terms = StationTerms(screen.n_inv[start][None], screen.k[start][None], screen.red[start][None],
+                         screen.centroid[start][None])
+    red = _Reduced(screen, reduced_matrix(terms, screen.js[start][None], len(prob.centres), screen.cal_w)[0])
+    assert red.v.shape[1] < red.v.shape[0]                                  # a datum: free spheres
+    keeps = ~(vis.spheres[cands] & ~vis.spheres[start].any(axis=0)[None]).any(axis=1)
+    assert keeps.any()                                                      # adding no sphere
+    short = _with_candidates(prob, screen, start, cands, fail, vis.coverage, compact=True, reduced=red)
+    assert np.array_equal(np.isfinite(short), np.isfinite(got[:, fail]))
+    assert np.allclose(short[fin], got[:, fail][fin], rtol=1e-12)
     prob.work_limit = 10**9
     order = network_complete(prob, start, vis.coverage)
     after = prob.u95(order[None], vis.coverage)[0].min(axis=0, initial=np.inf)

@@ -160,6 +160,23 @@ class _Screen:
                                  minlength=n_c * dim * dim).reshape(n_c, dim, dim)
 
 
+class _Reduced:
+    """A completion's terms on the complement of its program's datum (the null space Z of
+    N_red, the same for every program measuring the same spheres): V (3S, r) an orthonormal
+    basis of it, every configuration's block Vᵀ B_c V (N, r, r) and Vᵀ E_c (N, r, 6). For a
+    candidate adding no sphere Q = V (Vᵀ N_red V)⁻¹ Vᵀ, so E_tᵀ Q E_t is an r × r system."""
+
+    def __init__(self, screen: _Screen, m0: FloatArray) -> None:
+        lam, vec = np.linalg.eigh(m0)
+        self.v = vec[:, lam > DATUM_RTOL * max(float(lam[-1]), 1e-300)]         # (3S, r)
+        n_c, dim, _ = screen.block.shape
+        r = self.v.shape[1]
+        bv = (screen.block.reshape(n_c * dim, dim) @ self.v).reshape(n_c, dim, r)
+        self.block = (np.swapaxes(bv, 1, 2).reshape(n_c * r, dim) @ self.v).reshape(n_c, r, r)
+        self.e = np.swapaxes((np.swapaxes(screen.e, 1, 2).reshape(n_c * 6, dim) @ self.v)
+                             .reshape(n_c, 6, r), 1, 2)                        # (N, r, 6)
+
+
 def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
     """(B, t, 6, 6) the blocks Xᵀ a⁻¹ X of the column blocks X of ``rhs`` (B, d, t, 6), ``a``
     (B, d, d) symmetric positive definite: Y = L⁻¹ rhs (a = L Lᵀ, the Cholesky factor and the
@@ -181,14 +198,17 @@ def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
 
 
 def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
-                     allowed: BoolArray, compact: bool = False) -> FloatArray:
+                     allowed: BoolArray, compact: bool = False,
+                     reduced: _Reduced | None = None) -> FloatArray:
     """(B, F) the best u95 of the features ``feats`` (+inf elsewhere; ``compact``: (B, f), the
     columns of ``feats`` alone) in the program ``order``
     with one of ``cands`` (B,) added: N_red plus the candidate's block, then Cov ξ_t =
     N_ξξ⁻¹ + K_t Q K_tᵀ at the stations (and the candidate) that may measure them (``allowed``
     pairs), as E_tᵀ Q E_t with K_t placed on the spheres' unknowns (``_Screen.e``), through
     a Cholesky factor of N_red + α Z Zᵀ vectorised over the candidates (a pseudo-inverse where
-    the candidate adds a sphere). Counted in the plan's work."""
+    the candidate adds a sphere); with ``reduced`` (the program's datum's complement,
+    :class:`_Reduced`) an r × r system instead, r = 3S less the datum's dimension. Counted in
+    the plan's work."""
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
@@ -205,18 +225,25 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     b_n, m_s = len(cands), len(stations)
     confs = np.concatenate([np.broadcast_to(stations, (b_n, m_s)), cands[:, None]], 1)
     # E_tᵀ Q E_t = (L⁻¹E_t)ᵀ(L⁻¹E_t) − (ZᵀE_t)ᵀ(ZᵀE_t)/α, every station and the candidate at once
-    e_all = np.concatenate([np.broadcast_to(np.moveaxis(net.e[stations], 0, 1).reshape(1, dim, 6 * m_s),
-                                            (b_n, dim, 6 * m_s)), net.e[cands]], axis=2)  # (B, 3S, 6 m'')
-    e_all = e_all.reshape(b_n, dim, m_s + 1, 6)
+    def blocks(e: FloatArray) -> FloatArray:  # (B, r, m'', 6): the stations' E_t, then the candidate's
+        r = e.shape[1]
+        st = np.broadcast_to(np.moveaxis(e[stations], 0, 1).reshape(1, r, 6 * m_s), (b_n, r, 6 * m_s))
+        out: FloatArray = np.concatenate([st, e[cands]], axis=2).reshape(b_n, r, m_s + 1, 6)
+        return out
+
     measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
     adds = np.flatnonzero((prob.vis.spheres[cands] & ~measured[None]).any(axis=1))
-    regular = net.block[cands] + (m0[0] + alpha * (z @ z.T))                  # (B, 3S, 3S)
-    regular[adds] = np.eye(dim)                                                  # apart, below
-    w = np.einsum("ik,bita->btka", z, e_all)                                     # Zᵀ E_t (B, m'', k, 6)
-    reg = _cholesky_gram(regular, e_all) - np.swapaxes(w, -1, -2) @ w / alpha
+    if reduced is not None and adds.size == 0:  # on the datum's complement: (Vᵀ N_red V)⁻¹
+        reg = _cholesky_gram(reduced.block[cands] + reduced.v.T @ m0[0] @ reduced.v, blocks(reduced.e))
+    else:
+        e_all = blocks(net.e)
+        regular = net.block[cands] + (m0[0] + alpha * (z @ z.T))              # (B, 3S, 3S)
+        regular[adds] = np.eye(dim)                                              # apart, below
+        w = np.einsum("ik,bita->btka", z, e_all)                                 # Zᵀ E_t (B, m'', k, 6)
+        reg = _cholesky_gram(regular, e_all) - np.swapaxes(w, -1, -2) @ w / alpha
     if adds.size:  # a sphere the program did not measure: another datum, the pseudo-inverse
         q = _pinv_sym(m0 + net.block[cands[adds]])
-        ea = e_all[adds]
+        ea = blocks(net.e)[adds]
         reg[adds] = np.einsum("bita,bij,bjtc->btac", ea, q, ea)
     cov6 = net.n_inv[confs] + reg
     only = allowed & feats[None]
@@ -268,6 +295,10 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
     if prob.screen is None:  # every configuration's terms, once for the plan
         prob.screen = _Screen(prob)
     screen = prob.screen
+    terms = StationTerms(screen.n_inv[order][None], screen.k[order][None], screen.red[order][None],
+                         screen.centroid[order][None])
+    reduced = _Reduced(screen, reduced_matrix(terms, screen.js[order][None], len(prob.centres),
+                                              screen.cal_w)[0])  # the datum stays: no sphere added
     every, step = pool, 0
     start, kept = len(order), len(order)
     limit = np.inf if max_added is None else start + max_added
@@ -281,7 +312,7 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
             break
         cols = np.flatnonzero(fail)
         got = np.concatenate([_with_candidates(prob, screen, order, cands[a:a + CANDIDATE_CHUNK], fail,
-                                               allowed, compact=True)
+                                               allowed, compact=True, reduced=reduced)
                               for a in range(0, len(cands), CANDIDATE_CHUNK)])
         got = np.minimum(best[cols][None], got)                                 # the failing features
         counts, excesses = _scores(prob, got, cols)
