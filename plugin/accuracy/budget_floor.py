@@ -331,8 +331,11 @@ def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: 
     for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
         noise = pair_noise(cell, inst, conf, pc[pair], rows, first, pn)
         for out, (reg_cov, reg_c), fin in zip(outs, regs, finite, strict=True):
-            total = noise + registration_terms(mean[pf] - reg_c[pc], reg_cov, pc)
-            out[pc, pf] = np.where(fin[pc], radius95_blocks(total, exact=exact), np.inf)
+            k = np.flatnonzero(fin[pc])  # the pairs this registration has (the others stay +inf)
+            c, f = (pc, pf) if len(k) == len(pc) else (pc[k], pf[k])
+            total = (noise if len(k) == len(pc) else noise[k]) + registration_terms(
+                mean[f] - reg_c[c], reg_cov, c)
+            out[c, f] = radius95_blocks(total, exact=exact)
     return outs
 
 
