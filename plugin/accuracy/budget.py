@@ -14,7 +14,9 @@ Design (what is proven and what is not):
 2. **Verification.** The program found is assessed (linearised chain, then Monte Carlo):
    each feature is assigned to the chosen station that gives it the smallest U95. If
    every feature meets its budget (both paths), the program is budget-feasible; when the
-   relaxation's minimum was proven, so is this station count.
+   relaxation's minimum was proven, so is this station count. The Monte Carlo runs on the
+   program kept, at the end: a round meeting every feature by the linearised check is taken
+   as verified meanwhile, and a failure at the end takes the plan back to that round.
 3. **Iteration.** Otherwise the pairs (station, feature) that failed *in this program's
    registration chain* are dropped (when only the Monte Carlo check failed, the failing
    features' own station pairs, so the round cannot repeat) and the solver runs again.
@@ -141,90 +143,12 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
                             for k in np.flatnonzero(impossible)}
     unshown, unshown_why, first_best = _chain_witness(prob, allowed, impossible)
     prob.exempt |= unshown  # not held to the target: no program is known to meet it (listed if over)
-    bound, proven, rounds = 0, False, 0
-    best_run: tuple[tuple[int, int], Solution, IntArray, IntArray, BoolArray, Any] | None = None
     held = prob.seen & ~impossible & ~unshown  # held to the target (exempted by a round or not)
-    # the Monte Carlo of a round meeting every feature by the linearised check is deferred: the
-    # round is taken as verified and the plan goes on; the best program is verified at the end,
-    # and when it fails there the plan is taken back to that round (``pending``) and goes on
-    # from it with the failures, verifying every round from then on (the rounds as before)
-    defer = verify_monte_carlo and early_stop and defer_monte_carlo
-    pending: tuple[Any, ...] | None = None
-    resume: tuple[Any, ...] | None = None
-
-    def settle(sol: Solution, order: IntArray, fs: IntArray, u95: FloatArray, fail: BoolArray,
-               assessed: Any, best: FloatArray) -> bool:
-        """The round's outcome kept or not, and the next round's pairs; True: stop."""
-        nonlocal best_run
-        # the round's score counts every feature held to its target, exempted by a round or not
-        over_now = held & ((best > target) | (fail if assessed is not None else False))
-        log.info("budget round %d: %d stations, %d features over budget", rounds, len(order),
-                 int(over_now.sum()))
-        key = (int(over_now.sum()), len(order))
-        improved = best_run is None or key < best_run[0]
-        if improved:
-            best_run = (key, sol, order, fs, fail, assessed)
-        if not improved or (not fail.any() and len(order) <= bound):  # no better, or proven: stop
-            return True
-        if not fail.any():  # met with stations inserted: drop what failed before the repair, re-solve
-            order = np.asarray(sol.stations, dtype=np.int64)
-            u95 = prob.evaluate(order, allowed)[2]
-            if not prob.failing(u95.min(axis=0, initial=np.inf)).any():
-                return True  # the solver's own program met it (its count is the solver's best)
-        _drop_failed(prob, allowed, order, u95, fs, fail, impossible)  # heuristic step; re-solve
-        return False
-
-    while True:
-        stop = False
-        if resume is not None:  # the deferred Monte Carlo failed: that round again, with its failures
-            sol, order, fs, u95, fail, assessed, best = resume
-            resume = None
-            stop = settle(sol, order, fs, u95, fail, assessed, best)
-        while not stop and rounds < max_rounds:
-            rounds += 1
-            met_with = best_run[0][1] if early_stop and best_run is not None and best_run[0][0] == 0 else None
-            got = _round_program(prob, solver, count_solver if early_stop else None, allowed, met_with,
-                                 None if best_run is None else best_run[0], held)
-            if got is None:
-                break  # the round cannot be kept (logged there)
-            sol, order = got
-            if rounds == 1:
-                bound, proven = sol.station_lower_bound, sol.stations_proven
-            fs, best, u95 = prob.evaluate(order, allowed)
-            fail = prob.failing(best)
-            assessed = None
-            # the Monte Carlo can only add failures: a round no better by the linearised check alone
-            # is no better with it (the round is not kept), so it is verified only when it could be
-            lin_key = (int((held & (best > target)).sum()), len(order))
-            if verify_monte_carlo and not fail.any() and (best_run is None or lin_key < best_run[0]
-                                                          or not early_stop):
-                if defer:  # taken back to here if the Monte Carlo fails it at the end
-                    pending = (rounds, allowed.copy(), prob.exempt.copy(), prob.work, best_run,
-                               (sol, order, fs, u95, best))
-                else:
-                    assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
-                    mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over, not sampled
-                    fail = ~(mc <= budget) & ~prob.exempt & prob.seen
-            stop = settle(sol, order, fs, u95, fail, assessed, best)
-        assert best_run is not None
-        if not defer or best_run[5] is not None or best_run[4].any():
-            break
-        # the best program, taken as verified in its round: its Monte Carlo now
-        assert pending is not None and pending[5][1] is best_run[2]
-        _, sol, order, fs, _, _ = best_run
-        assessed = assess(cell, inst, conf, vis.spheres, order, fs, samples, seed, target)
-        mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
-        fail = ~(mc <= budget) & ~pending[2] & prob.seen             # held as in its round
-        if not fail.any():
-            best_run = (best_run[0], sol, order, fs, fail, assessed)
-            break
-        log.info("budget: the Monte Carlo fails %d features of round %d's program; the plan goes on from it",
-                 int(fail.sum()), pending[0])
-        rounds, allowed, prob.exempt, prob.work, best_run = pending[:5]
-        allowed, prob.exempt = allowed.copy(), prob.exempt.copy()
-        sol, order, fs, u95, best = pending[5]
-        resume = (sol, order, fs, u95, fail, assessed, best)
-        defer = False
+    loop = _Rounds(prob, solver, count_solver, allowed, impossible, held, budget, samples, seed,
+                   verify_monte_carlo, early_stop, verify_monte_carlo and early_stop and defer_monte_carlo)
+    loop.run(max_rounds)
+    best_run, allowed, rounds = loop.best_run, loop.allowed, loop.rounds
+    bound, proven = loop.bound, loop.proven
     assert best_run is not None
     _, sol, order, fs, fail, assessed = best_run
     if assessed is None:  # not verified in its round (it failed the linearised check)
@@ -240,6 +164,112 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     res.target_mm = target
     res.stats.update(_budget_stats(cell, m, int((seen & ~impossible).sum()), int(unshown.sum())))
     return res
+
+
+class _Rounds:
+    """The planning loop's rounds (:func:`plan_with_budget`): each solves, repairs and
+    assesses a program, keeps it when it is the best so far, and drops the pairs that failed.
+    With ``defer`` the Monte Carlo of a round meeting every feature by the linearised check
+    is deferred: the round is taken as verified and the plan goes on; the best program is
+    verified at the end, and when it fails there the plan is taken back to that round
+    (``pending``: its pairs, exemptions, work and the best program before it) and goes on
+    from it with the failures, verifying every round from then on (the rounds as before)."""
+
+    def __init__(self, prob: _Problem, solver: Solver, count_solver: Solver | None, allowed: BoolArray,
+                 impossible: BoolArray, held: BoolArray, budget: FloatArray, samples: int, seed: int,
+                 verify: bool, early_stop: bool, defer: bool) -> None:
+        self.prob, self.solver, self.count_solver = prob, solver, count_solver
+        self.allowed, self.impossible, self.held, self.budget = allowed, impossible, held, budget
+        self.samples, self.seed, self.verify = samples, seed, verify
+        self.early_stop, self.defer = early_stop, defer
+        self.bound, self.proven, self.rounds = 0, False, 0
+        self.best_run: tuple[tuple[int, int], Solution, IntArray, IntArray, BoolArray, Any] | None = None
+        self.pending: tuple[Any, ...] | None = None
+
+    def _assess(self, order: IntArray, fs: IntArray, exempt: BoolArray) -> tuple[Any, BoolArray]:
+        """The program's assessment and the features the Monte Carlo finds over the budget."""
+        p = self.prob
+        assessed = assess(p.cell, p.inst, p.conf, p.vis.spheres, order, fs, self.samples, self.seed, p.budget)
+        mc = np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf)  # NaN: over the target, not sampled
+        return assessed, ~(mc <= self.budget) & ~exempt & p.seen
+
+    def settle(self, sol: Solution, order: IntArray, fs: IntArray, u95: FloatArray, fail: BoolArray,
+               assessed: Any, best: FloatArray) -> bool:
+        """The round's outcome kept or not, and the next round's pairs; True: stop."""
+        prob, target = self.prob, self.prob.budget
+        # the round's score counts every feature held to its target, exempted by a round or not
+        over_now = self.held & ((best > target) | (fail if assessed is not None else False))
+        log.info("budget round %d: %d stations, %d features over budget", self.rounds, len(order),
+                 int(over_now.sum()))
+        key = (int(over_now.sum()), len(order))
+        improved = self.best_run is None or key < self.best_run[0]
+        if improved:
+            self.best_run = (key, sol, order, fs, fail, assessed)
+        if not improved or (not fail.any() and len(order) <= self.bound):  # no better, or proven: stop
+            return True
+        if not fail.any():  # met with stations inserted: drop what failed before the repair, re-solve
+            order = np.asarray(sol.stations, dtype=np.int64)
+            u95 = prob.evaluate(order, self.allowed)[2]
+            if not prob.failing(u95.min(axis=0, initial=np.inf)).any():
+                return True  # the solver's own program met it (its count is the solver's best)
+        _drop_failed(prob, self.allowed, order, u95, fs, fail, self.impossible)  # heuristic step; re-solve
+        return False
+
+    def play(self, max_rounds: int) -> None:
+        """Rounds until one stops the plan or ``max_rounds`` were played."""
+        prob, best_run = self.prob, self.best_run
+        while self.rounds < max_rounds:
+            self.rounds += 1
+            best_run = self.best_run
+            met_with = best_run[0][1] if self.early_stop and best_run is not None and best_run[0][0] == 0 \
+                else None
+            got = _round_program(prob, self.solver, self.count_solver if self.early_stop else None,
+                                 self.allowed, met_with, None if best_run is None else best_run[0], self.held)
+            if got is None:
+                return  # the round cannot be kept (logged there)
+            sol, order = got
+            if self.rounds == 1:
+                self.bound, self.proven = sol.station_lower_bound, sol.stations_proven
+            fs, best, u95 = prob.evaluate(order, self.allowed)
+            fail = prob.failing(best)
+            assessed = None
+            # the Monte Carlo can only add failures: a round no better by the linearised check alone
+            # is no better with it (the round is not kept), so it is verified only when it could be
+            lin_key = (int((self.held & (best > prob.budget)).sum()), len(order))
+            if self.verify and not fail.any() and (best_run is None or lin_key < best_run[0]
+                                                   or not self.early_stop):
+                if self.defer:  # taken back to here if the Monte Carlo fails it at the end
+                    self.pending = (self.rounds, self.allowed.copy(), prob.exempt.copy(), prob.work, best_run,
+                                    (sol, order, fs, u95, best))
+                else:
+                    assessed, fail = self._assess(order, fs, prob.exempt)
+            if self.settle(sol, order, fs, u95, fail, assessed, best):
+                return
+
+    def run(self, max_rounds: int) -> None:
+        """The rounds, then the deferred Monte Carlo of the best program (and, when it fails,
+        the rounds again from that program's round)."""
+        self.play(max_rounds)
+        while self.defer:
+            best_run, pending = self.best_run, self.pending
+            assert best_run is not None
+            if best_run[5] is not None or best_run[4].any():
+                return
+            # the best program, taken as verified in its round: its Monte Carlo now
+            assert pending is not None and pending[5][1] is best_run[2]
+            _, sol, order, fs, _, _ = best_run
+            assessed, fail = self._assess(order, fs, pending[2])      # held as in its round
+            if not fail.any():
+                self.best_run = (best_run[0], sol, order, fs, fail, assessed)
+                return
+            log.info("budget: the Monte Carlo fails %d features of round %d's program; the plan goes on "
+                     "from it", int(fail.sum()), pending[0])
+            self.rounds, allowed, exempt, self.prob.work, self.best_run = pending[:5]
+            self.allowed, self.prob.exempt = allowed.copy(), exempt.copy()
+            self.defer = False
+            sol, order, fs, u95, best = pending[5]
+            if not self.settle(sol, order, fs, u95, fail, assessed, best):
+                self.play(max_rounds)
 
 
 def _drop_failed(prob: _Problem, allowed: BoolArray, order: IntArray, u95: FloatArray, fs: IntArray,
