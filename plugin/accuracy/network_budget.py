@@ -148,52 +148,128 @@ class _Screen:
         self.broken = ~np.isfinite(cond) | (cond > ILL_CONDITIONED)
         cal = cell.registration.calibration_mm(cell.sphere_names)
         self.cal_w = _calibration_weights(cal, len(prob.centres))
+        # K_t placed on the spheres' unknowns: E_t (3S, 6), K_t Q[slots] K_tᵀ = E_tᵀ Q E_t
+        n_c, n_s = len(self.js), len(prob.centres)
+        onehot = ((self.js[..., None] == np.arange(n_s)) & self.valid[..., None]).astype(np.float64)
+        self.e = np.einsum("cis,caik->cska", onehot, self.k.reshape(n_c, 6, n, 3)).reshape(n_c, 3 * n_s, 6)
+        # each configuration's block on the spheres' unknowns (3S, 3S)
+        dim = 3 * n_s
+        rows = (3 * self.js[..., None] + np.arange(3)).reshape(n_c, -1)
+        lin = np.arange(n_c)[:, None, None] * dim * dim + rows[:, :, None] * dim + rows[:, None, :]
+        self.block = np.bincount(lin.ravel(), weights=self.red.ravel(),
+                                 minlength=n_c * dim * dim).reshape(n_c, dim, dim)
+
+
+class _Reduced:
+    """A completion's terms on the complement of its program's datum (the null space Z of
+    N_red, the same for every program measuring the same spheres): V (3S, r) an orthonormal
+    basis of it, every configuration's block Vᵀ B_c V (N, r, r) and Vᵀ E_c (N, r, 6). For a
+    candidate adding no sphere Q = V (Vᵀ N_red V)⁻¹ Vᵀ, so E_tᵀ Q E_t is an r × r system."""
+
+    def __init__(self, screen: _Screen, m0: FloatArray) -> None:
+        lam, vec = np.linalg.eigh(m0)
+        self.v = vec[:, lam > DATUM_RTOL * max(float(lam[-1]), 1e-300)]         # (3S, r)
+        n_c, dim, _ = screen.block.shape
+        r = self.v.shape[1]
+        bv = (screen.block.reshape(n_c * dim, dim) @ self.v).reshape(n_c, dim, r)
+        self.block = (np.swapaxes(bv, 1, 2).reshape(n_c * r, dim) @ self.v).reshape(n_c, r, r)
+        self.e = np.swapaxes((np.swapaxes(screen.e, 1, 2).reshape(n_c * 6, dim) @ self.v)
+                             .reshape(n_c, 6, r), 1, 2)                        # (N, r, 6)
+
+
+def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
+    """(B, t, 6, 6) the blocks Xᵀ a⁻¹ X of the column blocks X of ``rhs`` (B, d, t, 6), ``a``
+    (B, d, d) symmetric positive definite: Y = L⁻¹ rhs (a = L Lᵀ, the Cholesky factor and the
+    forward substitution column by column), then Yᵀ Y per block; vectorised over the batch,
+    which runs along the last axis (contiguous), with no per-matrix LAPACK call."""
+    b_n, dim, n_t, _ = rhs.shape
+    at = np.ascontiguousarray(np.moveaxis(a, 0, -1))                            # (d, d, B)
+    yt = np.ascontiguousarray(np.moveaxis(rhs, 0, -1))                          # (d, t, 6, B)
+    for j in range(dim):
+        d = np.sqrt(at[j, j])
+        col = at[j + 1:, j] / d                                                  # L[j+1:, j]
+        yt[j] /= d
+        yt[j + 1:] -= col[:, None, None, :] * yt[j][None]
+        at[j + 1:, j + 1:] -= col[:, None, :] * col[None, :, :]
+    out = np.zeros((n_t, 6, 6, b_n))
+    for i in range(dim):
+        out += yt[i][:, :, None, :] * yt[i][:, None, :, :]
+    return np.moveaxis(out, -1, 0)
 
 
 def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
-                     allowed: BoolArray) -> FloatArray:
-    """(B, F) the best u95 of the features ``feats`` (+inf elsewhere) in the program ``order``
-    with one of ``cands`` (B,) added: N_red plus the candidate's block, one batched 3S × 3S
-    inverse (a pseudo-inverse where the candidate adds a sphere), then Cov ξ_t = N_ξξ⁻¹ + K_t Q K_tᵀ at the
-    stations (and the candidate) that may measure them (``allowed`` pairs). Counted in the
-    plan's work."""
+                     allowed: BoolArray, compact: bool = False,
+                     reduced: _Reduced | None = None) -> FloatArray:
+    """(B, F) the best u95 of the features ``feats`` (+inf elsewhere; ``compact``: (B, f), the
+    columns of ``feats`` alone) in the program ``order``
+    with one of ``cands`` (B,) added: N_red plus the candidate's block, then Cov ξ_t =
+    N_ξξ⁻¹ + K_t Q K_tᵀ at the stations (and the candidate) that may measure them (``allowed``
+    pairs), as E_tᵀ Q E_t with K_t placed on the spheres' unknowns (``_Screen.e``), through
+    a Cholesky factor of N_red + α Z Zᵀ vectorised over the candidates (a pseudo-inverse where
+    the candidate adds a sphere); with ``reduced`` (the program's datum's complement,
+    :class:`_Reduced`) an r × r system instead, r = 3S less the datum's dimension. Counted in
+    the plan's work."""
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
     terms = StationTerms(net.n_inv[order][None], net.k[order][None], net.red[order][None],
                          net.centroid[order][None])
     m0 = reduced_matrix(terms, net.js[order][None], n_s, net.cal_w)             # (1, 3S, 3S)
-    rows_c = (3 * net.js[cands][..., None] + np.arange(3)).reshape(len(cands), -1)   # (B, 3n)
-    lin = np.arange(len(cands))[:, None, None] * dim * dim + rows_c[:, :, None] * dim + rows_c[:, None, :]
-    add = np.bincount(lin.ravel(), weights=net.red[cands].ravel(), minlength=len(cands) * dim * dim)
     # a candidate adding no sphere has a block vanishing on the base's datum directions Z, so
     # Q = (N_red + α Z Zᵀ)⁻¹ − Z Zᵀ / α (α the largest eigenvalue: rounding in Z stays small),
-    # an inverse instead of an eigendecomposition per candidate
+    # a Cholesky factor instead of an eigendecomposition per candidate
     lam, vec = np.linalg.eigh(m0[0])
     alpha = max(float(lam[-1]), 1e-300)
     z = vec[:, lam <= DATUM_RTOL * alpha]
-    zz = z @ z.T
-    mat = m0 + add.reshape(len(cands), dim, dim)
-    q = np.linalg.inv(mat + alpha * zz) - zz / alpha                            # (B, 3S, 3S)
-    measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
-    adds = (prob.vis.spheres[cands] & ~measured[None]).any(axis=1)
-    if adds.any():  # a sphere the program did not measure: another datum, the pseudo-inverse
-        q[adds] = _pinv_sym(mat[adds])
     stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
-    confs = np.concatenate([np.broadcast_to(stations, (len(cands), len(stations))), cands[:, None]], 1)
-    rows = (3 * net.js[confs][..., None] + np.arange(3)).reshape(*confs.shape, -1)   # (B, m', 3n)
-    qs = q[np.arange(len(cands))[:, None, None, None], rows[..., :, None], rows[..., None, :]]
-    kk = net.k[confs]
-    cov6 = net.n_inv[confs] + kk @ qs @ np.swapaxes(kk, -1, -2)                  # (B, m', 6, 6)
+    b_n, m_s = len(cands), len(stations)
+    confs = np.concatenate([np.broadcast_to(stations, (b_n, m_s)), cands[:, None]], 1)
+    # E_tᵀ Q E_t = (L⁻¹E_t)ᵀ(L⁻¹E_t) − (ZᵀE_t)ᵀ(ZᵀE_t)/α, every station and the candidate at once
+    def blocks(e: FloatArray) -> FloatArray:  # (B, r, m'', 6): the stations' E_t, then the candidate's
+        r = e.shape[1]
+        st = np.broadcast_to(np.moveaxis(e[stations], 0, 1).reshape(1, r, 6 * m_s), (b_n, r, 6 * m_s))
+        out: FloatArray = np.concatenate([st, e[cands]], axis=2).reshape(b_n, r, m_s + 1, 6)
+        return out
+
+    measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
+    adds = np.flatnonzero((prob.vis.spheres[cands] & ~measured[None]).any(axis=1))
+    if reduced is not None and adds.size == 0:  # on the datum's complement: (Vᵀ N_red V)⁻¹
+        reg = _cholesky_gram(reduced.block[cands] + reduced.v.T @ m0[0] @ reduced.v, blocks(reduced.e))
+    else:
+        e_all = blocks(net.e)
+        regular = net.block[cands] + (m0[0] + alpha * (z @ z.T))              # (B, 3S, 3S)
+        regular[adds] = np.eye(dim)                                              # apart, below
+        w = np.einsum("ik,bita->btka", z, e_all)                                 # Zᵀ E_t (B, m'', k, 6)
+        reg = _cholesky_gram(regular, e_all) - np.swapaxes(w, -1, -2) @ w / alpha
+    if adds.size:  # a sphere the program did not measure: another datum, the pseudo-inverse
+        q = _pinv_sym(m0 + net.block[cands[adds]])
+        ea = blocks(net.e)[adds]
+        reg[adds] = np.einsum("bita,bij,bjtc->btac", ea, q, ea)
+    cov6 = net.n_inv[confs] + reg
     only = allowed & feats[None]
     use = ~net.broken[confs]
     use[:, -1] &= allowed[cands][:, feats].any(axis=1)                          # the candidate's own pairs
     bi, ti = np.nonzero(use)
     st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
     prob.work += u.size
+    if compact:
+        out = np.full((len(cands), int(feats.sum())), np.inf)
+        np.minimum.at(out, (bi[st], (np.cumsum(feats) - 1)[f]), u)
+        return out
     out = np.full((len(cands), len(feats)), np.inf)
     np.minimum.at(out, (bi[st], f), u)
     return out
+
+
+def _scores(prob: _Problem, got: FloatArray, cols: IntArray) -> tuple[IntArray, FloatArray]:
+    """:meth:`_Problem.score` of programs whose best u95 are ``got`` (B, f) on the failing
+    features ``cols`` (f,) and the program's elsewhere (within their target, or not held):
+    the same figures, the excess summed over every feature as there (bit for bit)."""
+    over = got > prob.budget[cols][None]                                        # held: they fail now
+    excess = np.zeros((len(got), len(prob.budget)))
+    excess[:, cols] = np.where(over, got - prob.budget[cols][None], 0.0)
+    out: FloatArray = excess.sum(axis=-1)
+    return over.sum(axis=-1), out
 
 
 def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
@@ -216,7 +292,13 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
     measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
     pool = np.flatnonzero(~(prob.vis.spheres & ~measured[None]).any(axis=1))
     pool = pool[~np.isin(pool, order)]
-    screen = _Screen(prob)
+    if prob.screen is None:  # every configuration's terms, once for the plan
+        prob.screen = _Screen(prob)
+    screen = prob.screen
+    terms = StationTerms(screen.n_inv[order][None], screen.k[order][None], screen.red[order][None],
+                         screen.centroid[order][None])
+    reduced = _Reduced(screen, reduced_matrix(terms, screen.js[order][None], len(prob.centres),
+                                              screen.cal_w)[0])  # the datum stays: no sphere added
     every, step = pool, 0
     start, kept = len(order), len(order)
     limit = np.inf if max_added is None else start + max_added
@@ -228,15 +310,18 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
         cands = pool[orders_feasible(trials, prob.masks, prob.cell.n_s)] if len(pool) else pool
         if len(cands) == 0:
             break
+        cols = np.flatnonzero(fail)
         got = np.concatenate([_with_candidates(prob, screen, order, cands[a:a + CANDIDATE_CHUNK], fail,
-                                               allowed) for a in range(0, len(cands), CANDIDATE_CHUNK)])
-        got = np.where(fail[None], np.minimum(best[None], got), best[None])
-        counts, excesses = prob.score(got)
+                                               allowed, compact=True, reduced=reduced)
+                              for a in range(0, len(cands), CANDIDATE_CHUNK)])
+        got = np.minimum(best[cols][None], got)                                 # the failing features
+        counts, excesses = _scores(prob, got, cols)
         rank = np.lexsort((cands, excesses, counts))
         j = rank[0]
         if not (counts[j] < count or excesses[j] < excess):
             break
-        order, best = np.append(order, cands[j]), got[j]
+        order, best = np.append(order, cands[j]), best.copy()
+        best[cols] = got[j]
         if counts[j] < count:
             kept = len(order)
         fail = prob.failing(best)
