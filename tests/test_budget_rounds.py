@@ -63,16 +63,18 @@ def _plan(demo: tuple, monkeypatch: pytest.MonkeyPatch, **kw: Any) -> tuple[Any,
 
 def test_later_rounds_play_their_count_only_program_first(demo: tuple,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
-    """Every round to its end (``early_stop=False``: each solved in full) against the default,
-    where a later round first plays its count-only program: on the demo the second round's
-    count-only program, repaired, meets every feature it holds with fewer stations than the
-    first round's (10 against 11), so it is kept without a full solve; the third round's
-    cannot beat it and ends there. The program kept is honest: its figures are those of an
-    assessment of it from scratch, and it claims neither a minimal count nor a shortest order."""
+    """Every round to its end (``early_stop=False``: each solved in full, 11 stations whatever
+    the round) against the default, where a later round first plays its count-only program:
+    on the demo the second round's count-only program, repaired, meets every feature it holds
+    with fewer stations than the first round's (10 against 11), so it is kept without a full
+    solve; the third round's cannot beat it and ends there. The program kept is honest: its
+    figures are those of an assessment of it from scratch, and it claims neither a minimal
+    count nor a shortest order."""
     slow, slow_calls = _plan(demo, monkeypatch, early_stop=False, samples=2000)
     fast, fast_calls = _plan(demo, monkeypatch, samples=2000)
-    assert slow.rounds == 2 and fast.rounds == 3                 # the case this test is about
-    assert slow_calls == {"full": 2, "count": 0, "monte_carlo": 2}
+    assert slow.rounds == 3 and fast.rounds == 3                 # the case this test is about
+    # each round solved in full and verified (no round meets every feature with fewer stations)
+    assert slow_calls == {"full": 3, "count": 0, "monte_carlo": 3}
     # only the first round solved in full; later rounds count-only, the last ending at its count;
     # the Monte Carlo only on the program kept, at the end
     assert fast_calls["full"] == 1 and fast_calls["count"] == 2 and fast_calls["monte_carlo"] == 1

@@ -434,7 +434,9 @@ def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: B
     ks = np.flatnonzero(unmet)
     if ks.size == 0:
         return {}
-    only = allowed & unmet[None]
+    # every pair the program's stations see (not the round's allowed pairs: the note is about
+    # this program, whichever round's pairs it was planned on)
+    only = prob.vis.coverage & unmet[None]
     order = np.asarray(order, dtype=np.int64)
     lines: dict[int, list[str]] = {int(k): [] for k in ks}
     if first_best is not None:
