@@ -190,3 +190,26 @@ def test_a_stop_keeps_every_bound_already_proven() -> None:
             pass
         assert seen and all(b <= exact + 1e-9 for b in seen) and seen == sorted(seen)
         done += 1
+
+
+def test_not_started_where_one_expansion_can_pass_the_work_limit() -> None:
+    """With fewer transitions allowed than n² (one state's expansion), the bound is not run
+    (``work``, 0 s: a valid bound, the weakest); with n² allowed it runs as before."""
+    rng = np.random.default_rng(23)
+    ran = 0
+    for _ in range(40):
+        cov, sph, n_s, motion = random_instance(rng, n_max=7)
+        target = coverable_target(cov, sph, n_s)
+        if not target.any():
+            continue
+        cov = cov[:, target]
+        d, home = _graph(motion, cov.shape[0])
+        masks = pack_rows(sph)[:, 0].astype(np.int64)
+        n = cov.shape[0]
+        out = chain_floor(cov, masks, d, home, n_s, np.inf, _no_check, max_work=n * n - 1)
+        assert (out.travel_s, out.features, out.stopped) == (0.0, 0, "work")
+        full = chain_floor(cov, masks, d, home, n_s, np.inf, _no_check)
+        same = chain_floor(cov, masks, d, home, n_s, np.inf, _no_check, max_work=max(n * n, 5000 * n))
+        assert same.travel_s == full.travel_s and same.stopped == full.stopped
+        ran += full.travel_s > 0
+    assert ran >= 10

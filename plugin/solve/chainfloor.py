@@ -116,6 +116,11 @@ def chain_floor(cov: BoolArray, sphere_masks: IntArray, d: FloatArray | Blocks, 
     g = _Graph(block, np.asarray(home, dtype=np.float64), np.asarray(sphere_masks, dtype=np.int64), n_s)
     g.work[0] = 0
     limit = work_limit(n) if max_work is None else int(max_work)
+    if n * n > limit:
+        # one expansion of a state can take n² transitions: beyond the work limit, the first
+        # programme would stop on it before proving anything (the industrial example's 7,062
+        # kept rows and its adaptive set's 10,403 did, after ~0.5 s and ~1.5 s), so it is not run
+        return ChainFloor(0.0, 0, 0, "work")
     max_feat = min(MAX_FEATURES, 62 - g.union_bits)
     # first the feature whose nearest configuration is farthest from home
     chosen = [int(np.argmax(np.where(cov, home[:, None], np.inf).min(axis=0)))]

@@ -121,7 +121,9 @@ def cover_lp(cov: BoolArray) -> float:
     return float(res.value) if res.status == "optimal" else 0.0
 
 
-LP_MARGIN = 1e-6    # an LP value above size + this proves no cover of ≤ size rows
+# an LP value above size + this proves no cover of ≤ size rows: well above HiGHS's LP
+# tolerances (1e-7 per row), so a value reported a hair high never proves a wrong "none"
+LP_MARGIN = 1e-3
 
 
 def cover_within(cov: BoolArray, size: int, lp_first: bool = False
