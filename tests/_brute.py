@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -145,6 +146,17 @@ def random_instance(rng: np.random.Generator, n_max: int = 10
                     home_theta_deg=0.0, speed_mm_s=100.0, speed_deg_s=10.0,
                     time_per_sphere_s=float(rng.choice([0.0, 2.0])), time_per_point_s=0.5)
     return cov, sph, n_s, motion
+
+
+def coverable_instances(rng: np.random.Generator, tries: int, n_max: int = 10
+                        ) -> Iterator[tuple[np.ndarray, np.ndarray, int, Motion]]:
+    """Of ``tries`` random instances, those with a feature some rule-abiding program covers,
+    their columns cut to the coverable features."""
+    for _ in range(tries):
+        cov, sph, n_s, motion = random_instance(rng, n_max=n_max)
+        target = coverable_target(cov, sph, n_s)
+        if target.any():
+            yield cov[:, target], sph, n_s, motion
 
 
 # ------------------------------------------------------------------ test-only helpers

@@ -9,7 +9,7 @@ import itertools
 import lrplan.solve.chainfloor as chainfloor_mod
 import numpy as np
 import pytest
-from _brute import coverable_target, order_ok, random_instance
+from _brute import coverable_instances, coverable_target, order_ok, random_instance
 from lrplan.model.kinematics import Motion
 from lrplan.solve.bits import pack_rows
 from lrplan.solve.chainfloor import chain_floor
@@ -48,12 +48,7 @@ def test_never_above_the_shortest_covering_tour(max_features: int, candidates: i
     monkeypatch.setattr(chainfloor_mod, "CANDIDATES", candidates)
     rng = np.random.default_rng(5 + max_features)
     checked = covered = 0
-    for _ in range(40):
-        cov, sph, n_s, motion = random_instance(rng, n_max=7)
-        target = coverable_target(cov, sph, n_s)
-        if not target.any():
-            continue
-        cov = cov[:, target]
+    for cov, sph, n_s, motion in coverable_instances(rng, 40, n_max=7):
         d, home = _graph(motion, cov.shape[0])
         exact = brute_travel(cov, sph, n_s, d, home)
         if not np.isfinite(exact):
@@ -197,12 +192,7 @@ def test_not_started_where_one_expansion_can_pass_the_work_limit() -> None:
     (``work``, 0 s: a valid bound, the weakest); with n² allowed it runs as before."""
     rng = np.random.default_rng(23)
     ran = 0
-    for _ in range(40):
-        cov, sph, n_s, motion = random_instance(rng, n_max=7)
-        target = coverable_target(cov, sph, n_s)
-        if not target.any():
-            continue
-        cov = cov[:, target]
+    for cov, sph, n_s, motion in coverable_instances(rng, 40, n_max=7):
         d, home = _graph(motion, cov.shape[0])
         masks = pack_rows(sph)[:, 0].astype(np.int64)
         n = cov.shape[0]

@@ -9,13 +9,12 @@ import itertools
 import numpy as np
 import pytest
 from _brute import (
-    coverable_target,
+    coverable_instances,
     feasible_sets,
     members,
     min_cycle,
     min_stations,
     order_ok,
-    random_instance,
 )
 from lrplan.model.kinematics import Motion
 from lrplan.solve.flow import solve
@@ -29,12 +28,7 @@ def _no_check() -> None:
 def test_the_set_is_the_least_weight_rule_abiding_cover_of_m_stations() -> None:
     rng = np.random.default_rng(11)
     checked = 0
-    for _ in range(60):
-        cov, sph, n_s, _motion = random_instance(rng, n_max=9)
-        target = coverable_target(cov, sph, n_s)
-        if not target.any():
-            continue
-        cov = cov[:, target]
+    for cov, sph, n_s, _motion in coverable_instances(rng, 60, n_max=9):
         m = min_stations(cov, sph, n_s, np.ones(cov.shape[1], dtype=bool))
         if m is None:
             continue
