@@ -171,6 +171,11 @@ def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tm
         if _before_the_first_line(stderr):
             seen.append((delay, "the console script's import line"))
             continue
+        if code == 1 and stderr.strip() == "KeyboardInterrupt":
+            # Python's own report of an interrupt with no frame to show: raised before the
+            # console script's first line ran (nothing of lrplan, nor of the script, had run)
+            seen.append((delay, "before the console script's first frame"))
+            continue
         assert "Traceback" not in stderr, (delay, stderr)
         assert code in (0, 3), (delay, code, stderr)
         assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, (delay, stdout)
