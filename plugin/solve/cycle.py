@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import GridTravel, Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
-from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, ChainFloor, chain_floor, work_limit
+from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, Blocks, ChainFloor, chain_floor, work_limit
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
@@ -471,6 +471,14 @@ class _Rows:
     def dist(self, a: IntArray, b: IntArray) -> FloatArray:
         """(|a|, |b|) travel (s) between rows (by lookup on a grid: the same floats)."""
         return self._travel(np.asarray(a, dtype=np.intp), np.asarray(b, dtype=np.intp))
+
+    def floor_inputs(self, rows: IntArray) -> tuple[BoolArray, IntArray, FloatArray | Blocks, FloatArray]:
+        """What :func:`~lrplan.solve.chainfloor.chain_floor` takes for ``rows``: their coverage,
+        sphere masks, travel (an n × n matrix up to ``MAX_CHAIN_NODES`` rows, beyond that a
+        block at a time: no n × n matrix) and travel from home."""
+        d: FloatArray | Blocks = self.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
+            (lambda a, b: self.dist(rows[a], rows[b]))
+        return self.cov[rows], self.sph_words[rows, 0].astype(np.int64), d, self.home_dist(rows)
 
     def home_dist(self, a: IntArray) -> FloatArray:
         mo = self.motion
@@ -899,10 +907,7 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             state.stats.update({"chain_floor_rows": int(rows.size), "cover_row_tests": can.tests,
                                 "chain_row_tests": sphere_tests})
             upper = state.best.cycle_s - measuring_s - calib_lb   # a travel that proves the best
-            # beyond MAX_CHAIN_NODES the travel is computed a block at a time (no n × n matrix)
-            d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
-                (lambda a, b: r.dist(rows[a], rows[b]))
-            sub_cov, sub_sph, home = r.cov[rows], r.sph_words[rows, 0].astype(np.int64), r.home_dist(rows)
+            sub_cov, sub_sph, d, home = r.floor_inputs(rows)
 
             def floor(stop: Check, report: Callable[[float], None]) -> ChainFloor:
                 return chain_floor(sub_cov, sub_sph, d, home, n_s, upper, stop, report)
@@ -1062,10 +1067,7 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
     else:
         check()
         upper = state.best.cycle_s - measuring_s - k * per
-        d = r.dist(rows, rows) if rows.size <= MAX_CHAIN_NODES else \
-            (lambda a, b: r.dist(rows[a], rows[b]))
-        found = chain_floor(r.cov[rows], r.sph_words[rows, 0].astype(np.int64), d,
-                            r.home_dist(rows), n_s, upper, check,
+        found = chain_floor(*r.floor_inputs(rows), n_s, upper, check,
                             max_work=LEVEL_WORK_FACTOR * work_limit(rows.size))
         level = max(found.travel_s, travel_s)
         state.stats["level_chain_floor_s"] = found.travel_s
