@@ -176,9 +176,9 @@ def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple)
     got = _with_candidates(prob, screen, start, cands, fail, vis.coverage)
     full = prob.u95(np.stack([np.broadcast_to(start, (len(cands), 1))[:, 0], cands], axis=1),
                     vis.coverage).min(axis=1)
-    fin = np.isfinite(got[:, fail])
+    fin = np.isfinite(got)                                                  # (candidates, failing)
     assert fin.any()
-    assert np.allclose(got[:, fail][fin], full[:, fail][fin], rtol=1e-9)
+    assert np.allclose(got[fin], full[:, fail][fin], rtol=1e-9)
     # on the datum's complement (the completion's way; a candidate adding a sphere as above)
     from lrplan.accuracy.network import StationTerms, reduced_matrix
     terms = StationTerms(screen.n_inv[start][None], screen.k[start][None], screen.red[start][None],
@@ -187,9 +187,9 @@ def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple)
     assert red.v.shape[1] < red.v.shape[0]                                  # a datum: free spheres
     keeps = ~(vis.spheres[cands] & ~vis.spheres[start].any(axis=0)[None]).any(axis=1)
     assert keeps.any()                                                      # adding no sphere
-    short = _with_candidates(prob, screen, start, cands, fail, vis.coverage, compact=True, reduced=red)
-    assert np.array_equal(np.isfinite(short), np.isfinite(got[:, fail]))
-    assert np.allclose(short[fin], got[:, fail][fin], rtol=1e-12)
+    short = _with_candidates(prob, screen, start, cands, fail, vis.coverage, reduced=red)
+    assert np.array_equal(np.isfinite(short), np.isfinite(got))
+    assert np.allclose(short[fin], got[fin], rtol=1e-12)
     prob.work_limit = 10**9
     order = network_complete(prob, start, vis.coverage)
     after = prob.u95(order[None], vis.coverage)[0].min(axis=0, initial=np.inf)

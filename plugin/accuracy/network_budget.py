@@ -198,11 +198,9 @@ def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
 
 
 def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: IntArray, feats: BoolArray,
-                     allowed: BoolArray, compact: bool = False,
-                     reduced: _Reduced | None = None) -> FloatArray:
-    """(B, F) the best u95 of the features ``feats`` (+inf elsewhere; ``compact``: (B, f), the
-    columns of ``feats`` alone) in the program ``order``
-    with one of ``cands`` (B,) added: N_red plus the candidate's block, then Cov ξ_t =
+                     allowed: BoolArray, reduced: _Reduced | None = None) -> FloatArray:
+    """(B, f) the best u95 of the features ``feats`` (their f columns, in order) in the
+    program ``order`` with one of ``cands`` (B,) added: N_red plus the candidate's block, then Cov ξ_t =
     N_ξξ⁻¹ + K_t Q K_tᵀ at the stations (and the candidate) that may measure them (``allowed``
     pairs), as E_tᵀ Q E_t with K_t placed on the spheres' unknowns (``_Screen.e``), through
     a Cholesky factor of N_red + α Z Zᵀ vectorised over the candidates (a pseudo-inverse where
@@ -252,12 +250,8 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     bi, ti = np.nonzero(use)
     st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
     prob.work += u.size
-    if compact:
-        out = np.full((len(cands), int(feats.sum())), np.inf)
-        np.minimum.at(out, (bi[st], (np.cumsum(feats) - 1)[f]), u)
-        return out
-    out = np.full((len(cands), len(feats)), np.inf)
-    np.minimum.at(out, (bi[st], f), u)
+    out = np.full((len(cands), int(feats.sum())), np.inf)
+    np.minimum.at(out, (bi[st], (np.cumsum(feats) - 1)[f]), u)
     return out
 
 
@@ -312,7 +306,7 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
             break
         cols = np.flatnonzero(fail)
         got = np.concatenate([_with_candidates(prob, screen, order, cands[a:a + CANDIDATE_CHUNK], fail,
-                                               allowed, compact=True, reduced=reduced)
+                                               allowed, reduced=reduced)
                               for a in range(0, len(cands), CANDIDATE_CHUNK)])
         got = np.minimum(best[cols][None], got)                                 # the failing features
         counts, excesses = _scores(prob, got, cols)
