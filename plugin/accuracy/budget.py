@@ -147,7 +147,7 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     loop = _Rounds(prob, solver, count_solver, allowed, impossible, held, budget, samples, seed,
                    verify_monte_carlo, early_stop, verify_monte_carlo and early_stop and defer_monte_carlo)
     loop.run(max_rounds)
-    best_run, allowed, rounds = loop.best_run, loop.allowed, loop.rounds
+    best_run, rounds = loop.best_run, loop.rounds
     bound, proven = loop.bound, loop.proven
     assert best_run is not None
     _, sol, order, fs, fail, assessed = best_run
@@ -156,8 +156,8 @@ def plan_with_budget(cell: Cell, inst: Instrument, conf: Configurations, vis: Vi
     met = (np.where(fs >= 0, assessed[0].feature_u95_mm, np.inf) <= target) & \
         ((np.where(fs >= 0, assessed[1].feature_u95_mm, np.inf) <= budget) | (not verify_monte_carlo))
     # held to the target, or exempted by a round (its pairs all dropped), and over in the program kept
-    fail = prob.seen & ~met & ~impossible & ~unshown
-    notes = _not_met_notes(prob, order, allowed, fail, first_best)
+    fail = held & ~met
+    notes = _not_met_notes(prob, order, fail, first_best)
     over.update({int(k): unshown_why[int(k)] for k in np.flatnonzero(unshown & ~met)})
     res = _result(prob, sol, order, fs, fail, over, best_achievable, rounds, bound, proven, assessed, notes)
     res.budget_mm = budget
@@ -425,7 +425,7 @@ def _chain_witness(prob: _Problem, allowed: BoolArray,
     return unshown, why, first_best
 
 
-def _not_met_notes(prob: _Problem, order: IntArray, allowed: BoolArray, unmet: BoolArray,
+def _not_met_notes(prob: _Problem, order: IntArray, unmet: BoolArray,
                    first_best: FloatArray | None) -> dict[int, str]:
     """Per feature achievable by its floor but not met: what it gets under the declared
     strategy (``chain``: also ``first_best``, its best figure measured by a first station,
