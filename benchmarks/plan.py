@@ -110,7 +110,9 @@ def plan_once(path: Path, out: Path) -> dict[str, Any]:
     vis = planned.timings["visibility_s"]
     return {
         "load_s": t_load, "visibility_s": vis, "solve_s": planned.timings["solve_s"],
-        **phases, "assemble_s": planned.timings["total_s"] - vis - planned.timings["solve_s"],
+        "prepare_s": planned.timings["prepare_s"],  # the working copy's checks, the on-part probe
+        **phases, "assemble_s": (planned.timings["total_s"] - planned.timings["prepare_s"] - vis
+                                 - planned.timings["solve_s"]),
         "export_s": t_export, "total_s": total, "total_over_visibility": total / vis,
         "cpu_total_s": time.process_time() - c0,      # all threads: read it on a shared machine
         "program": {"configurations": len(planned.configurations), "features": len(cell.features),

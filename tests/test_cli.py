@@ -450,6 +450,9 @@ def test_ctrl_c_while_solving_writes_the_best_program(tmp_path: Path) -> None:
     err = proc.stderr.read()
     assert proc.wait(timeout=120) == 3, err
     assert "Traceback" not in err
+    said = [line for line in err.splitlines() if line.startswith("lrplan: ")]  # the one line of exit 3
+    assert len(said) == 1 and said[0].startswith("lrplan: interrupted in the "), err
+    assert "the best program found so far is written (" in said[0], err
     from lrplan import exporters
 
     program = exporters.read(out)

@@ -10,10 +10,12 @@ formats a command reads and writes only. The Ctrl-C test sends a real SIGINT to 
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -140,6 +142,39 @@ def _before_the_first_line(stderr: str) -> bool:
             and stderr.rstrip().endswith("KeyboardInterrupt"))
 
 
+#: Python's report of an interrupt its import machinery took in a weakref callback (the module
+#: lock's ``cb``) and ignored: seen at 0.015 s, during the ``site`` import; the command then ran
+IGNORED_IN_IMPORTLIB = re.compile(
+    r"Exception ignored in: <function _get_module_lock\.<locals>\.cb at 0x[0-9a-f]+>\n"
+    r"Traceback \(most recent call last\):\n(  File \"<frozen importlib\._bootstrap>\", line \d+, in \w+\n)+"
+    r"KeyboardInterrupt: ?\n")
+
+
+def outcome(code: int, stdout: str, stderr: str) -> str:
+    """What a real Ctrl-C did to ``lrplan plan --json`` (exit ``code``, its output): one of the
+    start-up windows no Python code covers, or ``exit 0`` / ``exit 3`` with the one line
+    (assertion errors otherwise)."""
+    if code == -signal.SIGINT and not stderr:
+        return "before Python's handler"
+    if code == 1 and "init_import_site" in stderr:
+        return "Python's site import"
+    if _before_the_first_line(stderr):
+        return "the console script's import line"
+    if code == 1 and stderr.strip() == "KeyboardInterrupt":
+        # Python's own report of an interrupt with no frame to show: raised before the
+        # console script's first line ran (nothing of lrplan, nor of the script, had run)
+        return "before the console script's first frame"
+    ignored = IGNORED_IN_IMPORTLIB.match(stderr)
+    if ignored:  # the interrupt went into Python's import machinery: the command ran on
+        stderr = stderr[ignored.end():]
+    assert "Traceback" not in stderr, stderr
+    assert code in (0, 3), (code, stderr)
+    assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, stdout
+    lines = [line for line in stderr.splitlines() if line.startswith("lrplan:")]
+    assert (len(lines) == 1 and "interrupted" in lines[0]) if code == 3 else not lines, stderr
+    return f"exit {code}" + (" (the interrupt ignored in Python's import machinery)" if ignored else "")
+
+
 #: SIGINT this long after the command started (s): Python's start-up, the imports, the
 #: load, the visibility pass, the solve (a fixed list, not random times)
 DELAYS = (0.0, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.45, 0.6, 0.8, 1.0, 2.0)
@@ -161,27 +196,10 @@ def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tm
         time.sleep(delay)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=300)
-        code = proc.returncode
-        if code == -signal.SIGINT and not stderr:
-            seen.append((delay, "before Python's handler"))
-            continue
-        if code == 1 and "init_import_site" in stderr:
-            seen.append((delay, "Python's site import"))
-            continue
-        if _before_the_first_line(stderr):
-            seen.append((delay, "the console script's import line"))
-            continue
-        if code == 1 and stderr.strip() == "KeyboardInterrupt":
-            # Python's own report of an interrupt with no frame to show: raised before the
-            # console script's first line ran (nothing of lrplan, nor of the script, had run)
-            seen.append((delay, "before the console script's first frame"))
-            continue
-        assert "Traceback" not in stderr, (delay, stderr)
-        assert code in (0, 3), (delay, code, stderr)
-        assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, (delay, stdout)
-        lines = [line for line in stderr.splitlines() if line.startswith("lrplan:")]
-        assert (len(lines) == 1 and "interrupted" in lines[0]) if code == 3 else not lines, (delay, stderr)
-        seen.append((delay, f"exit {code}"))
+        try:
+            seen.append((delay, outcome(proc.returncode, stdout, stderr)))
+        except AssertionError as exc:
+            raise AssertionError(f"SIGINT {delay} s into the command: {exc}") from None
     # Python's start-up takes well under a second even on a loaded machine: lrplan had it then
     assert all(what.startswith("exit") for delay, what in seen if delay >= 1.0), seen
     if out.exists():  # a run that got to write: the whole program
@@ -190,29 +208,42 @@ def test_a_real_ctrl_c_at_any_instant_is_one_line_and_exit_3(cell_yaml: Path, tm
         assert exporters.read(out).n_stations == 4, seen
 
 
-def _import_swallowing_the_interrupt(args: object) -> int:
-    """A command whose lazy import of a C extension takes the Ctrl-C: the KeyboardInterrupt the
-    handler raises comes out as that import's ImportError, as numpy's C-extension import does
-    (``PyCapsule_Import could not import module "datetime"``, seen at 0.092 s into a plan)."""
-    from lrplan.app import cli
+#: what C code has turned a KeyboardInterrupt into: numpy's C-extension import (seen at 0.092 s
+#: into a plan) and numpy.fromfile inside numpy.load (seen at 0.423 s, the visibility cache)
+SWALLOWED = (ImportError('PyCapsule_Import could not import module "datetime"'),
+             TypeError("expected str, bytes or os.PathLike object, not BufferedReader"))
 
-    try:
-        cli._interrupt(signal.SIGINT, None)
-    except KeyboardInterrupt:
-        raise ImportError('PyCapsule_Import could not import module "datetime"') from None
-    return 0
+
+def _swallowing_the_interrupt(error: Exception) -> Callable[[object], int]:
+    """A command whose C code takes the Ctrl-C: the KeyboardInterrupt the handler raises comes
+    out as that code's own ``error``."""
+    def command(args: object) -> int:
+        from lrplan.app import cli
+
+        try:
+            cli._interrupt(signal.SIGINT, None)
+        except KeyboardInterrupt:
+            raise error from None
+        return 0
+    return command
 
 
 def _import_failing(args: object) -> int:
     raise ImportError("a module that is really missing")
 
 
+def _type_error(args: object) -> int:
+    raise TypeError("a real bug")
+
+
+@pytest.mark.parametrize("error", SWALLOWED, ids=["import", "fromfile"])
 @pytest.mark.parametrize("json_flag", [False, True])
-def test_a_ctrl_c_turned_into_an_import_error_is_the_interrupt(
-        json_flag: bool, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_ctrl_c_turned_into_another_error_is_the_interrupt(
+        json_flag: bool, error: Exception, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
     from lrplan.app import cli
 
-    monkeypatch.setattr(cli, "cmd_check", _import_swallowing_the_interrupt)
+    monkeypatch.setattr(cli, "cmd_check", _swallowing_the_interrupt(error))
     argv = ["check", "cell.yaml"] + (["--json"] if json_flag else [])
     before = signal.getsignal(signal.SIGINT)
     assert cli.main(argv) == 3
@@ -224,9 +255,11 @@ def test_a_ctrl_c_turned_into_an_import_error_is_the_interrupt(
     assert signal.getsignal(signal.SIGINT) is before              # the caller's handler is back
 
 
-def test_an_import_error_without_a_ctrl_c_is_not_an_interrupt(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("command, error", [(_import_failing, ImportError), (_type_error, TypeError)])
+def test_an_error_without_a_ctrl_c_is_not_an_interrupt(command: Callable[[object], int], error: type,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
     from lrplan.app import cli
 
-    monkeypatch.setattr(cli, "cmd_check", _import_failing)
-    with pytest.raises(ImportError, match="really missing"):
+    monkeypatch.setattr(cli, "cmd_check", command)
+    with pytest.raises(error):
         cli.main(["check", "cell.yaml"])

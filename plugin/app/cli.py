@@ -55,20 +55,24 @@ def _cycle_proof(solution: Any) -> dict[str, Any]:
     }
 
 
+def _proven_text(program: Any) -> str:
+    """The proof's figures in words, without why the search stopped."""
+    if program.stations_proven and program.cycle_time_proven:
+        return "proven optimal: stations minimal, cycle time shortest"
+    from .display import percent, seconds
+
+    stations = ("stations proven minimal" if program.stations_proven else
+                f"stations: bound {program.station_lower_bound}, gap "
+                f"{percent(program.station_gap)}")
+    cycle = ("cycle time proven shortest" if program.cycle_time_proven else
+             f"cycle time within {percent(program.cycle_gap, 1)} of its bound "
+             f"({seconds(program.cycle_lower_bound_s)} s)")
+    return f"{stations}; {cycle}"
+
+
 def proof_line(program: Any, stopped_in: str | None = None) -> str:
     """What is proven and what is not, in words ("stations proven minimal; cycle time …")."""
-    if program.stations_proven and program.cycle_time_proven:
-        text = "proven optimal: stations minimal, cycle time shortest"
-    else:
-        from .display import percent, seconds
-
-        stations = ("stations proven minimal" if program.stations_proven else
-                    f"stations: bound {program.station_lower_bound}, gap "
-                    f"{percent(program.station_gap)}")
-        cycle = ("cycle time proven shortest" if program.cycle_time_proven else
-                 f"cycle time within {percent(program.cycle_gap, 1)} of its bound "
-                 f"({seconds(program.cycle_lower_bound_s)} s)")
-        text = f"{stations}; {cycle}"
+    text = _proven_text(program)
     if program.status == "time_limit":
         text += f"; stopped by the time limit{' in the ' + stopped_in + ' phase' if stopped_in else ''}"
     elif program.status == "interrupted":
@@ -262,6 +266,11 @@ def _report(planned: Any, written: Sequence[str], args: argparse.Namespace, note
     if interrupted:
         summary["interrupted_while_writing"] = interrupted
     summary["exit_code"] = code
+    if not interrupted and planned.program.status in ("time_limit", "interrupted"):
+        # the one line on stderr of a stop with a program (docs/operations.md, "Interrupts"),
+        # with --json and --quiet too: exit 3 always says why on stderr
+        print(f"lrplan: {_stopped_line(planned.program, cycle.get('stopped_in'), bool(written))}",
+              file=sys.stderr)
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
@@ -272,6 +281,14 @@ def _report(planned: Any, written: Sequence[str], args: argparse.Namespace, note
                             stats.get("not_evaluable") or [])
         _print_written(written, args.command == "plan" and not interrupted, summary["run"])
     return code
+
+
+def _stopped_line(program: Any, stopped_in: str | None, written: bool) -> str:
+    """``interrupted in the cycle phase: the best program found so far is written (…)``."""
+    why = "interrupted" if program.status == "interrupted" else "stopped by the time limit"
+    where = f" in the {stopped_in} phase" if stopped_in else ""
+    kept = "the best program found so far is written" if written else "the best program found so far"
+    return f"{why}{where}: {kept} ({_proven_text(program)})"
 
 
 def _print_written(written: Sequence[str], hint_when_none: bool, run: str) -> None:
@@ -685,12 +702,14 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _interrupted_into(exc: Exception) -> bool:
-    """Whether ``exc`` stands for the Ctrl-C that arrived: the KeyboardInterrupt raised while
-    a C extension was being imported becomes that import's error (numpy's C-extension import
-    turns it into ``ImportError: PyCapsule_Import could not import module "datetime"``), so
-    it reaches the command as an ImportError; with a Ctrl-C on record it is the interrupt."""
-    return _CTRL_C.is_set() and isinstance(exc, ImportError)
+def _interrupted_into(exc: BaseException) -> bool:
+    """Whether ``exc`` stands for the Ctrl-C that arrived. The KeyboardInterrupt raised while C
+    code runs can come out of it as that code's own error: numpy's C-extension import turns it
+    into ``ImportError: PyCapsule_Import could not import module "datetime"``, and
+    ``numpy.fromfile`` (inside ``numpy.load``) into ``TypeError: expected str, bytes or
+    os.PathLike object, not BufferedReader`` when the interrupt lands in its file handling.
+    So any error after a Ctrl-C on record is taken as the interrupt: the user asked to stop."""
+    return _CTRL_C.is_set() and isinstance(exc, Exception)
 
 
 def _fail(args_json: bool, message: str, code: int, status: str = "error") -> int:
@@ -712,7 +731,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _main(argv, wants_json)
     except KeyboardInterrupt:  # while parsing or importing: nothing was written
         return _fail(wants_json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
-    except ImportError as exc:  # a Ctrl-C inside a C extension's import (_interrupted_into)
+    except Exception as exc:  # a Ctrl-C that C code turned into its own error (_interrupted_into)
         if not _interrupted_into(exc):
             raise
         return _fail(wants_json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
@@ -735,17 +754,20 @@ def _main(argv: Sequence[str] | None, wants_json: bool) -> int:
     )
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s", stream=sys.stderr)
     try:
-        return int(args.func(args))
+        try:
+            return int(args.func(args))
+        except Stopped:
+            raise
+        except Exception as exc:  # a Ctrl-C that C code turned into its own error (_interrupted_into)
+            if _interrupted_into(exc):
+                raise KeyboardInterrupt from exc
+            raise
     except LrplanError as exc:
         return _fail(args.json, str(exc), EXIT_USER)
     except Stopped as exc:
         status = "interrupted" if "interrupt" in str(exc) else "time_limit"
         return _fail(args.json, str(exc), EXIT_LIMIT, status)
     except KeyboardInterrupt:
-        return _fail(args.json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
-    except ImportError as exc:  # a Ctrl-C inside a C extension's import (_interrupted_into)
-        if not _interrupted_into(exc):
-            raise
         return _fail(args.json, "interrupted; nothing written", EXIT_LIMIT, "interrupted")
     except BrokenPipeError:  # `lrplan … --json | head`: the reader left; not an error
         # Python flushes stdout at exit: point it at devnull so that raises nothing more

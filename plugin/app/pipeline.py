@@ -299,15 +299,16 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
     start of adaptive sampling (:mod:`lrplan.sampling.adaptive`); stations off it are marked.
     """
     o = plan_settings(options)
+    t0 = time.perf_counter()  # the run's total counts the working copy's checks and on-part probe
     cell, moved = _prepared(cell, o)
+    timings: dict[str, float] = {"prepare_s": time.perf_counter() - t0}
     token: CancelToken | None = o["cancel"]
     progress = _guarded(o["progress"], token)
     if token is not None:
         token.check("planning")
     # what the time limit is read from; a cancelled token stops the solve as its time limit would
     clock = o["clock"] if token is None else token.clock(o["clock"])
-    timings: dict[str, float] = {}
-    t0, t0_limit = time.perf_counter(), clock()
+    t_vis, t0_limit = time.perf_counter(), clock()
     conf = grid(cell, n_z=o["n_z"], n_theta=o["n_theta"], z_step_mm=o["z_step_mm"],
                 theta_step_deg=o["theta_step_deg"])
     log.info("sampled %d configurations (%d z × %d θ)", len(conf), conf.n_z, conf.n_theta)
@@ -326,7 +327,7 @@ def run(cell: Cell, **options: Unpack[PlanOptions]) -> Planned:
         conf, vis = sampled.configurations, sampled.visibility
     else:
         vis = _visibility_reaching(cell, conf, o["engine"], vis_progress, moved)
-    timings["visibility_s"] = time.perf_counter() - t0
+    timings["visibility_s"] = time.perf_counter() - t_vis
     log.info("visibility done in %.2f s: %d of %d features covered by some configuration; solving",
              timings["visibility_s"], int(vis.coverage.any(axis=0).sum()), vis.coverage.shape[1])
     t1 = time.perf_counter()

@@ -113,6 +113,8 @@ def _first_hits(mesh: Any, origins: FloatArray,
 
 def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: float,
                max_angle_deg: float) -> OnPart:
+    from .surface import MeshSurface
+
     dist = np.full(len(p), np.inf)
     angle = np.full(len(p), 180.0)
     ok = np.zeros(len(p), dtype=bool)
@@ -125,7 +127,9 @@ def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: floa
         near = t <= 2 * PROBE_HEIGHT_MM
         rays, t, tris = rays[near], t[near], tris[near]
         dist[rays] = np.abs(t - PROBE_HEIGHT_MM)
-        cos = np.einsum("ij,ij->i", surface.face_normals[tris], n[rays])  # type: ignore[attr-defined]
+        normals = (surface.normals_of(tris) if isinstance(surface, MeshSurface)  # a few of its faces
+                   else surface.face_normals[tris])  # type: ignore[attr-defined]
+        cos = np.einsum("ij,ij->i", normals, n[rays])
         angle[rays] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
         ok = (dist <= tolerance_mm) & (angle <= max_angle_deg)
     return OnPart(ok, dist, angle)

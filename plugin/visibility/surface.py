@@ -75,6 +75,21 @@ class MeshSurface:
         padded[valid] = unit[valid]
         return padded
 
+    def normals_of(self, tris: NDArray[np.int64]) -> FloatArray:
+        """The unit normals (k, 3) of the faces ``tris``: rows of :attr:`face_normals`, bit for
+        bit (the same row-wise operations), without computing every face's (the on-part probe
+        reads a few thousand of a mesh's 700k)."""
+        if "face_normals" in self.__dict__:
+            out: FloatArray = self.face_normals[tris]
+            return out
+        if not len(tris):
+            return np.zeros((0, 3))
+        tri = self.vertices[self.faces[tris]]
+        v = tri[:, 1:, :] - tri[:, :2, :]
+        unit, valid = _unitize(np.cross(v[:, 0], v[:, 1]))
+        unit[~valid] = 0.0
+        return unit
+
     @cached_property
     def area_faces(self) -> FloatArray:
         out: FloatArray = np.sqrt((self.triangles_cross**2).sum(axis=1)) / 2.0
@@ -131,10 +146,11 @@ class MeshSurface:
         query = scene.run(((o - origin) * factor).astype(np.float32), d.astype(np.float32))
         rays = np.flatnonzero(query != -1)
         tris = np.asarray(query[rays], dtype=np.int64)
-        normals = self.face_normals[tris]
+        normals = self.normals_of(tris)
         along = _row_dot(d[rays], normals)
         valid = np.abs(along) > 1e-5
-        distance = np.divide(_row_dot(self.triangles[tris, 0, :] - o[rays], normals)[valid], along[valid])
+        corner = self.vertices[self.faces[tris, 0]]
+        distance = np.divide(_row_dot(corner - o[rays], normals)[valid], along[valid])
         locations = d[rays][valid] * distance.reshape((-1, 1))
         locations += o[rays][valid]
         return locations, rays[valid], tris[valid]
