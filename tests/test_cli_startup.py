@@ -156,8 +156,8 @@ def outcome(code: int, stdout: str, stderr: str) -> str:
     (assertion errors otherwise)."""
     if code == -signal.SIGINT and not stderr:
         return "before Python's handler"
-    if code == 1 and "init_import_site" in stderr:
-        return "Python's site import"
+    if code == 1 and "Fatal Python error: init_" in stderr:  # init_sys_streams, init_import_site
+        return "Python's initialisation (its streams, its site import)"
     if _before_the_first_line(stderr):
         return "the console script's import line"
     if code == 1 and stderr.strip() == "KeyboardInterrupt":
@@ -263,3 +263,35 @@ def test_an_error_without_a_ctrl_c_is_not_an_interrupt(command: Callable[[object
     monkeypatch.setattr(cli, "cmd_check", command)
     with pytest.raises(error):
         cli.main(["check", "cell.yaml"])
+
+
+class _DroppingTheInterrupt:
+    """Deleted, it takes the Ctrl-C where Python cannot raise it (as importlib's module lock
+    callback does): the handler's KeyboardInterrupt is reported "ignored" and dropped."""
+
+    def __del__(self) -> None:
+        from lrplan.app import cli
+
+        cli._interrupt(signal.SIGINT, None)
+
+
+def _command_whose_interrupt_is_dropped(args: object) -> int:
+    _DroppingTheInterrupt()  # deleted at once
+    for _ in range(1000):  # the rest of a command: many instructions where Python can raise
+        time.sleep(0.001)
+    return 0
+
+
+@pytest.mark.parametrize("json_flag", [False, True])
+def test_an_interrupt_python_drops_is_raised_again(json_flag: bool, monkeypatch: pytest.MonkeyPatch,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """Without the command's unraisable hook the Ctrl-C is lost: "Exception ignored" on
+    stderr and the command runs on to exit 0."""
+    from lrplan.app import cli
+
+    monkeypatch.setattr(cli, "cmd_check", _command_whose_interrupt_is_dropped)
+    hook = sys.unraisablehook
+    assert cli.main(["check", "cell.yaml"] + (["--json"] if json_flag else [])) == 3
+    captured = capsys.readouterr()
+    assert captured.err.strip() == "lrplan: interrupted; nothing written", captured.err
+    assert sys.unraisablehook is hook                              # the caller's hook is back

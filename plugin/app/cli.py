@@ -702,6 +702,25 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def _dropped_interrupt(unraisable: Any) -> None:
+    """``sys.unraisablehook`` while the command runs. The KeyboardInterrupt its handler raises
+    can land where Python cannot raise it (the module lock's weakref callback in importlib,
+    a C callback) and be reported as "Exception ignored" and dropped: the Ctrl-C would be
+    lost (seen at 0.98 s into a plan under load: the plan ran on and exited 0). So a dropped
+    interrupt is not printed but raised again, as a new SIGINT to the command's handler, from
+    a thread: the main thread takes it once it has left the callback (a SIGINT sent from
+    here would be raised inside this hook, and dropped again; one dropped again comes back
+    here). Every other report goes to Python's hook."""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        if threading.current_thread() is threading.main_thread():
+            import _thread
+
+            signal.signal(signal.SIGINT, _interrupt)
+            _thread.start_new_thread(_thread.interrupt_main, ())  # not threading's: it waits
+            return
+    sys.__unraisablehook__(unraisable)
+
+
 def _interrupted_into(exc: BaseException) -> bool:
     """Whether ``exc`` stands for the Ctrl-C that arrived. The KeyboardInterrupt raised while C
     code runs can come out of it as that code's own error: numpy's C-extension import turns it
@@ -725,6 +744,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """The ``lrplan`` command; returns its exit code (never raises, never a traceback)."""
     on_main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, _interrupt) if on_main else None  # first: Ctrl-C at any instant
+    hook = sys.unraisablehook
+    if on_main:
+        sys.unraisablehook = _dropped_interrupt
     wants_json = "--json" in (sys.argv[1:] if argv is None else argv)
     _CTRL_C.clear()
     try:
@@ -738,6 +760,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if on_main:  # a real command ends here: a late Ctrl-C (interpreter shutdown) is ignored
             signal.signal(signal.SIGINT, signal.SIG_IGN if argv is None else previous)
+            sys.unraisablehook = hook
 
 
 def _main(argv: Sequence[str] | None, wants_json: bool) -> int:
