@@ -11,7 +11,9 @@ command ~0.6 s (it imports scipy.spatial and more), this module only numpy and e
 The intersector, as trimesh's: the vertices are shifted to their minimum corner and scaled
 by 100 / (the diagonal of the referenced vertices' box), cast in float32 on an embreex scene
 of default flags, and each hit's location is the ray's intersection with its triangle's
-plane in float64 (rays nearly parallel to that plane, |d·n| ≤ 1e-5, are dropped).
+plane in float64 (rays nearly parallel to that plane, |d·n| ≤ 1e-5, are dropped). One
+difference: the scene is built at Embree's LOW quality (:data:`PROBE_BUILD_QUALITY`), which
+can pick the other of two triangles met at the same distance.
 """
 
 from __future__ import annotations
@@ -24,8 +26,14 @@ from numpy.typing import NDArray
 
 from ..arrays import FloatArray
 
-#: Embree's default build quality (RTC_BUILD_QUALITY_MEDIUM), what embreex's scenes get
-EMBREE_DEFAULT_QUALITY = 1
+#: the probe's Embree build quality: RTC_BUILD_QUALITY_LOW (a Morton build), not the
+#: default MEDIUM (SAH) of embreex's scenes. The probe casts one ray a target (a few thousand)
+#: into a mesh of up to ~700k triangles, so the build is its cost: LOW builds the industrial
+#: example's skin panel (717k triangles) 2.4 × faster (0.31 against 0.76 s under load) and
+#: finds the same first hits (same distances and angles on its 1,687 targets). The build
+#: changes which triangle a ray meets only where two are met at the same distance (a ray
+#: through a shared edge).
+PROBE_BUILD_QUALITY = 0
 #: trimesh's zero (``trimesh.util.TOL_ZERO``): shorter vectors are not unitized
 TOL_ZERO = float(np.finfo(np.float64).resolution * 100)
 
@@ -108,7 +116,7 @@ class MeshSurface:
 
     def _embree(self) -> tuple[Any, FloatArray, float]:
         """(embreex scene, origin, factor): the mesh shifted and scaled as trimesh does, in
-        float32, on a scene of default flags and build quality. Its buffers are shared
+        float32, on a scene of default flags (build quality PROBE_BUILD_QUALITY). Its buffers are shared
         with Embree through ctypes (:class:`~.raycast._EmbreeC`: embreex's own copy takes
         ~0.55 s CPU for 700k triangles), else copied by embreex."""
         if self._scene is None:
@@ -127,7 +135,7 @@ class MeshSurface:
                 buffer = np.zeros(3 * len(scaled) + 4, np.float32)   # Embree reads 16 bytes a vertex
                 buffer[:3 * len(scaled)] = scaled.reshape(-1)
                 index = np.ascontiguousarray(self.faces, dtype=np.uint32)
-                lib.build(handles[0], handles[1], buffer, len(scaled), index, EMBREE_DEFAULT_QUALITY)
+                lib.build(handles[0], handles[1], buffer, len(scaled), index, PROBE_BUILD_QUALITY)
                 scene.is_committed = 1
                 self._buffers = (buffer, index)  # kept alive with the scene: Embree reads them
             else:
