@@ -149,6 +149,12 @@ IGNORED_IN_IMPORTLIB = re.compile(
     r"Traceback \(most recent call last\):\n(  File \"<frozen importlib\._bootstrap>\", line \d+, in \w+\n)+"
     r"KeyboardInterrupt: ?\n")
 
+#: Python's ``site`` reporting the interrupt as an error in a ``.pth`` line (an editable
+#: install's import finder, turned into a RuntimeError by ``__set_name__``), then going on:
+#: seen at 0.074 s under load; the command then ran
+PTH_LINE_FAILED = re.compile(r"Error processing line \d+ of [^\n]*\.pth:\n.*?\nRemainder of file ignored\n",
+                             re.S)
+
 
 def outcome(code: int, stdout: str, stderr: str) -> str:
     """What a real Ctrl-C did to ``lrplan plan --json`` (exit ``code``, its output): one of the
@@ -164,15 +170,16 @@ def outcome(code: int, stdout: str, stderr: str) -> str:
         # Python's own report of an interrupt with no frame to show: raised before the
         # console script's first line ran (nothing of lrplan, nor of the script, had run)
         return "before the console script's first frame"
-    ignored = IGNORED_IN_IMPORTLIB.match(stderr)
-    if ignored:  # the interrupt went into Python's import machinery: the command ran on
+    ignored = IGNORED_IN_IMPORTLIB.match(stderr) or PTH_LINE_FAILED.match(stderr)
+    if ignored:  # the interrupt went into Python's start-up and was reported there: the command ran on
+        assert "lrplan_command.py" not in ignored.group(0) and "/plugin/" not in ignored.group(0), stderr
         stderr = stderr[ignored.end():]
     assert "Traceback" not in stderr, stderr
     assert code in (0, 3), (code, stderr)
     assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, stdout
     lines = [line for line in stderr.splitlines() if line.startswith("lrplan:")]
     assert (len(lines) == 1 and "interrupted" in lines[0]) if code == 3 else not lines, stderr
-    return f"exit {code}" + (" (the interrupt ignored in Python's import machinery)" if ignored else "")
+    return f"exit {code}" + (" (the interrupt reported and dropped by Python's start-up)" if ignored else "")
 
 
 #: SIGINT this long after the command started (s): Python's start-up, the imports, the
