@@ -5,7 +5,8 @@ features, 10,836 configurations at 10 mm × 10°, ~733k triangles), the packaged
 cell, and a one-feature cell (the demo cell with its first feature only); ``--family``
 adds the many-station family (:mod:`family`: nacelle skin, wing-rib bay, door surround,
 900 features each, 17–26 stations) at 100 mm × 15° (624 configurations) and at
-10 mm × 9° (10,040 configurations), ``--fine`` the industrial example's uniform
+10 mm × 9° (10,040 configurations; ``--family-seed N``: the family's other parts and
+posts), ``--fine`` the industrial example's uniform
 2 mm × 1° grid (540,360 configurations, one run, with the process's peak RSS). Each is
 written once as a YAML cell (not timed), then planned ``--runs`` times exactly as
 ``lrplan plan CELL -o program.lrp.xml -o program.json`` does it (in process, so the
@@ -36,7 +37,7 @@ and the command one after the other, so a change of the machine's load touches a
 alike.
 
     python benchmarks/plan.py [--json] [--runs 3] [--cells industrial demo one_feature]
-                              [--family] [--fine] [--no-cli] [--no-warm]
+                              [--family] [--family-seed N] [--fine] [--no-cli] [--no-warm]
 """
 
 from __future__ import annotations
@@ -63,8 +64,9 @@ FAMILY = {f"{shape}{suffix}": (shape, steps) for shape in ("nacelle", "rib_bay",
 FINE = "industrial_2x1"
 
 
-def write_cell(name: str, folder: Path) -> Path:
-    """The benchmark cell ``name`` as a YAML cell file in ``folder``."""
+def write_cell(name: str, folder: Path, family_seed: int = 0) -> Path:
+    """The benchmark cell ``name`` as a YAML cell file in ``folder`` (a family cell of the
+    family's ``family_seed``: other parts and posts of the same shapes)."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))  # the example-cell generator
     from example_cells import generate_cell
     from lrplan.app.example import example_cell
@@ -84,8 +86,8 @@ def write_cell(name: str, folder: Path) -> Path:
         from family import FEATURES, family_cell  # benchmarks/family.py
 
         shape, (z_step, theta_step) = FAMILY[name]
-        cell = family_cell(shape, 0, features=FEATURES, z_step_mm=z_step, theta_step_deg=theta_step)
-        cell.name = f"{cell.name}-{name}"
+        cell = family_cell(shape, family_seed, features=FEATURES, z_step_mm=z_step, theta_step_deg=theta_step)
+        cell.name = f"{cell.name}-{name}" + (f"-seed{family_seed}" if family_seed else "")
     else:
         raise SystemExit(f"unknown cell {name!r}: choose from {', '.join(CELLS)}")
     return Path(write_yaml(cell, folder / name))
@@ -138,8 +140,9 @@ def forget_caches() -> None:
                 clear()
 
 
-def bench_cell(name: str, folder: Path, runs: int, cli: bool = True, warm: bool = True) -> dict[str, Any]:
-    path = write_cell(name, folder)
+def bench_cell(name: str, folder: Path, runs: int, cli: bool = True, warm: bool = True,
+               family_seed: int = 0) -> dict[str, Any]:
+    path = write_cell(name, folder, family_seed)
     out = folder / f"{name}-out"
     out.mkdir(exist_ok=True)
     results, warms, walls, cpus = [], [], [], []
@@ -230,18 +233,21 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=3, help="runs per cell (median)")
     ap.add_argument("--cells", nargs="+", default=list(CELLS), choices=[*CELLS, *FAMILY, FINE])
     ap.add_argument("--family", action="store_true", help="add the many-station family's cells")
+    ap.add_argument("--family-seed", type=int, default=0,
+                    help="the family's seed (other parts and sphere posts of the same shapes; default 0)")
     ap.add_argument("--fine", action="store_true", help="add the industrial 2 mm × 1° grid (one run)")
     ap.add_argument("--no-cli", action="store_true", help="skip the command's wall time (cli_wall_s)")
     ap.add_argument("--no-warm", action="store_true", help="skip the warm plans (total_warm_s, ...)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stderr)
-    result: dict[str, Any] = {"benchmark": "plan", "runs": args.runs, "baseline_sort_s": baseline_s()}
+    result: dict[str, Any] = {"benchmark": "plan", "runs": args.runs, "family_seed": args.family_seed,
+                              "baseline_sort_s": baseline_s()}
     if not args.no_cli:
         result["cli_bytecode_modules"] = compile_bytecode()
     cells = list(args.cells) + (list(FAMILY) if args.family else [])
     with tempfile.TemporaryDirectory() as tmp:
-        result["cells"] = [bench_cell(c, Path(tmp), args.runs, not args.no_cli, not args.no_warm)
-                           for c in cells]
+        result["cells"] = [bench_cell(c, Path(tmp), args.runs, not args.no_cli, not args.no_warm,
+                                      args.family_seed) for c in cells]
         if args.fine:
             fine = bench_cell(FINE, Path(tmp), 1, cli=False, warm=False)
             fine["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
