@@ -34,7 +34,10 @@ from .bits import bit_count
 
 MAX_NODES = 2000       # candidate configurations with an n × n travel matrix
 MAX_BLOCK_NODES = 20_000   # with travel computed a block at a time (see chain_floor)
-MAX_FEATURES = 10      # tracked features (2^10 feature subsets at most)
+# tracked features: the (state, configuration) cap (MAX_CELLS) and the work limit bind first
+# on the 624-configuration family (11–14 features); 10, the cap until 2026-12-22, stopped
+# every coarse cell of seeds 0–3 first, with bounds up to 12 s lower (docs/performance.md)
+MAX_FEATURES = 16
 MAX_CELLS = 4_000_000  # (features, union) states × configurations of one programme (~64 MB)
 MAX_SPHERES = 48       # the union and the feature subset share one int64 key
 WORK_PER_NODE = 5_000  # DP transitions per candidate configuration (see work_limit)
