@@ -74,11 +74,12 @@ MAX_SWAP_ROWS = 2000
 SEARCH_ORDERS_PER_M3 = 600
 POLISH_ORDERS_PER_M3 = 30
 SCREEN_EXACT_STATES = 12 << 12   # candidate sets of ≤ 12 stations are ordered exactly (Held-Karp)
-# candidate sets along the tour bound's path (cycle._guided) up to this many stations:
-# Held-Karp's range, where the set it ends with is ordered exactly; beyond, each set costs
-# a polish and the final one a full local search (the 624-configuration nacelle's 26
-# stations: 0.6 s CPU more for 1446.5 -> 1433.25 s, its gap 1.05 % already met)
-GUIDED_MAX_STATIONS = 20
+# candidate sets along the tour bound's path (cycle._guided) up to this many stations.
+# Beyond Held-Karp's range (20) each set costs a polish and the final one a full local
+# search: 0.1-0.5 s CPU a cell on the family's 21-28-station cells of seeds 0-3, for
+# programs 1.5-25.5 s shorter a cycle (seed 2 rib bay, 21 stations: 1365.75 -> 1340.25 s,
+# gap 2.51 -> 0.65 %; seed 0 nacelle, 26: 1446.5 -> 1433.25 s). 20 until 2026-12-22.
+GUIDED_MAX_STATIONS = 32
 # the bound split by calibration runs a second tour bound, on fewer rows, with this many
 # times the work of one (chainfloor.work_limit of its rows): on the fine rib bay 1 gives
 # 136.725 s, 2 gives 138.825 s (the gap 2.05 % -> 1.88 %)
