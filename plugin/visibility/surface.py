@@ -11,9 +11,7 @@ command ~0.6 s (it imports scipy.spatial and more), this module only numpy and e
 The intersector, as trimesh's: the vertices are shifted to their minimum corner and scaled
 by 100 / (the diagonal of the referenced vertices' box), cast in float32 on an embreex scene
 of default flags, and each hit's location is the ray's intersection with its triangle's
-plane in float64 (rays nearly parallel to that plane, |d·n| ≤ 1e-5, are dropped). One
-difference: the scene is built at Embree's LOW quality (:data:`PROBE_BUILD_QUALITY`), which
-can pick the other of two triangles met at the same distance.
+plane in float64 (rays nearly parallel to that plane, |d·n| ≤ 1e-5, are dropped).
 """
 
 from __future__ import annotations
@@ -26,14 +24,12 @@ from numpy.typing import NDArray
 
 from ..arrays import FloatArray
 
-#: the probe's Embree build quality: RTC_BUILD_QUALITY_LOW (a Morton build), not the
-#: default MEDIUM (SAH) of embreex's scenes. The probe casts one ray a target (a few thousand)
-#: into a mesh of up to ~700k triangles, so the build is its cost: LOW builds the industrial
-#: example's skin panel (717k triangles) 2.4 × faster (0.31 against 0.76 s under load) and
-#: finds the same first hits (same distances and angles on its 1,687 targets). The build
-#: changes which triangle a ray meets only where two are met at the same distance (a ray
-#: through a shared edge).
-PROBE_BUILD_QUALITY = 0
+#: the probe's Embree build quality: RTC_BUILD_QUALITY_MEDIUM, embreex's default (what
+#: trimesh's intersector gets). LOW (a Morton build) builds the industrial example's skin
+#: panel (717k triangles) 2.4 × faster, with the same hits on its 1,687 targets, but on a
+#: FreeCAD-tessellated part (tests/test_hosts.py, the picked faces) it gave a face's target
+#: another first hit: that feature went unreached. Tried on 2026-12-22 and dropped.
+PROBE_BUILD_QUALITY = 1
 #: trimesh's zero (``trimesh.util.TOL_ZERO``): shorter vectors are not unitized
 TOL_ZERO = float(np.finfo(np.float64).resolution * 100)
 
