@@ -142,18 +142,30 @@ def _before_the_first_line(stderr: str) -> bool:
             and stderr.rstrip().endswith("KeyboardInterrupt"))
 
 
-#: Python's report of an interrupt its import machinery took in a weakref callback (the module
-#: lock's ``cb``) and ignored: seen at 0.015 s, during the ``site`` import; the command then ran
-IGNORED_IN_IMPORTLIB = re.compile(
-    r"Exception ignored in: <function _get_module_lock\.<locals>\.cb at 0x[0-9a-f]+>\n"
-    r"Traceback \(most recent call last\):\n(  File \"<frozen importlib\._bootstrap>\", line \d+, in \w+\n)+"
-    r"KeyboardInterrupt: ?\n")
+#: the end of a report Python's start-up prints when an interrupt lands in it and goes on:
+#: "Exception ignored in: <function _get_module_lock.<locals>.cb …>" (importlib's module
+#: lock, seen at 0.015 s), "Error processing line 1 of …pth: … Remainder of file ignored"
+#: (site, an editable install's finder, 0.074 s), "Failed checking if argv[0] is an import
+#: path entry" (zipimport, 0.078 s); the command then runs
+STARTUP_REPORT_END = re.compile(r"^(KeyboardInterrupt(: ?)?|Remainder of file ignored)\n", re.M)
+#: where lrplan's own code lives: a frame there is lrplan's, never Python's start-up
+OWN_CODE = tuple(str(Path(__file__).resolve().parents[1] / d) for d in ("plugin", "importers", "exporters"))
 
-#: Python's ``site`` reporting the interrupt as an error in a ``.pth`` line (an editable
-#: install's import finder, turned into a RuntimeError by ``__set_name__``), then going on:
-#: seen at 0.074 s under load; the command then ran
-PTH_LINE_FAILED = re.compile(r"Error processing line \d+ of [^\n]*\.pth:\n.*?\nRemainder of file ignored\n",
-                             re.S)
+
+def _shows_lrplan(text: str) -> bool:
+    """Whether ``text`` (stderr) shows lrplan at work: a line of its own, or a frame of its code."""
+    frames = re.findall(r'File "([^"]+)"', text)
+    return "lrplan:" in text or any(f.startswith(OWN_CODE) or f.endswith("lrplan_command.py")
+                                    or "/site-packages/lrplan/" in f for f in frames)
+
+
+def _startup_report(stderr: str) -> int:
+    """The length of a leading report of Python's own start-up (``STARTUP_REPORT_END``)
+    that shows no frame of lrplan's code (0 when there is none)."""
+    ends = [m.end() for m in STARTUP_REPORT_END.finditer(stderr)]
+    if not ends or _shows_lrplan(stderr[:ends[-1]]):
+        return 0
+    return ends[-1]
 
 
 def outcome(code: int, stdout: str, stderr: str) -> str:
@@ -170,10 +182,14 @@ def outcome(code: int, stdout: str, stderr: str) -> str:
         # Python's own report of an interrupt with no frame to show: raised before the
         # console script's first line ran (nothing of lrplan, nor of the script, had run)
         return "before the console script's first frame"
-    ignored = IGNORED_IN_IMPORTLIB.match(stderr) or PTH_LINE_FAILED.match(stderr)
+    if code == 1 and "KeyboardInterrupt" in stderr and not _shows_lrplan(stderr):
+        # any other report of Python's start-up that ended it: no frame of lrplan's code, no
+        # line of lrplan's (the console script's import through the editable install's
+        # finder, seen at 0.075 s at load 8)
+        return "Python's start-up, before lrplan's first line"
+    ignored = _startup_report(stderr)
     if ignored:  # the interrupt went into Python's start-up and was reported there: the command ran on
-        assert "lrplan_command.py" not in ignored.group(0) and "/plugin/" not in ignored.group(0), stderr
-        stderr = stderr[ignored.end():]
+        stderr = stderr[ignored:]
     assert "Traceback" not in stderr, stderr
     assert code in (0, 3), (code, stderr)
     assert len(stdout.splitlines()) == 1 and json.loads(stdout)["exit_code"] == code, stdout
