@@ -146,25 +146,24 @@ def is_metric(travel: FloatArray) -> bool:
     return bool((d[:, None, :] <= d[:, :, None] + d[None, :, :] + tol).all())
 
 
-def _rest(back: FloatArray, twice_far: FloatArray) -> FloatArray:
-    """The least travel still to come after a state ending at each k (held_karp's bound)."""
-    out: FloatArray = np.maximum(back[None, :], twice_far - back[None, :])
-    return out
-
-
-def _farthest(back: FloatArray) -> FloatArray:
-    """far[S] = max over r ∈ S of d(r, home), for every subset S of the n stations (held_karp's
-    bound: from (B, k) the rest of a tour reaches the farthest r ∉ B and comes home,
-    ≥ d(k, r) + d(r, home) ≥ max(d(k, home), 2 · far[B̄] − d(k, home)); a metric:
-    d(k, r) ≥ d(r, home) − d(k, home))."""
-    far = np.zeros(1 << back.size)
-    for b in range(back.size):
-        np.maximum(far[:1 << b], back[b], out=far[1 << b:1 << (b + 1)])
-    return far
+def _subset_max_halves(v: FloatArray, a: int) -> tuple[FloatArray, FloatArray]:
+    """For v (n, n): lo[S, i] = max over r ∈ S of v[i, r], S a subset of stations 0..a−1 (its
+    mask), and hi[S, i] the same over stations a..n−1 (mask bits a.. shifted down); −∞ for the
+    empty set. The max over any subset B is max(lo[B & (2^a − 1)], hi[B >> a]): two tables of
+    2^a and 2^(n−a) rows (n = 19: 1,024 + 512) instead of one of 2^n."""
+    n = v.shape[0]
+    tables = []
+    for start, stop in ((0, a), (a, n)):
+        t = np.full((1 << (stop - start), n), -np.inf)
+        for j in range(stop - start):
+            np.maximum(t[:1 << j], v[:, start + j][None, :], out=t[1 << j: 2 << j])
+        tables.append(t)
+    return tables[0], tables[1]
 
 
 def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
-              deadline: float | None = None, upper_s: float = np.inf) -> tuple[IntArray, float] | None:
+              deadline: float | None = None, upper_s: float = np.inf,
+              stats: dict[str, int] | None = None) -> tuple[IntArray, float] | None:
     """Algorithm 1: the shortest order under the N_s rule, exactly.
 
     Returns (order, travel_s), or None when no order is feasible. Raises TimeoutError
@@ -175,57 +174,75 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     |S(i) ∩ ∪_{k∈B} S(k)| < N_s. The order is recovered from φ itself (the argmin
     is recomputed along the optimal path), so no parent table is stored.
 
-    ``upper_s``: the travel of a known feasible order. On a metric travel matrix a state
-    with φ(B, k) + d(k, home) above it (plus a 1e-7 relative slack) lies on no shortest
-    order, nor does any state it leads to, and is dropped: every state on a shortest
-    order, and every predecessor an argmin can pick there, keeps its value, so the order
-    and travel returned are the same as without it, with fewer states pushed.
+    ``upper_s``: the travel of a known feasible order. On a metric travel matrix the rest of
+    a tour from a state (B, k) — through every station r ∉ B, then home — is at least
+    max over r ∉ B of d(k, r) + d(r, home) (the triangle inequality on the legs from k to r
+    and from r home), and at least d(k, home); a state whose φ plus that bound is above
+    ``upper_s`` (plus a 1e-7 relative slack) lies on no shortest order, nor does any state it
+    leads to, and is dropped. Every state on a shortest order, and every predecessor an
+    argmin can pick there (it lies on a shortest order too), keeps its value, so the order
+    and travel returned are the same as without the bound, with fewer states pushed.
 
-    Only the subsets some push reached are pushed on (a frontier per layer, not the layer's
-    C(n, L) subsets, of which 4–36 % are alive on the family's 17–19-station sets).
+    Only the subsets some push reached are pushed on (a frontier per layer, ascending), and
+    φ is kept for those only (one (frontier, n) table per layer, no 2^n × n table); the
+    tables of subsets (sphere unions, the bound's maxima) are kept per half of the stations.
+    ``stats`` (optional): gets "rows" (frontier subsets pushed) and "states" (states kept).
     """
     n = masks.shape[0]
-    n_states = 1 << n
+    full = (1 << n) - 1
     d = np.asarray(travel, dtype=np.float64)
     d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
     back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
     limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) if np.isfinite(upper_s) and is_metric(d) else np.inf
-    far = _farthest(back) if np.isfinite(limit) else np.zeros(0)
+    bounded = bool(np.isfinite(limit))
+    a = (n + 1) // 2                              # subset masks split: bits < a, bits ≥ a
+    low = (1 << a) - 1
+    # sphere union of a subset: the union of its two halves' unions
+    union_lo, union_hi = subset_or(masks[:a]), subset_or(masks[a:])
+    if bounded:
+        v = d_out + back[None, :]                 # v[i, r] = d(i, r) + d(r, home)
+        np.fill_diagonal(v, back)                 # r = i: the rest from i ends at home
+        rest_lo, rest_hi = _subset_max_halves(v, a)
 
-    # Sphere union of every subset: union[B + 2^b] = union[B] | S(b) for B < 2^b.
-    union = subset_or(masks)
+    def rest_of(prev: IntArray) -> FloatArray:
+        """(m, n): the bound on the travel still to come after the state (prev ∪ {i}, i),
+        a max over the stations not in prev (i among them: v[i, i] = d(i, home))."""
+        left = full ^ prev
+        out: FloatArray = np.maximum(rest_lo[left & low], rest_hi[left >> a])
+        return out
 
-    phi = np.full((n_states, n), np.inf)
-    phi_flat = phi.reshape(-1)
     singles = np.flatnonzero(popcount(masks) >= n_s)
-    phi[np.left_shift(1, singles), singles] = d[0, singles + 1]
-
+    frontier = np.left_shift(np.int64(1), singles)          # ascending, as every layer
+    table = np.full((singles.size, n), np.inf)
+    table[np.arange(singles.size), singles] = d[0, singles + 1]
+    layers = [(frontier, table)]       # layers[L - 1]: the subsets of L stations reached, φ
     bits = np.left_shift(np.int64(1), np.arange(n, dtype=np.int64))
-    cols = np.arange(n, dtype=np.int64)
     best = np.empty((_CHUNK_ROWS, n))
     step = np.empty((_CHUNK_ROWS, n))
-    # Only the subsets a push reached are pushed on (ascending, as a layer is): the rest of
-    # the layer is ∞ or beyond upper_s, and its rows would be dropped as dead
-    frontier = np.left_shift(np.int64(1), singles)
-    reached = np.zeros(n_states, dtype=bool)
+    reached = np.zeros(full + 1, dtype=bool)
+    pushed, kept = 0, int(singles.size)
     for layer in range(1, n):
         if deadline is not None and time.perf_counter() > deadline:
             raise TimeoutError
+        subs: list[IntArray] = []
+        cols: list[IntArray] = []
+        vals: list[FloatArray] = []
         for c0 in range(0, frontier.size, _CHUNK_ROWS):
             prev = frontier[c0: c0 + _CHUNK_ROWS]
-            rows = phi[prev]
-            rest = _rest(back, 2.0 * far[(n_states - 1) ^ prev][:, None]) if np.isfinite(limit) else back
+            rows = table[c0: c0 + _CHUNK_ROWS]
+            rest = rest_of(prev) if bounded else back[None, :]
             if layer == 1:
                 # the single stations were set unchecked: those that break the rule or cannot
-                # beat upper_s go (a state a push wrote passed that test with a larger rest:
-                # far over a superset of what is left)
-                alive = (rows + rest <= limit).any(axis=1) if np.isfinite(limit) else \
+                # beat upper_s go (a state a push wrote passed that test with a bound over a
+                # superset of what is left: the stations not in B, i among them)
+                alive = (rows + np.maximum(rest, back[None, :]) <= limit).any(axis=1) if bounded else \
                     np.isfinite(rows).any(axis=1)
                 prev, rows = prev[alive], rows[alive]
-                rest = rest[alive] if np.isfinite(limit) else rest
+                rest = rest[alive] if bounded else rest
             m = prev.size
             if m == 0:
                 continue
+            pushed += m
             # min-plus product rows ⊗ d, one k at a time (cache-sized, no (m, n, n) tensor),
             # over the k some row of the chunk holds (an all-∞ column changes no minimum)
             out, tmp = best[:m], step[:m]
@@ -235,19 +252,33 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
                 np.minimum(out, tmp, out=out)
             ok = (prev[:, None] & bits[None, :]) == 0           # i not yet in B
             if n_s > 0:
-                common = popcount(union[prev][:, None, :] & masks[None, :, :])
-                ok &= common >= n_s
-            # the state (B ∪ {i}, i) has B's bound: its rest still covers B̄ ∖ {i}, and at
-            # r = i the bound is d(i, home), which that rest has too
-            ok &= (out + rest <= limit) if np.isfinite(limit) else (out < np.inf)
-            subset = prev[:, None] | bits[None, :]
-            phi_flat[(subset * n + cols[None, :])[ok]] = out[ok]
-            reached[subset[ok]] = True
+                union = union_lo[prev & low] | union_hi[prev >> a]
+                ok &= popcount(union[:, None, :] & masks[None, :, :]) >= n_s
+            ok &= (out + rest <= limit) if bounded else (out < np.inf)
+            r, c = np.nonzero(ok)
+            sub = prev[r] | bits[c]
+            subs.append(sub)
+            cols.append(c)
+            vals.append(out[r, c])
+            reached[sub] = True
         frontier = np.flatnonzero(reached)
         reached[frontier] = False
+        table = np.full((frontier.size, n), np.inf)
+        if subs:
+            sub = np.concatenate(subs)
+            kept += sub.size
+            table[np.searchsorted(frontier, sub), np.concatenate(cols)] = np.concatenate(vals)
+        layers.append((frontier, table))
+    if stats is not None:
+        stats.update({"rows": pushed, "states": kept})
 
-    full = n_states - 1
-    total = phi[full] + d[1:, 0]
+    def phi(mask: int) -> FloatArray:
+        """φ(mask, ·): its layer's row, ∞ where no push reached it."""
+        fr, tb = layers[mask.bit_count() - 1]
+        p = int(np.searchsorted(fr, mask))
+        return tb[p] if p < fr.size and int(fr[p]) == mask else np.full(n, np.inf)
+
+    total = phi(full) + back
     last = int(np.argmin(total))
     if not np.isfinite(total[last]):
         return None
@@ -257,7 +288,7 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
         order[t] = i
         mask ^= 1 << i
         # same float sums as in the DP, so the argmin is a predecessor on an optimal path
-        i = int(np.argmin(phi[mask] + d_out[:, i]))
+        i = int(np.argmin(phi(mask) + d_out[:, i]))
     order[0] = i
     return order, float(total[last])
 
