@@ -362,6 +362,68 @@ def test_held_karp_bounded_by_a_known_order_gives_the_same_order() -> None:
     assert checked >= 30  # the pruning really ran on many of them (metric matrices)
 
 
+def dense_held_karp(spheres: np.ndarray, travel: np.ndarray, n_s: int) -> tuple[list[int], float] | None:
+    """Algorithm 1 as written: a dense φ over every (subset, last station), plain loops, the
+    predecessor of least index among equal sums (np.argmin's rule): the reference for the
+    frontier tables and the tour bound of :func:`held_karp`."""
+    n = spheres.shape[0]
+    d_out, back = travel[1:, 1:], travel[1:, 0]
+    phi = np.full((1 << n, n), np.inf)
+    for k in range(n):
+        if spheres[k].sum() >= n_s:
+            phi[1 << k, k] = travel[0, k + 1]
+    for b in range(1, 1 << n):
+        seen = spheres[[k for k in range(n) if b >> k & 1]].any(axis=0)
+        for i in range(n):
+            if not b >> i & 1 and (seen & spheres[i]).sum() >= n_s:
+                phi[b | 1 << i, i] = min(phi[b | 1 << i, i], float((phi[b] + d_out[:, i]).min()))
+    full = (1 << n) - 1
+    total = phi[full] + back
+    last = int(np.argmin(total))
+    if not np.isfinite(total[last]):
+        return None
+    order, mask, i = [last], full, last
+    for _ in range(n - 1):
+        mask ^= 1 << i
+        i = int(np.argmin(phi[mask] + d_out[:, i]))
+        order.append(i)
+    return order[::-1], float(total[last])
+
+
+def test_held_karp_tour_bound_and_frontier_tables_match_the_dense_programme() -> None:
+    """The frontier tables and the bound on the rest of a tour (max over unvisited r of
+    d(k, r) + d(r, home)) give the dense programme's order and travel bit for bit, on
+    cell-like travel with many ties, one and two sphere words, hints from the optimum to
+    the worst feasible order; the bound keeps fewer states than no bound."""
+    rng = np.random.default_rng(25)
+    fewer = feasible = 0
+    for trial in range(40):
+        n = int(rng.integers(6, 11))
+        z, th = rng.integers(0, 5, n + 1) * 100.0, rng.integers(-3, 4, n + 1) * 15.0
+        travel = np.maximum(np.abs(z[:, None] - z) / 80.0, np.abs(th[:, None] - th) / 7.5)
+        n_spheres = 70 if trial % 4 == 0 else 6
+        spheres = rng.random((n, n_spheres)) < (0.15 if n_spheres == 70 else 0.7)
+        n_s = int(rng.integers(1, 4))
+        want = dense_held_karp(spheres, travel, n_s)
+        masks = sphere_masks(spheres)
+        plain_stats: dict[str, int] = {}
+        plain = held_karp(masks, travel, n_s, stats=plain_stats)
+        assert (plain is None) == (want is None)
+        if plain is None or want is None:
+            continue
+        feasible += 1
+        assert plain[0].tolist() == want[0] and plain[1] == want[1]
+        for upper in (want[1], want[1] * 1.1, 2.0 * float(travel.sum())):
+            stats: dict[str, int] = {}
+            got = held_karp(masks, travel, n_s, upper_s=upper, stats=stats)
+            assert got is not None and got[0].tolist() == want[0] and got[1] == want[1]
+            assert stats["states"] <= plain_stats["states"]
+        tight: dict[str, int] = {}
+        held_karp(masks, travel, n_s, upper_s=want[1], stats=tight)
+        fewer += int(tight["states"] < plain_stats["states"])
+    assert feasible >= 20 and fewer >= 0.8 * feasible   # the bound really prunes
+
+
 def test_is_metric() -> None:
     z = np.array([0.0, 300.0, 100.0])
     d = np.abs(z[:, None] - z) / 100.0
