@@ -424,6 +424,45 @@ def test_held_karp_tour_bound_and_frontier_tables_match_the_dense_programme() ->
     assert feasible >= 20 and fewer >= 0.8 * feasible   # the bound really prunes
 
 
+def test_local_search_estimate_from_the_changed_legs_gives_the_same_descent() -> None:
+    """On a symmetric matrix the descent sums in full only the moves whose travel, estimated
+    from the legs they change (_move_edges), may improve: the estimate is each move's
+    travel (to rounding), and the searches (orders, travels, orders evaluated) are those
+    of the full sums on every move, on cell-like travel with ties and on Euclidean travel."""
+    from lrplan.solve.sequence import _LocalSearch, _moves
+
+    rng = np.random.default_rng(28)
+    for trial in range(24):
+        n = int(rng.integers(8, 27))
+        if trial % 2:
+            z, th = rng.integers(0, 26, n + 1) * 100.0, rng.integers(-12, 12, n + 1) * 15.0
+            travel = np.maximum(np.abs(z[:, None] - z) / 80.0, np.abs(th[:, None] - th) / 7.5)
+        else:
+            xy = rng.random((n + 1, 2)) * 1000.0
+            travel = np.sqrt(((xy[:, None] - xy[None]) ** 2).sum(-1))
+        masks = sphere_masks(rng.random((n, 8)) < 0.6)
+        n_s = int(rng.integers(1, 3))
+        runs = []
+        for full_sums in (False, True):
+            ls = _LocalSearch(masks, travel, n_s, np.random.default_rng(3), 60 * n ** 3)
+            assert ls.edges is not None
+            if full_sums:
+                ls.edges = None
+            runs.append((ls.run(-np.inf, 10), ls.evaluated))
+        (a, used_a), (b, used_b) = runs
+        assert used_a == used_b and (a is None) == (b is None)
+        if a is not None and b is not None:
+            assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+        order = rng.permutation(n)
+        ls = _LocalSearch(masks, travel, n_s, rng, 1)
+        cost = tour_costs(order[None], travel)[0]
+        moves = order[_moves(n)]
+        est = ls.estimate(order, cost, 0, moves.shape[0])
+        assert np.allclose(est, tour_costs(moves, travel), rtol=1e-12, atol=0.0)
+    asym = rng.uniform(1.0, 20.0, (10, 10))
+    assert _LocalSearch(sphere_masks(np.ones((9, 4), bool)), asym, 1, rng, 1).edges is None
+
+
 def test_is_metric() -> None:
     z = np.array([0.0, 300.0, 100.0])
     d = np.abs(z[:, None] - z) / 100.0

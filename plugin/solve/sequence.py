@@ -437,6 +437,35 @@ def _moves(n: int, max_entries: int = 3_000_000) -> IntArray:
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _move_edges(n: int) -> tuple[IntArray, IntArray, IntArray]:
+    """The legs each move of :func:`_moves` changes, for a symmetric travel matrix: the new
+    legs that are no leg of the order before (either way round), as slots of the path
+    home → order → home (0 and n + 1: home), and the old legs it drops (leg e: slots e,
+    e + 1), padded to the most any move changes (2-opt: 2 each, swaps ≤ 4, or-opt 3) with
+    slot n + 2 and leg n + 1 (no travel). (new_a, new_b, dropped), each (width, C): a
+    move's travel is the order's plus its new legs' minus its dropped legs'."""
+    perms = _moves(n)
+    c = perms.shape[0]
+    path = np.concatenate([np.zeros((c, 1), np.int64), perms + 1, np.full((c, 1), n + 1)], axis=1)
+    a, b = path[:, :-1], path[:, 1:]                            # (C, n + 1) legs, slots
+    kept = np.abs(b - a) == 1                                   # an old leg, maybe reversed
+    old = np.zeros((c, n + 1), dtype=bool)
+    rows = np.broadcast_to(np.arange(c)[:, None], a.shape)
+    old[rows[kept], np.minimum(a, b)[kept]] = True
+    changed = (~kept).sum(axis=1)
+    width = max(1, int(changed.max(initial=0)))
+    pad = np.arange(width)[None, :] >= changed[:, None]
+    first = np.argsort(kept, axis=1, kind="stable")[:, :width]     # the new legs first
+    new_a = np.where(pad, n + 2, np.take_along_axis(a, first, 1))
+    new_b = np.where(pad, n + 2, np.take_along_axis(b, first, 1))
+    dropped = np.where(pad, n + 1, np.argsort(old, axis=1, kind="stable")[:, :width])
+    out = tuple(np.ascontiguousarray(x.T) for x in (new_a, new_b, dropped))
+    for arr in out:
+        arr.flags.writeable = False
+    return out[0], out[1], out[2]
+
+
 class _LocalSearch:
     """Iterated local search on orders that obey the N_s rule (best-improvement descent,
     double-bridge kicks)."""
@@ -449,6 +478,13 @@ class _LocalSearch:
         self.chunk = max(1, 4_000_000 // max(1, self.n * masks.shape[1]))
         self.max_orders, self.evaluated = int(max_orders), 0
         self.deadline = deadline          # the caller's safety stop only
+        # on a symmetric matrix a move's travel is first estimated from the legs it changes
+        # (_move_edges); only the moves whose estimate is within `slack` of improving get
+        # their travel summed in full (the same sums as without the estimate, so the same
+        # descent); the estimate's rounding is ~1e-15 of the tour, far below the slack
+        self.edges = _move_edges(self.n) if self.n >= 8 and np.array_equal(travel, travel.T) else None
+        self.flat = np.append(travel.reshape(-1), 0.0)
+        self.slack = 1e-9 * (self.n + 2) * max(1.0, float(np.abs(travel).max(initial=0.0)) * (self.n + 2))
 
     def spent(self) -> bool:
         """The effort is used up (or the caller's time limit passed)."""
@@ -516,7 +552,14 @@ class _LocalSearch:
             best_cost, best_order = cost, None
             self.evaluated += self.perms.shape[0]
             for c0 in range(0, self.perms.shape[0], self.chunk):
-                cand = order[self.perms[c0: c0 + self.chunk]]
+                perms = self.perms[c0: c0 + self.chunk]
+                if self.edges is not None:   # only the moves that may improve: the rest cannot
+                    near = self.estimate(order, cost, c0, perms.shape[0]) < \
+                        best_cost - _EPS * max(1.0, abs(best_cost)) + self.slack
+                    if not near.any():
+                        continue
+                    perms = perms[near]
+                cand = order[perms]
                 costs = tour_costs(cand, self.travel)
                 better = costs < best_cost - _EPS * max(1.0, abs(best_cost))
                 if not better.any():
@@ -530,6 +573,20 @@ class _LocalSearch:
                 break
             order, cost = best_order, best_cost
         return order, cost
+
+    def estimate(self, order: IntArray, cost: float, c0: int, size: int) -> FloatArray:
+        """The travel of moves c0 … c0 + size − 1 applied to ``order`` (travel ``cost``), from
+        the legs they change (:func:`_move_edges`; a symmetric matrix)."""
+        assert self.edges is not None
+        new_a, new_b, dropped = (e[:, c0: c0 + size] for e in self.edges)
+        n1 = self.travel.shape[0]
+        node = np.concatenate([[0], np.asarray(order, dtype=np.int64) + 1, [0]])
+        legs = np.append(self.travel[node[:-1], node[1:]], 0.0)          # leg n + 1: none
+        row = np.append(node * n1, n1 * n1)                # slot n + 2: the appended 0 s
+        col = np.append(node, 0)
+        added = self.flat.take(row[new_a] + col[new_b]).sum(axis=0)
+        out: FloatArray = cost + (added - legs.take(dropped).sum(axis=0))
+        return out
 
     def kick(self, order: IntArray, tries: int = 64) -> IntArray | None:
         """A random feasible double bridge (A B C D → A C B D), or None."""
