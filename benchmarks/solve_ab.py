@@ -8,7 +8,11 @@ many-station family (``benchmarks/family.py``, ``FEATURES`` features) at ``--ste
 100 mm × 15°: 624 configurations), visibility computed once with this tree.
 
     python benchmarks/solve_ab.py --base REV [--json] [--runs 3] [--shapes nacelle rib_bay door]
-        [--steps 10 9] [--industrial]
+        [--seeds 0 1 2] [--steps 10 9] [--industrial]
+
+``--seeds``: the family cells of each seed (default 0). Each row says whether the two
+revisions gave the same result on every run (``same_result``: the stations in order, the
+station bound and proof, the cycle, its bound, gap and proof, the order's proof).
 
 ``--industrial`` adds the generated industrial example (``generate_cell(0, "industrial")``,
 10,836 configurations, as ``benchmarks/plan.py --cells industrial`` plans it).
@@ -17,6 +21,7 @@ many-station family (``benchmarks/family.py``, ``FEATURES`` features) at ``--ste
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import statistics
 import subprocess
@@ -51,7 +56,12 @@ def old_solver(rev: str, folder: Path) -> Any:
 def one(fn: Any, cov: Any, sph: Any, n_s: int, motion: Any) -> dict[str, Any]:
     t, w = time.process_time(), time.perf_counter()
     sol = fn(cov, sph, n_s, motion, time_limit_s=600.0)
-    return {"cpu_s": time.process_time() - t, "wall_s": time.perf_counter() - w,
+    cpu, wall = time.process_time() - t, time.perf_counter() - w
+    result = [[int(x) for x in sol.stations], int(sol.station_lower_bound), bool(sol.stations_proven),
+              bool(sol.sequence_proven), repr(float(sol.cycle_time_s)), repr(float(sol.cycle_lower_bound_s)),
+              repr(float(sol.cycle_gap)), bool(sol.cycle_time_proven), str(sol.status)]
+    return {"cpu_s": cpu, "wall_s": wall,
+            "result": hashlib.sha256(json.dumps(result).encode()).hexdigest()[:12],
             "stations": len(sol.stations), "cycle_s": round(float(sol.cycle_time_s), 3),
             "cycle_gap": round(float(sol.cycle_gap), 5), "cycle_time_proven": bool(sol.cycle_time_proven)}
 
@@ -62,20 +72,23 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--shapes", nargs="*", default=list(SHAPES), choices=SHAPES)
+    ap.add_argument("--seeds", "--seed", nargs="*", type=int, default=[0], help="family cell seeds")
     ap.add_argument("--steps", nargs=2, type=float, default=(100.0, 15.0), metavar=("Z_MM", "THETA_DEG"))
     ap.add_argument("--industrial", action="store_true", help="add the industrial example")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         old = old_solver(args.base, Path(tmp))
-        for shape in args.shapes + (["industrial"] if args.industrial else []):
+        cells = [(shape, seed) for seed in args.seeds for shape in args.shapes] + \
+            ([("industrial", 0)] if args.industrial else [])
+        for shape, seed in cells:
             if shape == "industrial":
                 sys.path.insert(0, str(ROOT / "examples"))      # the example-cell generator
                 from example_cells import generate_cell
 
                 cell = generate_cell(0, "industrial")
             else:
-                cell = family_cell(shape, 0, features=FEATURES, z_step_mm=args.steps[0],
+                cell = family_cell(shape, seed, features=FEATURES, z_step_mm=args.steps[0],
                                    theta_step_deg=args.steps[1])
             conf = grid(cell)
             vis = compute_visibility(cell, conf)
@@ -84,7 +97,8 @@ def main() -> int:
             for _ in range(args.runs):
                 for name, fn in (("base", old), ("this", solve)):
                     runs[name].append(one(fn, vis.coverage, vis.spheres, cell.n_s, motion))
-            row: dict[str, Any] = {"cell": shape, "configurations": len(conf)}
+            row: dict[str, Any] = {"cell": shape, "seed": seed, "configurations": len(conf),
+                                   "same_result": len({r["result"] for rs in runs.values() for r in rs}) == 1}
             for name, rs in runs.items():
                 row[name] = {**rs[0], "cpu_s": round(statistics.median(r["cpu_s"] for r in rs), 3),
                              "wall_s": round(statistics.median(r["wall_s"] for r in rs), 3)}
