@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -132,10 +133,11 @@ def tour_costs(orders: IntArray, travel: FloatArray) -> FloatArray:
 def held_karp_bytes(n: int, n_words: int = 1) -> int:
     """Estimated peak memory (bytes) of :func:`held_karp` for n stations."""
     states = 1 << n
-    tables = states * n * 8                            # φ, float64
-    subsets = states * (8 * n_words + 8 + 8 + 1)       # sphere unions, layer order, popcounts
+    tables = states * n * 8                            # φ, float64 (every subset reached at worst)
+    subsets = states * (8 + 4 + 1)                     # frontiers, rows in a layer, reached
+    pushes = 24 * n * math.comb(n, n // 2)             # a layer's pushes kept: (subset, i, φ)
     work = _CHUNK_ROWS * n * (8 * 6 + 8 * n_words)     # per-chunk temporaries
-    return tables + subsets + work
+    return tables + subsets + pushes + work
 
 
 def is_metric(travel: FloatArray) -> bool:
@@ -220,6 +222,7 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     best = np.empty((_CHUNK_ROWS, n))
     step = np.empty((_CHUNK_ROWS, n))
     reached = np.zeros(full + 1, dtype=bool)
+    where = np.empty(full + 1, dtype=np.int32)    # a reached subset's row in its layer's table
     pushed, kept = 0, int(singles.size)
     for layer in range(1, n):
         if deadline is not None and time.perf_counter() > deadline:
@@ -267,7 +270,8 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
         if subs:
             sub = np.concatenate(subs)
             kept += sub.size
-            table[np.searchsorted(frontier, sub), np.concatenate(cols)] = np.concatenate(vals)
+            where[frontier] = np.arange(frontier.size, dtype=np.int32)
+            table[where[sub], np.concatenate(cols)] = np.concatenate(vals)
         layers.append((frontier, table))
     if stats is not None:
         stats.update({"rows": pushed, "states": kept})
