@@ -259,7 +259,7 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
                 ok &= popcount(union[:, None, :] & masks[None, :, :]) >= n_s
             ok &= (out + rest <= limit) if bounded else (out < np.inf)
             r, c = np.nonzero(ok)
-            sub = prev[r] | bits[c]
+            sub = np.bitwise_or(prev[r], bits[c], dtype=np.int64)
             subs.append(sub)
             cols.append(c)
             vals.append(out[r, c])
