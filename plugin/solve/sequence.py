@@ -190,50 +190,67 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     tables of subsets (sphere unions, the bound's maxima) are kept per half of the stations.
     ``stats`` (optional): gets "rows" (frontier subsets pushed) and "states" (states kept).
     """
-    n = masks.shape[0]
-    full = (1 << n) - 1
-    d = np.asarray(travel, dtype=np.float64)
-    d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
-    back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
-    limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) if np.isfinite(upper_s) and is_metric(d) else np.inf
-    bounded = bool(np.isfinite(limit))
-    a = (n + 1) // 2                              # subset masks split: bits < a, bits ≥ a
-    low = (1 << a) - 1
-    # sphere union of a subset: the union of its two halves' unions
-    union_lo, union_hi = subset_or(masks[:a]), subset_or(masks[a:])
-    if bounded:
-        v = d_out + back[None, :]                 # v[i, r] = d(i, r) + d(r, home)
-        np.fill_diagonal(v, back)                 # r = i: the rest from i ends at home
-        rest_lo, rest_hi = _subset_max_halves(v, a)
-
-    def rest_of(prev: IntArray) -> FloatArray:
-        """(m, n): the bound on the travel still to come after the state (prev ∪ {i}, i),
-        a max over the stations not in prev (i among them: v[i, i] = d(i, home))."""
-        left = full ^ prev
-        out: FloatArray = np.maximum(rest_lo[left & low], rest_hi[left >> a])
-        return out
-
-    singles = np.flatnonzero(popcount(masks) >= n_s)
-    frontier = np.left_shift(np.int64(1), singles)          # ascending, as every layer
-    table = np.full((singles.size, n), np.inf)
-    table[np.arange(singles.size), singles] = d[0, singles + 1]
-    layers = [(frontier, table)]       # layers[L - 1]: the subsets of L stations reached, φ
-    bits = np.left_shift(np.int64(1), np.arange(n, dtype=np.int64))
-    best = np.empty((_CHUNK_ROWS, n))
-    step = np.empty((_CHUNK_ROWS, n))
-    reached = np.zeros(full + 1, dtype=bool)
-    where = np.empty(full + 1, dtype=np.int32)    # a reached subset's row in its layer's table
-    pushed, kept = 0, int(singles.size)
-    for layer in range(1, n):
+    dp = _HeldKarp(masks, travel, n_s, upper_s)
+    for layer in range(1, dp.n):
         if deadline is not None and time.perf_counter() > deadline:
             raise TimeoutError
+        dp.push(layer)
+    if stats is not None:
+        stats.update({"rows": dp.pushed, "states": dp.kept})
+    return dp.order()
+
+
+class _HeldKarp:
+    """:func:`held_karp`'s programme: the layers pushed so far, φ per layer's frontier."""
+
+    def __init__(self, masks: MaskArray, travel: FloatArray, n_s: int, upper_s: float):
+        n = self.n = masks.shape[0]
+        self.masks, self.n_s = masks, n_s
+        self.full = (1 << n) - 1
+        d = self.d = np.asarray(travel, dtype=np.float64)
+        self.d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
+        self.back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
+        self.limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) \
+            if np.isfinite(upper_s) and is_metric(d) else np.inf
+        self.bounded = bool(np.isfinite(self.limit))
+        a = self.a = (n + 1) // 2                          # subset masks split: bits < a, bits ≥ a
+        self.low = (1 << a) - 1
+        # sphere union of a subset: the union of its two halves' unions
+        self.union_lo, self.union_hi = subset_or(masks[:a]), subset_or(masks[a:])
+        if self.bounded:
+            v = self.d_out + self.back[None, :]            # v[i, r] = d(i, r) + d(r, home)
+            np.fill_diagonal(v, self.back)                 # r = i: the rest from i ends at home
+            self.rest_lo, self.rest_hi = _subset_max_halves(v, a)
+        singles = np.flatnonzero(popcount(masks) >= n_s)
+        frontier = np.left_shift(np.int64(1), singles)     # ascending, as every layer
+        table = np.full((singles.size, n), np.inf)
+        table[np.arange(singles.size), singles] = d[0, singles + 1]
+        self.layers = [(frontier, table)]   # layers[L - 1]: the subsets of L stations reached, φ
+        self.bits = np.left_shift(np.int64(1), np.arange(n, dtype=np.int64))
+        self.best = np.empty((_CHUNK_ROWS, n))
+        self.step = np.empty((_CHUNK_ROWS, n))
+        self.reached = np.zeros(self.full + 1, dtype=bool)
+        self.where = np.empty(self.full + 1, dtype=np.int32)   # a reached subset's row in its layer
+        self.pushed, self.kept = 0, int(singles.size)
+
+    def rest_of(self, prev: IntArray) -> FloatArray:
+        """(m, n): the bound on the travel still to come after the state (prev ∪ {i}, i),
+        a max over the stations not in prev (i among them: v[i, i] = d(i, home))."""
+        left = self.full ^ prev
+        out: FloatArray = np.maximum(self.rest_lo[left & self.low], self.rest_hi[left >> self.a])
+        return out
+
+    def push(self, layer: int) -> None:
+        """Push the last layer (subsets of ``layer`` stations) to the next."""
+        frontier, table = self.layers[-1]
+        back, limit, bounded, bits = self.back, self.limit, self.bounded, self.bits
         subs: list[IntArray] = []
         cols: list[IntArray] = []
         vals: list[FloatArray] = []
         for c0 in range(0, frontier.size, _CHUNK_ROWS):
             prev = frontier[c0: c0 + _CHUNK_ROWS]
             rows = table[c0: c0 + _CHUNK_ROWS]
-            rest = rest_of(prev) if bounded else back[None, :]
+            rest = self.rest_of(prev) if bounded else back[None, :]
             if layer == 1:
                 # the single stations were set unchecked: those that break the rule or cannot
                 # beat upper_s go (a state a push wrote passed that test with a bound over a
@@ -245,56 +262,57 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
             m = prev.size
             if m == 0:
                 continue
-            pushed += m
+            self.pushed += m
             # min-plus product rows ⊗ d, one k at a time (cache-sized, no (m, n, n) tensor),
             # over the k some row of the chunk holds (an all-∞ column changes no minimum)
-            out, tmp = best[:m], step[:m]
+            out, tmp = self.best[:m], self.step[:m]
             out.fill(np.inf)
             for k in np.flatnonzero(np.isfinite(rows).any(axis=0)):
-                np.add(rows[:, k: k + 1], d_out[k][None, :], out=tmp)
+                np.add(rows[:, k: k + 1], self.d_out[k][None, :], out=tmp)
                 np.minimum(out, tmp, out=out)
             ok = (prev[:, None] & bits[None, :]) == 0           # i not yet in B
-            if n_s > 0:
-                union = union_lo[prev & low] | union_hi[prev >> a]
-                ok &= popcount(union[:, None, :] & masks[None, :, :]) >= n_s
+            if self.n_s > 0:
+                union = self.union_lo[prev & self.low] | self.union_hi[prev >> self.a]
+                ok &= popcount(union[:, None, :] & self.masks[None, :, :]) >= self.n_s
             ok &= (out + rest <= limit) if bounded else (out < np.inf)
             r, c = np.nonzero(ok)
             sub = np.bitwise_or(prev[r], bits[c], dtype=np.int64)
             subs.append(sub)
             cols.append(c)
             vals.append(out[r, c])
-            reached[sub] = True
-        frontier = np.flatnonzero(reached)
-        reached[frontier] = False
-        table = np.full((frontier.size, n), np.inf)
+            self.reached[sub] = True
+        frontier = np.flatnonzero(self.reached)
+        self.reached[frontier] = False
+        table = np.full((frontier.size, self.n), np.inf)
         if subs:
             sub = np.concatenate(subs)
-            kept += sub.size
-            where[frontier] = np.arange(frontier.size, dtype=np.int32)
-            table[where[sub], np.concatenate(cols)] = np.concatenate(vals)
-        layers.append((frontier, table))
-    if stats is not None:
-        stats.update({"rows": pushed, "states": kept})
+            self.kept += sub.size
+            self.where[frontier] = np.arange(frontier.size, dtype=np.int32)
+            table[self.where[sub], np.concatenate(cols)] = np.concatenate(vals)
+        self.layers.append((frontier, table))
 
-    def phi(mask: int) -> FloatArray:
+    def phi(self, mask: int) -> FloatArray:
         """φ(mask, ·): its layer's row, ∞ where no push reached it."""
-        fr, tb = layers[mask.bit_count() - 1]
+        fr, tb = self.layers[mask.bit_count() - 1]
         p = int(np.searchsorted(fr, mask))
-        return tb[p] if p < fr.size and int(fr[p]) == mask else np.full(n, np.inf)
+        return tb[p] if p < fr.size and int(fr[p]) == mask else np.full(self.n, np.inf)
 
-    total = phi(full) + back
-    last = int(np.argmin(total))
-    if not np.isfinite(total[last]):
-        return None
-    order = np.empty(n, dtype=np.int64)
-    mask, i = full, last
-    for t in range(n - 1, 0, -1):
-        order[t] = i
-        mask ^= 1 << i
-        # same float sums as in the DP, so the argmin is a predecessor on an optimal path
-        i = int(np.argmin(phi(mask) + d_out[:, i]))
-    order[0] = i
-    return order, float(total[last])
+    def order(self) -> tuple[IntArray, float] | None:
+        """The shortest order and its travel from the full layer, or None."""
+        n = self.n
+        total = self.phi(self.full) + self.back
+        last = int(np.argmin(total))
+        if not np.isfinite(total[last]):
+            return None
+        order = np.empty(n, dtype=np.int64)
+        mask, i = self.full, last
+        for t in range(n - 1, 0, -1):
+            order[t] = i
+            mask ^= 1 << i
+            # same float sums as in the DP, so the argmin is a predecessor on an optimal path
+            i = int(np.argmin(self.phi(mask) + self.d_out[:, i]))
+        order[0] = i
+        return order, float(total[last])
 
 
 # --------------------------------------------------------------------------- bounds
