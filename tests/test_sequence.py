@@ -362,6 +362,107 @@ def test_held_karp_bounded_by_a_known_order_gives_the_same_order() -> None:
     assert checked >= 30  # the pruning really ran on many of them (metric matrices)
 
 
+def dense_held_karp(spheres: np.ndarray, travel: np.ndarray, n_s: int) -> tuple[list[int], float] | None:
+    """Algorithm 1 as written: a dense φ over every (subset, last station), plain loops, the
+    predecessor of least index among equal sums (np.argmin's rule): the reference for the
+    frontier tables and the tour bound of :func:`held_karp`."""
+    n = spheres.shape[0]
+    d_out, back = travel[1:, 1:], travel[1:, 0]
+    phi = np.full((1 << n, n), np.inf)
+    for k in range(n):
+        if spheres[k].sum() >= n_s:
+            phi[1 << k, k] = travel[0, k + 1]
+    for b in range(1, 1 << n):
+        seen = spheres[[k for k in range(n) if b >> k & 1]].any(axis=0)
+        for i in range(n):
+            if not b >> i & 1 and (seen & spheres[i]).sum() >= n_s:
+                phi[b | 1 << i, i] = min(phi[b | 1 << i, i], float((phi[b] + d_out[:, i]).min()))
+    full = (1 << n) - 1
+    total = phi[full] + back
+    last = int(np.argmin(total))
+    if not np.isfinite(total[last]):
+        return None
+    order, mask, i = [last], full, last
+    for _ in range(n - 1):
+        mask ^= 1 << i
+        i = int(np.argmin(phi[mask] + d_out[:, i]))
+        order.append(i)
+    return order[::-1], float(total[last])
+
+
+def test_held_karp_tour_bound_and_frontier_tables_match_the_dense_programme() -> None:
+    """The frontier tables and the bound on the rest of a tour (max over unvisited r of
+    d(k, r) + d(r, home)) give the dense programme's order and travel bit for bit, on
+    cell-like travel with many ties, one and two sphere words, hints from the optimum to
+    the worst feasible order; the bound keeps fewer states than no bound."""
+    rng = np.random.default_rng(25)
+    fewer = feasible = 0
+    for trial in range(40):
+        n = int(rng.integers(6, 11))
+        z, th = rng.integers(0, 5, n + 1) * 100.0, rng.integers(-3, 4, n + 1) * 15.0
+        travel = np.maximum(np.abs(z[:, None] - z) / 80.0, np.abs(th[:, None] - th) / 7.5)
+        n_spheres = 70 if trial % 4 == 0 else 6
+        spheres = rng.random((n, n_spheres)) < (0.15 if n_spheres == 70 else 0.7)
+        n_s = int(rng.integers(1, 4))
+        want = dense_held_karp(spheres, travel, n_s)
+        masks = sphere_masks(spheres)
+        plain_stats: dict[str, int] = {}
+        plain = held_karp(masks, travel, n_s, stats=plain_stats)
+        assert (plain is None) == (want is None)
+        if plain is None or want is None:
+            continue
+        feasible += 1
+        assert plain[0].tolist() == want[0] and plain[1] == want[1]
+        for upper in (want[1], want[1] * 1.1, 2.0 * float(travel.sum())):
+            stats: dict[str, int] = {}
+            got = held_karp(masks, travel, n_s, upper_s=upper, stats=stats)
+            assert got is not None and got[0].tolist() == want[0] and got[1] == want[1]
+            assert stats["states"] <= plain_stats["states"]
+        tight: dict[str, int] = {}
+        held_karp(masks, travel, n_s, upper_s=want[1], stats=tight)
+        fewer += int(tight["states"] < plain_stats["states"])
+    assert feasible >= 20 and fewer >= 0.8 * feasible   # the bound really prunes
+
+
+def test_local_search_estimate_from_the_changed_legs_gives_the_same_descent() -> None:
+    """On a symmetric matrix the descent sums in full only the moves whose travel, estimated
+    from the legs they change (_move_edges), may improve: the estimate is each move's
+    travel (to rounding), and the searches (orders, travels, orders evaluated) are those
+    of the full sums on every move, on cell-like travel with ties and on Euclidean travel."""
+    from lrplan.solve.sequence import _LocalSearch, _moves
+
+    rng = np.random.default_rng(28)
+    for trial in range(24):
+        n = int(rng.integers(8, 27))
+        if trial % 2:
+            z, th = rng.integers(0, 26, n + 1) * 100.0, rng.integers(-12, 12, n + 1) * 15.0
+            travel = np.maximum(np.abs(z[:, None] - z) / 80.0, np.abs(th[:, None] - th) / 7.5)
+        else:
+            xy = rng.random((n + 1, 2)) * 1000.0
+            travel = np.sqrt(((xy[:, None] - xy[None]) ** 2).sum(-1))
+        masks = sphere_masks(rng.random((n, 8)) < 0.6)
+        n_s = int(rng.integers(1, 3))
+        runs = []
+        for full_sums in (False, True):
+            ls = _LocalSearch(masks, travel, n_s, np.random.default_rng(3), 60 * n ** 3)
+            assert ls.edges is not None
+            if full_sums:
+                ls.edges = None
+            runs.append((ls.run(-np.inf, 10), ls.evaluated))
+        (a, used_a), (b, used_b) = runs
+        assert used_a == used_b and (a is None) == (b is None)
+        if a is not None and b is not None:
+            assert np.array_equal(a[0], b[0]) and a[1] == b[1]
+        order = rng.permutation(n)
+        ls = _LocalSearch(masks, travel, n_s, rng, 1)
+        cost = tour_costs(order[None], travel)[0]
+        moves = order[_moves(n)]
+        est = ls.estimate(order, cost, 0, moves.shape[0])
+        assert np.allclose(est, tour_costs(moves, travel), rtol=1e-12, atol=0.0)
+    asym = rng.uniform(1.0, 20.0, (10, 10))
+    assert _LocalSearch(sphere_masks(np.ones((9, 4), bool)), asym, 1, rng, 1).edges is None
+
+
 def test_is_metric() -> None:
     z = np.array([0.0, 300.0, 100.0])
     d = np.abs(z[:, None] - z) / 100.0

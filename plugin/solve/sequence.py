@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -132,10 +133,11 @@ def tour_costs(orders: IntArray, travel: FloatArray) -> FloatArray:
 def held_karp_bytes(n: int, n_words: int = 1) -> int:
     """Estimated peak memory (bytes) of :func:`held_karp` for n stations."""
     states = 1 << n
-    tables = states * n * 8                            # φ, float64
-    subsets = states * (8 * n_words + 8 + 8 + 1)       # sphere unions, layer order, popcounts
+    tables = states * n * 8                            # φ, float64 (every subset reached at worst)
+    subsets = states * (8 + 4 + 1)                     # frontiers, rows in a layer, reached
+    pushes = 24 * n * math.comb(n, n // 2)             # a layer's pushes kept: (subset, i, φ)
     work = _CHUNK_ROWS * n * (8 * 6 + 8 * n_words)     # per-chunk temporaries
-    return tables + subsets + work
+    return tables + subsets + pushes + work
 
 
 def is_metric(travel: FloatArray) -> bool:
@@ -146,25 +148,24 @@ def is_metric(travel: FloatArray) -> bool:
     return bool((d[:, None, :] <= d[:, :, None] + d[None, :, :] + tol).all())
 
 
-def _rest(back: FloatArray, twice_far: FloatArray) -> FloatArray:
-    """The least travel still to come after a state ending at each k (held_karp's bound)."""
-    out: FloatArray = np.maximum(back[None, :], twice_far - back[None, :])
-    return out
-
-
-def _farthest(back: FloatArray) -> FloatArray:
-    """far[S] = max over r ∈ S of d(r, home), for every subset S of the n stations (held_karp's
-    bound: from (B, k) the rest of a tour reaches the farthest r ∉ B and comes home,
-    ≥ d(k, r) + d(r, home) ≥ max(d(k, home), 2 · far[B̄] − d(k, home)); a metric:
-    d(k, r) ≥ d(r, home) − d(k, home))."""
-    far = np.zeros(1 << back.size)
-    for b in range(back.size):
-        np.maximum(far[:1 << b], back[b], out=far[1 << b:1 << (b + 1)])
-    return far
+def _subset_max_halves(v: FloatArray, a: int) -> tuple[FloatArray, FloatArray]:
+    """For v (n, n): lo[S, i] = max over r ∈ S of v[i, r], S a subset of stations 0..a−1 (its
+    mask), and hi[S, i] the same over stations a..n−1 (mask bits a.. shifted down); −∞ for the
+    empty set. The max over any subset B is max(lo[B & (2^a − 1)], hi[B >> a]): two tables of
+    2^a and 2^(n−a) rows (n = 19: 1,024 + 512) instead of one of 2^n."""
+    n = v.shape[0]
+    tables = []
+    for start, stop in ((0, a), (a, n)):
+        t = np.full((1 << (stop - start), n), -np.inf)
+        for j in range(stop - start):
+            np.maximum(t[:1 << j], v[:, start + j][None, :], out=t[1 << j: 2 << j])
+        tables.append(t)
+    return tables[0], tables[1]
 
 
 def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
-              deadline: float | None = None, upper_s: float = np.inf) -> tuple[IntArray, float] | None:
+              deadline: float | None = None, upper_s: float = np.inf,
+              stats: dict[str, int] | None = None) -> tuple[IntArray, float] | None:
     """Algorithm 1: the shortest order under the N_s rule, exactly.
 
     Returns (order, travel_s), or None when no order is feasible. Raises TimeoutError
@@ -175,91 +176,143 @@ def held_karp(masks: MaskArray, travel: FloatArray, n_s: int,
     |S(i) ∩ ∪_{k∈B} S(k)| < N_s. The order is recovered from φ itself (the argmin
     is recomputed along the optimal path), so no parent table is stored.
 
-    ``upper_s``: the travel of a known feasible order. On a metric travel matrix a state
-    with φ(B, k) + d(k, home) above it (plus a 1e-7 relative slack) lies on no shortest
-    order, nor does any state it leads to, and is dropped: every state on a shortest
-    order, and every predecessor an argmin can pick there, keeps its value, so the order
-    and travel returned are the same as without it, with fewer states pushed.
+    ``upper_s``: the travel of a known feasible order. On a metric travel matrix the rest of
+    a tour from a state (B, k) — through every station r ∉ B, then home — is at least
+    max over r ∉ B of d(k, r) + d(r, home) (the triangle inequality on the legs from k to r
+    and from r home), and at least d(k, home); a state whose φ plus that bound is above
+    ``upper_s`` (plus a 1e-7 relative slack) lies on no shortest order, nor does any state it
+    leads to, and is dropped. Every state on a shortest order, and every predecessor an
+    argmin can pick there (it lies on a shortest order too), keeps its value, so the order
+    and travel returned are the same as without the bound, with fewer states pushed.
 
-    Only the subsets some push reached are pushed on (a frontier per layer, not the layer's
-    C(n, L) subsets, of which 4–36 % are alive on the family's 17–19-station sets).
+    Only the subsets some push reached are pushed on (a frontier per layer, ascending), and
+    φ is kept for those only (one (frontier, n) table per layer, no 2^n × n table); the
+    tables of subsets (sphere unions, the bound's maxima) are kept per half of the stations.
+    ``stats`` (optional): gets "rows" (frontier subsets pushed) and "states" (states kept).
     """
-    n = masks.shape[0]
-    n_states = 1 << n
-    d = np.asarray(travel, dtype=np.float64)
-    d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
-    back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
-    limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) if np.isfinite(upper_s) and is_metric(d) else np.inf
-    far = _farthest(back) if np.isfinite(limit) else np.zeros(0)
-
-    # Sphere union of every subset: union[B + 2^b] = union[B] | S(b) for B < 2^b.
-    union = subset_or(masks)
-
-    phi = np.full((n_states, n), np.inf)
-    phi_flat = phi.reshape(-1)
-    singles = np.flatnonzero(popcount(masks) >= n_s)
-    phi[np.left_shift(1, singles), singles] = d[0, singles + 1]
-
-    bits = np.left_shift(np.int64(1), np.arange(n, dtype=np.int64))
-    cols = np.arange(n, dtype=np.int64)
-    best = np.empty((_CHUNK_ROWS, n))
-    step = np.empty((_CHUNK_ROWS, n))
-    # Only the subsets a push reached are pushed on (ascending, as a layer is): the rest of
-    # the layer is ∞ or beyond upper_s, and its rows would be dropped as dead
-    frontier = np.left_shift(np.int64(1), singles)
-    reached = np.zeros(n_states, dtype=bool)
-    for layer in range(1, n):
+    dp = _HeldKarp(masks, travel, n_s, upper_s)
+    for layer in range(1, dp.n):
         if deadline is not None and time.perf_counter() > deadline:
             raise TimeoutError
+        dp.push(layer)
+    if stats is not None:
+        stats.update({"rows": dp.pushed, "states": dp.kept})
+    return dp.order()
+
+
+class _HeldKarp:
+    """:func:`held_karp`'s programme: the layers pushed so far, φ per layer's frontier."""
+
+    def __init__(self, masks: MaskArray, travel: FloatArray, n_s: int, upper_s: float):
+        n = self.n = masks.shape[0]
+        self.masks, self.n_s = masks, n_s
+        self.full = (1 << n) - 1
+        d = self.d = np.asarray(travel, dtype=np.float64)
+        self.d_out = np.ascontiguousarray(d[1:, 1:])       # d_out[k, i] = d(k, i)
+        self.back = np.ascontiguousarray(d[1:, 0])         # back[k] = d(k, home)
+        self.limit = upper_s + 1e-7 * max(1.0, abs(upper_s)) \
+            if np.isfinite(upper_s) and is_metric(d) else np.inf
+        self.bounded = bool(np.isfinite(self.limit))
+        a = self.a = (n + 1) // 2                          # subset masks split: bits < a, bits ≥ a
+        self.low = (1 << a) - 1
+        # sphere union of a subset: the union of its two halves' unions
+        self.union_lo, self.union_hi = subset_or(masks[:a]), subset_or(masks[a:])
+        if self.bounded:
+            v = self.d_out + self.back[None, :]            # v[i, r] = d(i, r) + d(r, home)
+            np.fill_diagonal(v, self.back)                 # r = i: the rest from i ends at home
+            self.rest_lo, self.rest_hi = _subset_max_halves(v, a)
+        singles = np.flatnonzero(popcount(masks) >= n_s)
+        frontier = np.left_shift(np.int64(1), singles)     # ascending, as every layer
+        table = np.full((singles.size, n), np.inf)
+        table[np.arange(singles.size), singles] = d[0, singles + 1]
+        self.layers = [(frontier, table)]   # layers[L - 1]: the subsets of L stations reached, φ
+        self.bits = np.left_shift(np.int64(1), np.arange(n, dtype=np.int64))
+        self.best = np.empty((_CHUNK_ROWS, n))
+        self.step = np.empty((_CHUNK_ROWS, n))
+        self.reached = np.zeros(self.full + 1, dtype=bool)
+        self.where = np.empty(self.full + 1, dtype=np.int32)   # a reached subset's row in its layer
+        self.pushed, self.kept = 0, int(singles.size)
+
+    def rest_of(self, prev: IntArray) -> FloatArray:
+        """(m, n): the bound on the travel still to come after the state (prev ∪ {i}, i),
+        a max over the stations not in prev (i among them: v[i, i] = d(i, home))."""
+        left = self.full ^ prev
+        out: FloatArray = np.maximum(self.rest_lo[left & self.low], self.rest_hi[left >> self.a])
+        return out
+
+    def push(self, layer: int) -> None:
+        """Push the last layer (subsets of ``layer`` stations) to the next."""
+        frontier, table = self.layers[-1]
+        back, limit, bounded, bits = self.back, self.limit, self.bounded, self.bits
+        subs: list[IntArray] = []
+        cols: list[IntArray] = []
+        vals: list[FloatArray] = []
         for c0 in range(0, frontier.size, _CHUNK_ROWS):
             prev = frontier[c0: c0 + _CHUNK_ROWS]
-            rows = phi[prev]
-            rest = _rest(back, 2.0 * far[(n_states - 1) ^ prev][:, None]) if np.isfinite(limit) else back
+            rows = table[c0: c0 + _CHUNK_ROWS]
+            rest = self.rest_of(prev) if bounded else back[None, :]
             if layer == 1:
                 # the single stations were set unchecked: those that break the rule or cannot
-                # beat upper_s go (a state a push wrote passed that test with a larger rest:
-                # far over a superset of what is left)
-                alive = (rows + rest <= limit).any(axis=1) if np.isfinite(limit) else \
+                # beat upper_s go (a state a push wrote passed that test with a bound over a
+                # superset of what is left: the stations not in B, i among them)
+                alive = (rows + np.maximum(rest, back[None, :]) <= limit).any(axis=1) if bounded else \
                     np.isfinite(rows).any(axis=1)
                 prev, rows = prev[alive], rows[alive]
-                rest = rest[alive] if np.isfinite(limit) else rest
+                rest = rest[alive] if bounded else rest
             m = prev.size
             if m == 0:
                 continue
+            self.pushed += m
             # min-plus product rows ⊗ d, one k at a time (cache-sized, no (m, n, n) tensor),
             # over the k some row of the chunk holds (an all-∞ column changes no minimum)
-            out, tmp = best[:m], step[:m]
+            out, tmp = self.best[:m], self.step[:m]
             out.fill(np.inf)
             for k in np.flatnonzero(np.isfinite(rows).any(axis=0)):
-                np.add(rows[:, k: k + 1], d_out[k][None, :], out=tmp)
+                np.add(rows[:, k: k + 1], self.d_out[k][None, :], out=tmp)
                 np.minimum(out, tmp, out=out)
             ok = (prev[:, None] & bits[None, :]) == 0           # i not yet in B
-            if n_s > 0:
-                common = popcount(union[prev][:, None, :] & masks[None, :, :])
-                ok &= common >= n_s
-            # the state (B ∪ {i}, i) has B's bound: its rest still covers B̄ ∖ {i}, and at
-            # r = i the bound is d(i, home), which that rest has too
-            ok &= (out + rest <= limit) if np.isfinite(limit) else (out < np.inf)
-            subset = prev[:, None] | bits[None, :]
-            phi_flat[(subset * n + cols[None, :])[ok]] = out[ok]
-            reached[subset[ok]] = True
-        frontier = np.flatnonzero(reached)
-        reached[frontier] = False
+            if self.n_s > 0:
+                union = self.union_lo[prev & self.low] | self.union_hi[prev >> self.a]
+                ok &= popcount(union[:, None, :] & self.masks[None, :, :]) >= self.n_s
+            ok &= (out + rest <= limit) if bounded else (out < np.inf)
+            r, c = np.nonzero(ok)
+            sub = np.bitwise_or(prev[r], bits[c], dtype=np.int64)
+            subs.append(sub)
+            cols.append(c)
+            vals.append(out[r, c])
+            self.reached[sub] = True
+        frontier = np.flatnonzero(self.reached)
+        self.reached[frontier] = False
+        table = np.full((frontier.size, self.n), np.inf)
+        if subs:
+            sub = np.concatenate(subs)
+            self.kept += sub.size
+            self.where[frontier] = np.arange(frontier.size, dtype=np.int32)
+            table[self.where[sub], np.concatenate(cols)] = np.concatenate(vals)
+        self.layers.append((frontier, table))
 
-    full = n_states - 1
-    total = phi[full] + d[1:, 0]
-    last = int(np.argmin(total))
-    if not np.isfinite(total[last]):
-        return None
-    order = np.empty(n, dtype=np.int64)
-    mask, i = full, last
-    for t in range(n - 1, 0, -1):
-        order[t] = i
-        mask ^= 1 << i
-        # same float sums as in the DP, so the argmin is a predecessor on an optimal path
-        i = int(np.argmin(phi[mask] + d_out[:, i]))
-    order[0] = i
-    return order, float(total[last])
+    def phi(self, mask: int) -> FloatArray:
+        """φ(mask, ·): its layer's row, ∞ where no push reached it."""
+        fr, tb = self.layers[mask.bit_count() - 1]
+        p = int(np.searchsorted(fr, mask))
+        return tb[p] if p < fr.size and int(fr[p]) == mask else np.full(self.n, np.inf)
+
+    def order(self) -> tuple[IntArray, float] | None:
+        """The shortest order and its travel from the full layer, or None."""
+        n = self.n
+        total = self.phi(self.full) + self.back
+        last = int(np.argmin(total))
+        if not np.isfinite(total[last]):
+            return None
+        order = np.empty(n, dtype=np.int64)
+        mask, i = self.full, last
+        for t in range(n - 1, 0, -1):
+            order[t] = i
+            mask ^= 1 << i
+            # same float sums as in the DP, so the argmin is a predecessor on an optimal path
+            i = int(np.argmin(self.phi(mask) + self.d_out[:, i]))
+        order[0] = i
+        return order, float(total[last])
 
 
 # --------------------------------------------------------------------------- bounds
@@ -406,6 +459,35 @@ def _moves(n: int, max_entries: int = 3_000_000) -> IntArray:
     return out
 
 
+@functools.lru_cache(maxsize=4)
+def _move_edges(n: int) -> tuple[IntArray, IntArray, IntArray]:
+    """The legs each move of :func:`_moves` changes, for a symmetric travel matrix: the new
+    legs that are no leg of the order before (either way round), as slots of the path
+    home → order → home (0 and n + 1: home), and the old legs it drops (leg e: slots e,
+    e + 1), padded to the most any move changes (2-opt: 2 each, swaps ≤ 4, or-opt 3) with
+    slot n + 2 and leg n + 1 (no travel). (new_a, new_b, dropped), each (width, C): a
+    move's travel is the order's plus its new legs' minus its dropped legs'."""
+    perms = _moves(n)
+    c = perms.shape[0]
+    path = np.concatenate([np.zeros((c, 1), np.int64), perms + 1, np.full((c, 1), n + 1)], axis=1)
+    a, b = path[:, :-1], path[:, 1:]                            # (C, n + 1) legs, slots
+    kept = np.abs(b - a) == 1                                   # an old leg, maybe reversed
+    old = np.zeros((c, n + 1), dtype=bool)
+    rows = np.broadcast_to(np.arange(c)[:, None], a.shape)
+    old[rows[kept], np.minimum(a, b)[kept]] = True
+    changed = (~kept).sum(axis=1)
+    width = max(1, int(changed.max(initial=0)))
+    pad = np.arange(width)[None, :] >= changed[:, None]
+    first = np.argsort(kept, axis=1, kind="stable")[:, :width]     # the new legs first
+    new_a = np.where(pad, n + 2, np.take_along_axis(a, first, 1))
+    new_b = np.where(pad, n + 2, np.take_along_axis(b, first, 1))
+    dropped = np.where(pad, n + 1, np.argsort(old, axis=1, kind="stable")[:, :width])
+    out = tuple(np.ascontiguousarray(x.T) for x in (new_a, new_b, dropped))
+    for arr in out:
+        arr.flags.writeable = False
+    return out[0], out[1], out[2]
+
+
 class _LocalSearch:
     """Iterated local search on orders that obey the N_s rule (best-improvement descent,
     double-bridge kicks)."""
@@ -418,6 +500,13 @@ class _LocalSearch:
         self.chunk = max(1, 4_000_000 // max(1, self.n * masks.shape[1]))
         self.max_orders, self.evaluated = int(max_orders), 0
         self.deadline = deadline          # the caller's safety stop only
+        # on a symmetric matrix a move's travel is first estimated from the legs it changes
+        # (_move_edges); only the moves whose estimate is within `slack` of improving get
+        # their travel summed in full (the same sums as without the estimate, so the same
+        # descent); the estimate's rounding is ~1e-15 of the tour, far below the slack
+        self.edges = _move_edges(self.n) if self.n >= 8 and np.array_equal(travel, travel.T) else None
+        self.flat = np.append(travel.reshape(-1), 0.0)
+        self.slack = 1e-9 * (self.n + 2) * max(1.0, float(np.abs(travel).max(initial=0.0)) * (self.n + 2))
 
     def spent(self) -> bool:
         """The effort is used up (or the caller's time limit passed)."""
@@ -485,7 +574,14 @@ class _LocalSearch:
             best_cost, best_order = cost, None
             self.evaluated += self.perms.shape[0]
             for c0 in range(0, self.perms.shape[0], self.chunk):
-                cand = order[self.perms[c0: c0 + self.chunk]]
+                perms = self.perms[c0: c0 + self.chunk]
+                if self.edges is not None:   # only the moves that may improve: the rest cannot
+                    near = self.estimate(order, cost, c0, perms.shape[0]) < \
+                        best_cost - _EPS * max(1.0, abs(best_cost)) + self.slack
+                    if not near.any():
+                        continue
+                    perms = perms[near]
+                cand = order[perms]
                 costs = tour_costs(cand, self.travel)
                 better = costs < best_cost - _EPS * max(1.0, abs(best_cost))
                 if not better.any():
@@ -499,6 +595,20 @@ class _LocalSearch:
                 break
             order, cost = best_order, best_cost
         return order, cost
+
+    def estimate(self, order: IntArray, cost: float, c0: int, size: int) -> FloatArray:
+        """The travel of moves c0 … c0 + size − 1 applied to ``order`` (travel ``cost``), from
+        the legs they change (:func:`_move_edges`; a symmetric matrix)."""
+        assert self.edges is not None
+        new_a, new_b, dropped = (e[:, c0: c0 + size] for e in self.edges)
+        n1 = self.travel.shape[0]
+        node = np.concatenate([[0], np.asarray(order, dtype=np.int64) + 1, [0]])
+        legs = np.append(self.travel[node[:-1], node[1:]], 0.0)          # leg n + 1: none
+        row = np.append(node * n1, n1 * n1)                # slot n + 2: the appended 0 s
+        col = np.append(node, 0)
+        added = self.flat.take(row[new_a] + col[new_b]).sum(axis=0)
+        out: FloatArray = cost + (added - legs.take(dropped).sum(axis=0))
+        return out
 
     def kick(self, order: IntArray, tries: int = 64) -> IntArray | None:
         """A random feasible double bridge (A B C D → A C B D), or None."""
