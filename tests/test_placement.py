@@ -145,3 +145,18 @@ def test_the_on_part_test_without_trimesh_is_bit_identical_to_trimeshs() -> None
     for x, y in zip(ours, theirs, strict=True):
         assert np.array_equal(x.face_normals, y.face_normals) and np.array_equal(x.area_faces, y.area_faces)
         assert x.scale == y.scale
+
+
+def test_the_normals_of_a_few_faces_are_those_of_all_faces_bit_for_bit() -> None:
+    """MeshSurface.normals_of (the probe's: only the faces it hits) against face_normals."""
+    from lrplan.visibility.surface import MeshSurface
+
+    rng = np.random.default_rng(7)
+    vertices = rng.normal(size=(400, 3)) * 300.0
+    faces = rng.integers(0, 400, size=(2_000, 3))
+    faces[5] = [3, 3, 9]                                   # degenerate: a zero normal
+    picked = np.array([0, 5, 17, 1999, 17, 640], dtype=np.int64)
+    few = MeshSurface(vertices, faces).normals_of(picked)  # before face_normals exists
+    whole = MeshSurface(vertices, faces)
+    assert np.array_equal(few, whole.face_normals[picked]) and not few[1].any()
+    assert np.array_equal(whole.normals_of(picked), few)   # after: read from it
