@@ -120,12 +120,15 @@ U95_CHUNK = 100_000
 
 
 def _pair_u95(cache: _NoiseCache, conf_of: IntArray, cov6: FloatArray, centroid: FloatArray,
-              allowed: BoolArray) -> tuple[IntArray, IntArray, FloatArray]:
+              allowed: BoolArray, mask: BoolArray | None = None) -> tuple[IntArray, IntArray, FloatArray]:
     """Stations (P,) at configurations ``conf_of`` with transform covariances ``cov6`` (P, 6, 6)
-    about ``centroid`` (P, 3): (station, feature, linearised U95 mm) of every pair allowed,
-    all at once (instrument noise from the cache + the registration term A Σ Aᵀ)."""
+    about ``centroid`` (P, 3): (station, feature, linearised U95 mm) of every pair allowed
+    (and, with ``mask`` (F,), of those features only: ``allowed & mask[None]`` formed on the
+    stations' rows alone), all at once (instrument noise from the cache + the registration
+    term A Σ Aᵀ)."""
     uniq, inv = np.unique(np.asarray(conf_of, dtype=np.int64), return_inverse=True)
-    got = [cache.get(int(c), allowed[c]) for c in uniq]
+    rows = allowed[uniq] if mask is None else allowed[uniq] & mask[None]
+    got = [cache.get(int(c), rows[u]) for u, c in enumerate(uniq)]
     counts = np.array([len(f) for f, _ in got], dtype=np.int64)
     feats = np.concatenate([f for f, _ in got] or [np.zeros(0, dtype=np.int64)])
     noise = np.concatenate([x for _, x in got] or [np.zeros((0, 3, 3))])
@@ -242,7 +245,8 @@ class _Problem:
 
     def u95(self, orders: IntArray, allowed: BoolArray, base: FloatArray | None = None,
             first: IntArray | None = None, strategy: str | None = None,
-            states: list[Any] | None = None, after: list[Any] | None = None) -> FloatArray:
+            states: list[Any] | None = None, after: list[Any] | None = None,
+            mask: BoolArray | None = None) -> FloatArray:
         """(B, m, F) linearised U95 (mm) of each feature if measured at station t of program b
         (instrument noise there + that station's registration); +inf where not allowed or the
         registration is ill-conditioned. Rows t < ``first[b]`` are a prefix shared with the
@@ -250,7 +254,8 @@ class _Problem:
         the stations before it, so they are copied, not recomputed; with that program's
         :meth:`prefix_states` (``chain``), neither are their registrations (the chain is
         propagated from the state the shared prefix leaves), and ``after`` (a list)
-        receives the states after each station (:func:`~.registration.kept_prefix_states`)."""
+        receives the states after each station (:func:`~.registration.kept_prefix_states`).
+        ``mask`` (F,): the features evaluated (``allowed & mask[None]``; the others +inf)."""
         b_n, m = orders.shape
         out = np.full((b_n, m, allowed.shape[1]), np.inf)
         start = np.zeros(b_n, dtype=np.int64) if first is None else np.asarray(first, dtype=np.int64)
@@ -264,7 +269,8 @@ class _Problem:
         else:
             regs = self.registrations(orders, strategy)
         bi, ti = np.nonzero((np.arange(m)[None, :] >= start[:, None]) & ~regs.broken)
-        st, f, u = _pair_u95(self.cache, orders[bi, ti], regs.cov6[bi, ti], regs.centroid[bi, ti], allowed)
+        st, f, u = _pair_u95(self.cache, orders[bi, ti], regs.cov6[bi, ti], regs.centroid[bi, ti], allowed,
+                             mask)
         self.work += u.size
         out[bi[st], ti[st], f] = u
         return out

@@ -319,24 +319,42 @@ def _pair_figures(cell: Cell, inst: Instrument, conf: Configurations, coverage: 
     of each covered feature measured from each configuration: the exact instrument noise of
     its points there (table frame) plus A·cov6·Aᵀ; +inf where not covered or the registration
     is (``exact``: the polished radius). The noise is computed once for all. Vectorised over
-    the pairs, in chunks."""
+    the pairs, in chunks (:func:`pair_values`, scattered)."""
+    ci, fk, vals = pair_values(cell, inst, conf, coverage, regs, exact=exact)
+    outs = []
+    for v in vals:
+        out = np.full(coverage.shape, np.inf, dtype=np.float64)
+        out[ci, fk] = v
+        outs.append(out)
+    return outs
+
+
+def pair_values(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray,
+                regs: list[tuple[FloatArray, FloatArray]], exact: bool = False
+                ) -> tuple[IntArray, IntArray, list[FloatArray]]:
+    """:func:`_pair_figures` on the covered pairs only: their configurations and features (P,)
+    (``np.nonzero(coverage)``'s order) and per registration their u95 (P,) (+inf where the
+    registration is), without an (N, F) array per registration."""
     pts, nrm, owner, _ = feature_points(cell)
     n_f = coverage.shape[1]
     counts = np.bincount(owner, minlength=n_f)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     mean = np.add.reduceat(pts, starts, axis=0) / counts[:, None] if len(pts) else np.zeros((0, 3))
-    outs = [np.full(coverage.shape, np.inf, dtype=np.float64) for _ in regs]
+    ci, fk = np.nonzero(coverage)
+    vals = [np.full(len(ci), np.inf, dtype=np.float64) for _ in regs]
     finite = [np.asarray(np.isfinite(c).all(axis=(1, 2)), dtype=bool) for c, _ in regs]
     regs = [(np.where(fin[:, None, None], c, 0.0), x) for (c, x), fin in zip(regs, finite, strict=True)]
+    at = 0
     for pc, pf, pn, pair, first, rows in _pair_chunks(coverage, counts, starts):
         noise = pair_noise(cell, inst, conf, pc[pair], rows, first, pn)
-        for out, (reg_cov, reg_c), fin in zip(outs, regs, finite, strict=True):
+        for val, (reg_cov, reg_c), fin in zip(vals, regs, finite, strict=True):
             k = np.flatnonzero(fin[pc])  # the pairs this registration has (the others stay +inf)
             c, f = (pc, pf) if len(k) == len(pc) else (pc[k], pf[k])
             total = (noise if len(k) == len(pc) else noise[k]) + registration_terms(
                 mean[f] - reg_c[c], reg_cov, c)
-            out[c, f] = radius95_blocks(total, exact=exact)
-    return outs
+            val[at + k] = radius95_blocks(total, exact=exact)
+        at += len(pc)
+    return ci, fk, vals
 
 
 def floor_u95(cell: Cell, inst: Instrument, conf: Configurations, coverage: BoolArray, seen: BoolArray,

@@ -81,21 +81,20 @@ def _screen(prob: _Problem, order: IntArray, allowed: BoolArray, best: FloatArra
     trials, cand, at = _insertions(prob, order, cands)
     if len(trials) == 0:
         return trials, at
-    only = allowed & fail[None]
     if prob.cell.registration.strategy == "chain":
         states = prob.prefix_states(order) if states is None else states
         js, cov = prob.padded(cand)
         cov6, cen, broken = chain_inserted(prob.centres, states, at, js, cov)
         ok = np.flatnonzero(~broken)
-        st, f, u = _pair_u95(prob.cache, cand[ok], cov6[ok], cen[ok], only)
+        st, f, u = _pair_u95(prob.cache, cand[ok], cov6[ok], cen[ok], allowed, fail)
         prob.work += u.size
-        got = np.full((len(trials), only.shape[1]), np.inf)
+        got = np.full((len(trials), allowed.shape[1]), np.inf)
         got[ok[st], f] = u
         new = np.minimum(best[None], got)
     else:
         last = np.flatnonzero(np.r_[cand[1:] != cand[:-1], True])
         trials, at, cand = trials[last], at[last], cand[last]
-        new = prob.u95(trials, only).min(axis=1, initial=np.inf)
+        new = prob.u95(trials, allowed, mask=fail).min(axis=1, initial=np.inf)
         new = np.where(fail[None], new, best[None])
     counts, excess = prob.score(new)
     rank = np.lexsort((np.arange(len(trials)), excess, counts))

@@ -85,10 +85,10 @@ def _figures(prob: _Problem, st: _State, confs: IntArray, feats: IntArray, allow
     valid = js >= 0
     cov6, cen, _c, broken, *_ = _station(st, prob.centres, 1, np.where(valid, js, 0), valid,
                                          np.where(valid[..., None, None], cov, 0.0), update=False)
-    only = np.zeros_like(allowed)
-    only[:, feats] = allowed[:, feats]
+    mask = np.zeros(allowed.shape[1], dtype=bool)
+    mask[feats] = True
     ok = np.flatnonzero(~broken)
-    s, f, u = _pair_u95(prob.cache, confs[ok], cov6[ok], cen[ok], only)
+    s, f, u = _pair_u95(prob.cache, confs[ok], cov6[ok], cen[ok], allowed, mask)
     prob.work += u.size
     out = np.full((len(confs), allowed.shape[1]), np.inf)
     out[ok[s], f] = u

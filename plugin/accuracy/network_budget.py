@@ -31,7 +31,7 @@ from ..model.instrument import Instrument
 from ..model.kinematics import Configurations
 from ..solve.sequence import orders_feasible
 from .budget_assess import _pair_u95, _Problem
-from .budget_floor import TABLE_SLACK, _pair_figures, configuration_sphere_covariances
+from .budget_floor import TABLE_SLACK, configuration_sphere_covariances, pair_values
 from .chain import ILL_CONDITIONED
 from .network import DATUM_RTOL, StationTerms, _calibration_weights, _pinv_sym, reduced_matrix, station_terms
 from .registration import _fit_operator
@@ -111,14 +111,18 @@ def network_floor(cell: Cell, inst: Instrument, conf: Configurations, seen: Bool
     if not regs:
         return floor
     sel = pairs & ok[:, None]
-    figs = np.min(_pair_figures(cell, inst, conf, sel, regs), axis=0)
-    out = np.where(sel, np.maximum(floor, figs * (1.0 - TABLE_SLACK)), floor)
-    best_tab = np.where(sel, figs, np.inf).min(axis=0, initial=np.inf)
+    # on the selected pairs only (their least figure over the sphere sets), no (N, F) array a rank
+    ci, fk, vals = pair_values(cell, inst, conf, sel, regs)
+    figs = np.minimum.reduce(vals)
+    out = floor.copy()
+    out[ci, fk] = np.maximum(floor[ci, fk], figs * (1.0 - TABLE_SLACK))
+    best_tab = np.full(floor.shape[1], np.inf)
+    np.minimum.at(best_tab, fk, figs)
     close = (best_tab * (1.0 - TABLE_SLACK) <= target) & (best_tab * (1.0 + TABLE_SLACK) > target)
     if close.any():
         near = sel & close[None]
-        exact = np.min(_pair_figures(cell, inst, conf, near, regs, exact=True), axis=0)
-        out = np.where(near, np.maximum(floor, exact * (1.0 - 1e-6)), out)
+        cn, fn, exact = pair_values(cell, inst, conf, near, regs, exact=True)
+        out[cn, fn] = np.maximum(floor[cn, fn], np.minimum.reduce(exact) * (1.0 - 1e-6))
     return out
 
 
@@ -175,25 +179,43 @@ class _Reduced:
         self.block = (np.swapaxes(bv, 1, 2).reshape(n_c * r, dim) @ self.v).reshape(n_c, r, r)
         self.e = np.swapaxes((np.swapaxes(screen.e, 1, 2).reshape(n_c * 6, dim) @ self.v)
                              .reshape(n_c, 6, r), 1, 2)                        # (N, r, 6)
+        # the same with the configurations on the last axis (r, r, N), (r, 6, N)
+        self.block_last = np.ascontiguousarray(np.moveaxis(self.block, 0, -1))
+        self.e_last = np.ascontiguousarray(np.moveaxis(self.e, 0, -1))
 
 
 def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
     """(B, t, 6, 6) the blocks Xᵀ a⁻¹ X of the column blocks X of ``rhs`` (B, d, t, 6), ``a``
     (B, d, d) symmetric positive definite: Y = L⁻¹ rhs (a = L Lᵀ, the Cholesky factor and the
     forward substitution column by column), then Yᵀ Y per block; vectorised over the batch,
-    which runs along the last axis (contiguous), with no per-matrix LAPACK call."""
-    b_n, dim, n_t, _ = rhs.shape
-    at = np.ascontiguousarray(np.moveaxis(a, 0, -1))                            # (d, d, B)
-    yt = np.ascontiguousarray(np.moveaxis(rhs, 0, -1))                          # (d, t, 6, B)
+    which runs along the last axis (contiguous), with no per-matrix LAPACK call
+    (:func:`_cholesky_gram_last`)."""
+    return _cholesky_gram_last(np.ascontiguousarray(np.moveaxis(a, 0, -1)),
+                               np.ascontiguousarray(np.moveaxis(rhs, 0, -1)))
+
+
+#: the 21 entries (k, l), k ≤ l, of a symmetric 6 × 6 block
+_KU, _LU = np.triu_indices(6)
+
+
+def _cholesky_gram_last(at: FloatArray, yt: FloatArray) -> FloatArray:
+    """:func:`_cholesky_gram` with the batch on the last axis: ``at`` (d, d, B) and ``yt``
+    (d, t, 6, B), both contiguous and overwritten (the factor, Y = L⁻¹ X); (B, t, 6, 6). The
+    Gram blocks Yᵀ Y are formed on their 21 upper entries and mirrored (the same products
+    and sums, bit for bit)."""
+    dim, n_t, _, b_n = yt.shape
     for j in range(dim):
         d = np.sqrt(at[j, j])
         col = at[j + 1:, j] / d                                                  # L[j+1:, j]
         yt[j] /= d
         yt[j + 1:] -= col[:, None, None, :] * yt[j][None]
         at[j + 1:, j + 1:] -= col[:, None, :] * col[None, :, :]
-    out = np.zeros((n_t, 6, 6, b_n))
+    up = np.zeros((n_t, len(_KU), b_n))
     for i in range(dim):
-        out += yt[i][:, :, None, :] * yt[i][:, None, :, :]
+        up += yt[i][:, _KU] * yt[i][:, _LU]
+    out = np.empty((n_t, 6, 6, b_n))
+    out[:, _KU, _LU] = up
+    out[:, _LU, _KU] = up
     return np.moveaxis(out, -1, 0)
 
 
@@ -232,7 +254,13 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
     adds = np.flatnonzero((prob.vis.spheres[cands] & ~measured[None]).any(axis=1))
     if reduced is not None and adds.size == 0:  # on the datum's complement: (Vᵀ N_red V)⁻¹
-        reg = _cholesky_gram(reduced.block[cands] + reduced.v.T @ m0[0] @ reduced.v, blocks(reduced.e))
+        # built with the candidates on the last axis (what the factorisation runs along)
+        r = reduced.v.shape[1]
+        at = reduced.block_last[:, :, cands] + (reduced.v.T @ m0[0] @ reduced.v)[:, :, None]
+        yt = np.empty((r, m_s + 1, 6, b_n))
+        yt[:, :m_s] = np.moveaxis(reduced.e[stations], 0, 1)[..., None]
+        yt[:, m_s] = reduced.e_last[:, :, cands]
+        reg = _cholesky_gram_last(at, yt)
     else:
         e_all = blocks(net.e)
         regular = net.block[cands] + (m0[0] + alpha * (z @ z.T))              # (B, 3S, 3S)
@@ -244,11 +272,10 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
         ea = blocks(net.e)[adds]
         reg[adds] = np.einsum("bita,bij,bjtc->btac", ea, q, ea)
     cov6 = net.n_inv[confs] + reg
-    only = allowed & feats[None]
     use = ~net.broken[confs]
     use[:, -1] &= allowed[cands][:, feats].any(axis=1)                          # the candidate's own pairs
     bi, ti = np.nonzero(use)
-    st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
+    st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], allowed, feats)
     prob.work += u.size
     out = np.full((len(cands), int(feats.sum())), np.inf)
     np.minimum.at(out, (bi[st], (np.cumsum(feats) - 1)[f]), u)
