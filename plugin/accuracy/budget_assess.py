@@ -235,7 +235,7 @@ class _Problem:
                 self.network = NetworkCache(self.centres, self.padded, cal, len(self.conf))
             return self.network.registrations(orders)
         return registrations(self.centres, *self.padded(orders), strategy or reg.strategy,
-                             reg.calibration_mm(self.cell.sphere_names))
+                             reg.calibration_mm(self.cell.sphere_names), products=True)
 
     def prefix_states(self, order: IntArray) -> list[Any]:
         """The chain's states before each station of ``order`` and after its last."""

@@ -73,7 +73,8 @@ def _after(prob: _Problem, st: _State, confs: IntArray, t: int) -> _State:
     js, cov = prob.padded(np.asarray(confs, dtype=np.int64))
     valid = js >= 0
     out = _repeat(st, len(confs))
-    _station(out, prob.centres, t, np.where(valid, js, 0), valid, np.where(valid[..., None, None], cov, 0.0))
+    _station(out, prob.centres, t, np.where(valid, js, 0), valid, np.where(valid[..., None, None], cov, 0.0),
+             products=True)
     return out
 
 
@@ -84,7 +85,7 @@ def _figures(prob: _Problem, st: _State, confs: IntArray, feats: IntArray, allow
     js, cov = prob.padded(confs)
     valid = js >= 0
     cov6, cen, _c, broken, *_ = _station(st, prob.centres, 1, np.where(valid, js, 0), valid,
-                                         np.where(valid[..., None, None], cov, 0.0), update=False)
+                                         np.where(valid[..., None, None], cov, 0.0), update=False, products=True)
     mask = np.zeros(allowed.shape[1], dtype=bool)
     mask[feats] = True
     ok = np.flatnonzero(~broken)

@@ -89,17 +89,28 @@ class _State:
         return out
 
 
-def _reading_cov(gy: FloatArray, cov: FloatArray) -> FloatArray:
-    """Covariance of Σ_q G_q y_q for independent readings y_q: G (..., k, n, 3), cov (B, n, 3, 3)."""
-    out: FloatArray = np.einsum("b...kqi,bqij,b...lqj->b...kl", gy, cov, gy)
-    return out
+def _reading_cov(gy: FloatArray, cov: FloatArray, products: bool = False) -> FloatArray:
+    """Covariance of Σ_q G_q y_q for independent readings y_q: G (..., k, n, 3), cov (B, n, 3, 3).
+    With ``products`` (G (B, k, n, 3)): (G D) Gᵀ as one batched matrix product over the 3n
+    readings' coordinates (the same sums as the three-operand contraction, in another order:
+    equal to ~1e-15 relative, several times faster)."""
+    if not products or gy.ndim != 4:
+        out: FloatArray = np.einsum("b...kqi,bqij,b...lqj->b...kl", gy, cov, gy)
+        return out
+    b_n, k, n, _ = gy.shape
+    gd = np.einsum("bkqi,bqij->bkqj", gy, cov).reshape(b_n, k, 3 * n)
+    prod: FloatArray = gd @ np.swapaxes(gy.reshape(b_n, k, 3 * n), 1, 2)
+    return prod
 
 
 def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, ok: NDArray[np.bool_],
-             cov: FloatArray, update: bool = True) -> tuple[Any, ...]:
+             cov: FloatArray, update: bool = True, products: bool = False) -> tuple[Any, ...]:
     """One station of B chains (at position ``t``, per chain or for all): its fit and
     transform covariance, then (``update``) the state update; without it the estimate
-    weights returned are zero and ``st`` is left as it was.
+    weights returned are zero and ``st`` is left as it was. ``products``: the covariances'
+    contractions as batched matrix products (planning: the same figures to ~1e-15
+    relative, in another summation order); without it the three-operand contractions
+    (the assessment's figures, as they were).
 
     Every quantity is linear in (the station's readings y, the state X): the transform
     ξ = [ω; τ] = Gʸ y + Gˣ X, each sphere's new estimate y_q − [r_q]×ω + τ = Eʸ y + Eˣ X;
@@ -122,7 +133,7 @@ def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, o
         bi, qi = np.nonzero(has_ref)
         gx[bi, :3, jt[bi, qi]] = -a[bi, qi] / sw[bi, qi, None, None]
         gx[bi, 3:, jt[bi, qi]] = (w[bi, qi] / (wsum[bi, 0] * sw[bi, qi]))[:, None, None] * eye
-    cov6 = _reading_cov(gy, cov) + st.cov_of(gx)
+    cov6 = _reading_cov(gy, cov, products) + st.cov_of(gx)
     broken = (st.bad[rows, jt] & reg).any(1) | ~np.isfinite(cond) | (cond > ILL_CONDITIONED)
     if not update:
         return cov6, c, cond, broken, reg, w, np.zeros_like(w)
@@ -133,8 +144,13 @@ def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, o
     ey += -np.einsum("bqij,bjpk->bqipk", k, gy[:, :3]) + gy[:, None, 3:]
     ex = -np.einsum("bqij,bjsk->bqisk", k, gx[:, :3]) + gx[:, None, 3:]       # (B, n, 3, S, 3)
     ex2 = ex.reshape(b_n, n, 3, 3 * n_s)
-    var = (np.einsum("bqipk,bpkl,bqipl->bq", ey, cov, ey)
-           + np.einsum("bqia,bac,bqic->bq", ex2, st.p.reshape(b_n, 3 * n_s, 3 * n_s), ex2)) / 3
+    if products:  # the diagonals of Eʸ D Eʸᵀ and Eˣ P Eˣᵀ, each one product then a row-wise dot
+        ed = np.einsum("bqipk,bpkl->bqipl", ey, cov)
+        exp = (ex2.reshape(b_n, 3 * n, 3 * n_s) @ st.p.reshape(b_n, 3 * n_s, 3 * n_s)).reshape(ex2.shape)
+        var = (np.einsum("bqipl,bqipl->bq", ed, ey) + np.einsum("bqia,bqia->bq", exp, ex2)) / 3
+    else:
+        var = (np.einsum("bqipk,bpkl,bqipl->bq", ey, cov, ey)
+               + np.einsum("bqia,bac,bqic->bq", ex2, st.p.reshape(b_n, 3 * n_s, 3 * n_s), ex2)) / 3
     ew = np.where(ok, 1.0 / np.maximum(var, 1e-300), 0.0)
     # X_j += ew_q · estimate_q: X' = M X + N y, P' = M P Mᵀ + N D Nᵀ
     bi, qi = np.nonzero(ok)
@@ -145,7 +161,7 @@ def _station(st: _State, centres: FloatArray, t: int | IntArray, jt: IntArray, o
     n_op[bi, ji] = ew[bi, qi, None, None, None] * ey[bi, qi]
     m2 = m_op.reshape(b_n, 3 * n_s, 3 * n_s)
     p2 = m2 @ st.p.reshape(b_n, 3 * n_s, 3 * n_s) @ np.swapaxes(m2, 1, 2)
-    st.p = (p2 + _reading_cov(n_op.reshape(b_n, 3 * n_s, n, 3), cov)).reshape(st.p.shape)
+    st.p = (p2 + _reading_cov(n_op.reshape(b_n, 3 * n_s, n, 3), cov, products)).reshape(st.p.shape)
     st.sum_w[bi, ji] += ew[bi, qi]
     st.bad[bi, ji] |= broken[bi]
     st.known[bi, ji] = True
@@ -157,7 +173,7 @@ STATE_CHUNK = 2_000_000
 
 
 def registrations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray, strategy: str = "chain",
-                  calibration_mm: FloatArray | None = None) -> Registrations:
+                  calibration_mm: FloatArray | None = None, products: bool = False) -> Registrations:
     """The registration of B programs of m stations at once (vectorised over programs).
 
     ``spheres`` (B, m, n): each station's measured sphere indices, −1 padding (no sphere
@@ -167,7 +183,8 @@ def registrations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray
     calibrated centres with that uncertainty), every later one to the best estimates so far
     of the spheres it shares (module docstring); weights 1 / mean variance, fixed by
     geometry. ``nominal`` and ``network``: :mod:`.network`. Programs go in chunks whose
-    state covariances hold ≤ STATE_CHUNK numbers.
+    state covariances hold ≤ STATE_CHUNK numbers. ``products``: ``chain``'s contractions as
+    batched matrix products (:func:`_station`; planning's figures).
     """
     check_strategy(strategy)
     step = max(1, STATE_CHUNK // max(1, (3 * len(centres)) ** 2))
@@ -176,7 +193,7 @@ def registrations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray
 
     def one(sp: IntArray, cv: FloatArray) -> Registrations:
         if strategy == "chain":
-            return _registrations(centres, sp, cv, calibration_mm)
+            return _registrations(centres, sp, cv, calibration_mm, products)
         return _registrations_other(centres, sp, cv, strategy, calibration_mm)
 
     parts = [one(spheres[a:a + step], sphere_cov[a:a + step])
@@ -202,14 +219,14 @@ def _initial_state(b_n: int, n_s: int, calibration_mm: FloatArray | None) -> _St
 
 
 def _registrations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArray,
-                   calibration_mm: FloatArray | None = None) -> Registrations:
+                   calibration_mm: FloatArray | None = None, products: bool = False) -> Registrations:
     b_n, m, n = spheres.shape
     n_s = len(centres)
     valid = spheres >= 0
     js = np.where(valid, spheres, 0)
     cov = np.where(valid[..., None, None], sphere_cov, 0.0)
     st = _initial_state(b_n, n_s, calibration_mm)
-    per = [_station(st, centres, t, js[:, t], valid[:, t], cov[:, t]) for t in range(m)]
+    per = [_station(st, centres, t, js[:, t], valid[:, t], cov[:, t], products=products) for t in range(m)]
 
     def stacked(i: int, shape: tuple[int, ...]) -> Any:
         return np.stack([x[i] for x in per], axis=1) if per else np.zeros((b_n, 0, *shape))
@@ -222,7 +239,7 @@ def chain_prefix_states(centres: FloatArray, spheres: IntArray, sphere_cov: Floa
                         calibration_mm: FloatArray | None = None) -> list[_State]:
     """The chain's sphere-estimate state before each of its stations and after the last
     (m + 1 states) for one program (``spheres`` (1, m, n), ``sphere_cov`` (1, m, n, 3, 3)):
-    what a station inserted at position p is registered on."""
+    what a station inserted at position p is registered on (planning: ``products``, :func:`_station`)."""
     _, m, _ = spheres.shape
     valid = spheres >= 0
     js = np.where(valid, spheres, 0)
@@ -230,23 +247,25 @@ def chain_prefix_states(centres: FloatArray, spheres: IntArray, sphere_cov: Floa
     st = _initial_state(1, len(centres), calibration_mm)
     out = [_State(st.p.copy(), st.sum_w.copy(), st.known.copy(), st.bad.copy())]
     for t in range(m):
-        _station(st, centres, t, js[:, t], valid[:, t], cov[:, t])
+        _station(st, centres, t, js[:, t], valid[:, t], cov[:, t], products=True)
         out.append(_State(st.p.copy(), st.sum_w.copy(), st.known.copy(), st.bad.copy()))
     return out
 
 
 def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, spheres: IntArray,
-                   sphere_cov: FloatArray) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+                   sphere_cov: FloatArray, products: bool = True) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """The registration (cov6 (B, 6, 6), centroid (B, 3), broken (B,)) of B stations, each
     inserted at position ``at[b]`` of the program whose :func:`chain_prefix_states` are
     ``states``, measuring ``spheres`` (B, n) (−1 padding) with covariances (B, n, 3, 3). The
-    stations after it are not recomputed (screening; the exact figure is :func:`registrations`)."""
+    stations after it are not recomputed (screening; the exact figure is :func:`registrations`).
+    ``products``: :func:`_station`'s (planning's) form."""
     pick = [states[int(a)] for a in at]
     st = _State(np.concatenate([x.p for x in pick]), np.concatenate([x.sum_w for x in pick]),
                 np.concatenate([x.known for x in pick]), np.concatenate([x.bad for x in pick]))
     valid = spheres >= 0
     cov6, c, _cond, broken, *_ = _station(st, centres, np.asarray(at), np.where(valid, spheres, 0), valid,
-                                          np.where(valid[..., None, None], sphere_cov, 0.0), update=False)
+                                          np.where(valid[..., None, None], sphere_cov, 0.0), update=False,
+                                          products=products)
     return cov6, c, broken
 
 
@@ -258,7 +277,7 @@ def first_stations(centres: FloatArray, spheres: IntArray, sphere_cov: FloatArra
     on its own readings and the calibrated spheres (:func:`chain_inserted` at position 0 of
     the empty program)."""
     return chain_inserted(centres, [_initial_state(1, len(centres), calibration_mm)],
-                          np.zeros(len(spheres), dtype=np.int64), spheres, sphere_cov)
+                          np.zeros(len(spheres), dtype=np.int64), spheres, sphere_cov, products=False)
 
 
 def _take(st: _State, rows: IntArray) -> _State:
@@ -274,7 +293,7 @@ def chain_continued(centres: FloatArray, states: list[_State], start: IntArray, 
     :func:`registrations` gives them). Rows t < start[b] are not computed (cov6 +inf,
     broken): the caller has them from the shared program. ``after`` (a list) receives the m
     states (batch B) after each station: with ``states[0]``, program b's own prefix states
-    (:func:`kept_prefix_states`)."""
+    (:func:`kept_prefix_states`). Planning's form (``products``, :func:`_station`)."""
     b_n, m, n = spheres.shape
     start = np.asarray(start, dtype=np.int64)
     valid = spheres >= 0
@@ -293,7 +312,7 @@ def chain_continued(centres: FloatArray, states: list[_State], start: IntArray, 
         rows = np.flatnonzero(start <= t)
         if rows.size:
             sub = _take(st, rows)
-            got = _station(sub, centres, t, js[rows, t], valid[rows, t], cov[rows, t])
+            got = _station(sub, centres, t, js[rows, t], valid[rows, t], cov[rows, t], products=True)
             st.p[rows], st.sum_w[rows], st.known[rows], st.bad[rows] = sub.p, sub.sum_w, sub.known, sub.bad
             for name, x in zip(("cov6", "centroid", "condition", "broken", "registered", "weights",
                                 "est_weights"), got, strict=True):
