@@ -154,6 +154,7 @@ class _Screen:
         self.cal_w = _calibration_weights(cal, len(prob.centres))
         # K_t placed on the spheres' unknowns: E_t (3S, 6), K_t Q[slots] K_tᵀ = E_tᵀ Q E_t
         n_c, n_s = len(self.js), len(prob.centres)
+        self.n_s = n_s
         onehot = ((self.js[..., None] == np.arange(n_s)) & self.valid[..., None]).astype(np.float64)
         self.e = np.einsum("cis,caik->cska", onehot, self.k.reshape(n_c, 6, n, 3)).reshape(n_c, 3 * n_s, 6)
         # each configuration's block on the spheres' unknowns (3S, 3S)
@@ -162,6 +163,19 @@ class _Screen:
         lin = np.arange(n_c)[:, None, None] * dim * dim + rows[:, :, None] * dim + rows[:, None, :]
         self.block = np.bincount(lin.ravel(), weights=self.red.ravel(),
                                  minlength=n_c * dim * dim).reshape(n_c, dim, dim)
+        self._base: tuple[bytes, FloatArray, FloatArray, FloatArray] | None = None
+
+    def base(self, order: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The program's N_red (1, 3S, 3S) and its eigendecomposition, kept for the last
+        program asked (a completion step asks once per candidate chunk)."""
+        key = np.asarray(order, dtype=np.int64).tobytes()
+        if self._base is None or self._base[0] != key:
+            terms = StationTerms(self.n_inv[order][None], self.k[order][None], self.red[order][None],
+                                 self.centroid[order][None])
+            m0 = reduced_matrix(terms, self.js[order][None], self.n_s, self.cal_w)
+            lam, vec = np.linalg.eigh(m0[0])
+            self._base = (key, m0, lam, vec)
+        return self._base[1], self._base[2], self._base[3]
 
 
 class _Reduced:
@@ -232,13 +246,10 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
-    terms = StationTerms(net.n_inv[order][None], net.k[order][None], net.red[order][None],
-                         net.centroid[order][None])
-    m0 = reduced_matrix(terms, net.js[order][None], n_s, net.cal_w)             # (1, 3S, 3S)
     # a candidate adding no sphere has a block vanishing on the base's datum directions Z, so
     # Q = (N_red + α Z Zᵀ)⁻¹ − Z Zᵀ / α (α the largest eigenvalue: rounding in Z stays small),
     # a Cholesky factor instead of an eigendecomposition per candidate
-    lam, vec = np.linalg.eigh(m0[0])
+    m0, lam, vec = net.base(order)
     alpha = max(float(lam[-1]), 1e-300)
     z = vec[:, lam <= DATUM_RTOL * alpha]
     stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
