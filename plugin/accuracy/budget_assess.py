@@ -127,8 +127,8 @@ def _pair_u95(cache: _NoiseCache, conf_of: IntArray, cov6: FloatArray, centroid:
     stations' rows alone), all at once (instrument noise from the cache + the registration
     term A Σ Aᵀ)."""
     uniq, inv = np.unique(np.asarray(conf_of, dtype=np.int64), return_inverse=True)
-    rows = allowed[uniq] if mask is None else allowed[uniq] & mask[None]
-    got = [cache.get(int(c), rows[u]) for u, c in enumerate(uniq)]
+    asked = allowed[uniq] if mask is None else allowed[uniq] & mask[None]
+    got = [cache.get(int(c), asked[u]) for u, c in enumerate(uniq)]
     counts = np.array([len(f) for f, _ in got], dtype=np.int64)
     feats = np.concatenate([f for f, _ in got] or [np.zeros(0, dtype=np.int64)])
     noise = np.concatenate([x for _, x in got] or [np.zeros((0, 3, 3))])

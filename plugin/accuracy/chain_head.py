@@ -85,7 +85,8 @@ def _figures(prob: _Problem, st: _State, confs: IntArray, feats: IntArray, allow
     js, cov = prob.padded(confs)
     valid = js >= 0
     cov6, cen, _c, broken, *_ = _station(st, prob.centres, 1, np.where(valid, js, 0), valid,
-                                         np.where(valid[..., None, None], cov, 0.0), update=False, products=True)
+                                         np.where(valid[..., None, None], cov, 0.0), update=False,
+                                         products=True)
     mask = np.zeros(allowed.shape[1], dtype=bool)
     mask[feats] = True
     ok = np.flatnonzero(~broken)

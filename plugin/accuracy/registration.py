@@ -253,7 +253,8 @@ def chain_prefix_states(centres: FloatArray, spheres: IntArray, sphere_cov: Floa
 
 
 def chain_inserted(centres: FloatArray, states: list[_State], at: IntArray, spheres: IntArray,
-                   sphere_cov: FloatArray, products: bool = True) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+                   sphere_cov: FloatArray, products: bool = True
+                   ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """The registration (cov6 (B, 6, 6), centroid (B, 3), broken (B,)) of B stations, each
     inserted at position ``at[b]`` of the program whose :func:`chain_prefix_states` are
     ``states``, measuring ``spheres`` (B, n) (−1 padding) with covariances (B, n, 3, 3). The
