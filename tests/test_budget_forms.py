@@ -166,3 +166,26 @@ def test_pair_u95_mask_is_the_masked_matrix(small: tuple) -> None:
     assert got[2].size > 0
     for x, y in zip(got, want, strict=True):
         assert np.array_equal(x, y)
+
+
+def test_completion_scores_in_blocks_are_the_problems_scores(small: tuple) -> None:
+    """_scores (a reused block buffer) is _Problem.score on the full-width figures, bit for bit,
+    over more programs than one block and failing columns spread over the features."""
+    from lrplan.accuracy.network_budget import CANDIDATE_CHUNK, _scores
+
+    cell, conf, vis = small
+    _, _, prob = _problem(cell, conf, vis, "network")
+    rng = np.random.default_rng(11)
+    n_f = vis.coverage.shape[1]
+    prob.budget = rng.uniform(0.01, 0.05, n_f)
+    prob.seen = np.ones(n_f, dtype=bool)
+    cols = np.flatnonzero(rng.random(n_f) < 0.6)
+    best = prob.budget * rng.uniform(0.5, 0.99, n_f)                      # within, off the columns
+    n_b = 2 * CANDIDATE_CHUNK + 37
+    got = prob.budget[cols][None] * rng.uniform(0.7, 1.6, (n_b, len(cols)))
+    full = np.broadcast_to(best, (n_b, n_f)).copy()
+    full[:, cols] = got
+    counts, excess = _scores(prob, got, cols)
+    want_c, want_e = prob.score(full)
+    assert np.array_equal(counts, want_c) and np.array_equal(excess, want_e)
+    assert (counts > 0).any() and (counts < len(cols)).any()

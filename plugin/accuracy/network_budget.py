@@ -296,11 +296,17 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
 def _scores(prob: _Problem, got: FloatArray, cols: IntArray) -> tuple[IntArray, FloatArray]:
     """:meth:`_Problem.score` of programs whose best u95 are ``got`` (B, f) on the failing
     features ``cols`` (f,) and the program's elsewhere (within their target, or not held):
-    the same figures, the excess summed over every feature as there (bit for bit)."""
+    the same figures, the excess summed over every feature as there (bit for bit), a block
+    of CANDIDATE_CHUNK programs at a time in one reused (rows, F) buffer (zero off ``cols``)."""
     over = got > prob.budget[cols][None]                                        # held: they fail now
-    excess = np.zeros((len(got), len(prob.budget)))
-    excess[:, cols] = np.where(over, got - prob.budget[cols][None], 0.0)
-    out: FloatArray = excess.sum(axis=-1)
+    diff = np.where(over, got - prob.budget[cols][None], 0.0)
+    out = np.empty(len(got))
+    buf = np.zeros((min(len(got), CANDIDATE_CHUNK), len(prob.budget)))
+    for a in range(0, len(got), CANDIDATE_CHUNK):
+        part = diff[a:a + CANDIDATE_CHUNK]
+        rows = buf[:len(part)]
+        rows[:, cols] = part
+        out[a:a + len(part)] = rows.sum(axis=-1)
     return over.sum(axis=-1), out
 
 
