@@ -31,7 +31,7 @@ from ..model.instrument import Instrument
 from ..model.kinematics import Configurations
 from ..solve.sequence import orders_feasible
 from .budget_assess import _pair_u95, _Problem
-from .budget_floor import TABLE_SLACK, _pair_figures, configuration_sphere_covariances
+from .budget_floor import TABLE_SLACK, configuration_sphere_covariances, pair_values
 from .chain import ILL_CONDITIONED
 from .network import DATUM_RTOL, StationTerms, _calibration_weights, _pinv_sym, reduced_matrix, station_terms
 from .registration import _fit_operator
@@ -111,14 +111,18 @@ def network_floor(cell: Cell, inst: Instrument, conf: Configurations, seen: Bool
     if not regs:
         return floor
     sel = pairs & ok[:, None]
-    figs = np.min(_pair_figures(cell, inst, conf, sel, regs), axis=0)
-    out = np.where(sel, np.maximum(floor, figs * (1.0 - TABLE_SLACK)), floor)
-    best_tab = np.where(sel, figs, np.inf).min(axis=0, initial=np.inf)
+    # on the selected pairs only (their least figure over the sphere sets), no (N, F) array a rank
+    ci, fk, vals = pair_values(cell, inst, conf, sel, regs)
+    figs = np.minimum.reduce(vals)
+    out = floor.copy()
+    out[ci, fk] = np.maximum(floor[ci, fk], figs * (1.0 - TABLE_SLACK))
+    best_tab = np.full(floor.shape[1], np.inf)
+    np.minimum.at(best_tab, fk, figs)
     close = (best_tab * (1.0 - TABLE_SLACK) <= target) & (best_tab * (1.0 + TABLE_SLACK) > target)
     if close.any():
         near = sel & close[None]
-        exact = np.min(_pair_figures(cell, inst, conf, near, regs, exact=True), axis=0)
-        out = np.where(near, np.maximum(floor, exact * (1.0 - 1e-6)), out)
+        cn, fn, exact = pair_values(cell, inst, conf, near, regs, exact=True)
+        out[cn, fn] = np.maximum(floor[cn, fn], np.minimum.reduce(exact) * (1.0 - 1e-6))
     return out
 
 
@@ -150,6 +154,7 @@ class _Screen:
         self.cal_w = _calibration_weights(cal, len(prob.centres))
         # K_t placed on the spheres' unknowns: E_t (3S, 6), K_t Q[slots] K_tᵀ = E_tᵀ Q E_t
         n_c, n_s = len(self.js), len(prob.centres)
+        self.n_s = n_s
         onehot = ((self.js[..., None] == np.arange(n_s)) & self.valid[..., None]).astype(np.float64)
         self.e = np.einsum("cis,caik->cska", onehot, self.k.reshape(n_c, 6, n, 3)).reshape(n_c, 3 * n_s, 6)
         # each configuration's block on the spheres' unknowns (3S, 3S)
@@ -158,6 +163,19 @@ class _Screen:
         lin = np.arange(n_c)[:, None, None] * dim * dim + rows[:, :, None] * dim + rows[:, None, :]
         self.block = np.bincount(lin.ravel(), weights=self.red.ravel(),
                                  minlength=n_c * dim * dim).reshape(n_c, dim, dim)
+        self._base: tuple[bytes, FloatArray, FloatArray, FloatArray] | None = None
+
+    def base(self, order: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The program's N_red (1, 3S, 3S) and its eigendecomposition, kept for the last
+        program asked (a completion step asks once per candidate chunk)."""
+        key = np.asarray(order, dtype=np.int64).tobytes()
+        if self._base is None or self._base[0] != key:
+            terms = StationTerms(self.n_inv[order][None], self.k[order][None], self.red[order][None],
+                                 self.centroid[order][None])
+            m0 = reduced_matrix(terms, self.js[order][None], self.n_s, self.cal_w)
+            lam, vec = np.linalg.eigh(m0[0])
+            self._base = (key, m0, lam, vec)
+        return self._base[1], self._base[2], self._base[3]
 
 
 class _Reduced:
@@ -175,25 +193,43 @@ class _Reduced:
         self.block = (np.swapaxes(bv, 1, 2).reshape(n_c * r, dim) @ self.v).reshape(n_c, r, r)
         self.e = np.swapaxes((np.swapaxes(screen.e, 1, 2).reshape(n_c * 6, dim) @ self.v)
                              .reshape(n_c, 6, r), 1, 2)                        # (N, r, 6)
+        # the same with the configurations on the last axis (r, r, N), (r, 6, N)
+        self.block_last = np.ascontiguousarray(np.moveaxis(self.block, 0, -1))
+        self.e_last = np.ascontiguousarray(np.moveaxis(self.e, 0, -1))
 
 
 def _cholesky_gram(a: FloatArray, rhs: FloatArray) -> FloatArray:
     """(B, t, 6, 6) the blocks Xᵀ a⁻¹ X of the column blocks X of ``rhs`` (B, d, t, 6), ``a``
     (B, d, d) symmetric positive definite: Y = L⁻¹ rhs (a = L Lᵀ, the Cholesky factor and the
     forward substitution column by column), then Yᵀ Y per block; vectorised over the batch,
-    which runs along the last axis (contiguous), with no per-matrix LAPACK call."""
-    b_n, dim, n_t, _ = rhs.shape
-    at = np.ascontiguousarray(np.moveaxis(a, 0, -1))                            # (d, d, B)
-    yt = np.ascontiguousarray(np.moveaxis(rhs, 0, -1))                          # (d, t, 6, B)
+    which runs along the last axis (contiguous), with no per-matrix LAPACK call
+    (:func:`_cholesky_gram_last`)."""
+    return _cholesky_gram_last(np.ascontiguousarray(np.moveaxis(a, 0, -1)),
+                               np.ascontiguousarray(np.moveaxis(rhs, 0, -1)))
+
+
+#: the 21 entries (k, l), k ≤ l, of a symmetric 6 × 6 block
+_KU, _LU = np.triu_indices(6)
+
+
+def _cholesky_gram_last(at: FloatArray, yt: FloatArray) -> FloatArray:
+    """:func:`_cholesky_gram` with the batch on the last axis: ``at`` (d, d, B) and ``yt``
+    (d, t, 6, B), both contiguous and overwritten (the factor, Y = L⁻¹ X); (B, t, 6, 6). The
+    Gram blocks Yᵀ Y are formed on their 21 upper entries and mirrored (the same products
+    and sums, bit for bit)."""
+    dim, n_t, _, b_n = yt.shape
     for j in range(dim):
         d = np.sqrt(at[j, j])
         col = at[j + 1:, j] / d                                                  # L[j+1:, j]
         yt[j] /= d
         yt[j + 1:] -= col[:, None, None, :] * yt[j][None]
         at[j + 1:, j + 1:] -= col[:, None, :] * col[None, :, :]
-    out = np.zeros((n_t, 6, 6, b_n))
+    up = np.zeros((n_t, len(_KU), b_n))
     for i in range(dim):
-        out += yt[i][:, :, None, :] * yt[i][:, None, :, :]
+        up += yt[i][:, _KU] * yt[i][:, _LU]
+    out = np.empty((n_t, 6, 6, b_n))
+    out[:, _KU, _LU] = up
+    out[:, _LU, _KU] = up
     return np.moveaxis(out, -1, 0)
 
 
@@ -210,13 +246,10 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     net = screen
     n_s = len(prob.centres)
     dim = 3 * n_s
-    terms = StationTerms(net.n_inv[order][None], net.k[order][None], net.red[order][None],
-                         net.centroid[order][None])
-    m0 = reduced_matrix(terms, net.js[order][None], n_s, net.cal_w)             # (1, 3S, 3S)
     # a candidate adding no sphere has a block vanishing on the base's datum directions Z, so
     # Q = (N_red + α Z Zᵀ)⁻¹ − Z Zᵀ / α (α the largest eigenvalue: rounding in Z stays small),
     # a Cholesky factor instead of an eigendecomposition per candidate
-    lam, vec = np.linalg.eigh(m0[0])
+    m0, lam, vec = net.base(order)
     alpha = max(float(lam[-1]), 1e-300)
     z = vec[:, lam <= DATUM_RTOL * alpha]
     stations = order[np.flatnonzero(allowed[order][:, feats].any(axis=1))]     # may measure them
@@ -232,7 +265,13 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
     measured = np.asarray(prob.vis.spheres[order].any(axis=0), dtype=bool)
     adds = np.flatnonzero((prob.vis.spheres[cands] & ~measured[None]).any(axis=1))
     if reduced is not None and adds.size == 0:  # on the datum's complement: (Vᵀ N_red V)⁻¹
-        reg = _cholesky_gram(reduced.block[cands] + reduced.v.T @ m0[0] @ reduced.v, blocks(reduced.e))
+        # built with the candidates on the last axis (what the factorisation runs along)
+        r = reduced.v.shape[1]
+        at = reduced.block_last[:, :, cands] + (reduced.v.T @ m0[0] @ reduced.v)[:, :, None]
+        yt = np.empty((r, m_s + 1, 6, b_n))
+        yt[:, :m_s] = np.moveaxis(reduced.e[stations], 0, 1)[..., None]
+        yt[:, m_s] = reduced.e_last[:, :, cands]
+        reg = _cholesky_gram_last(at, yt)
     else:
         e_all = blocks(net.e)
         regular = net.block[cands] + (m0[0] + alpha * (z @ z.T))              # (B, 3S, 3S)
@@ -244,11 +283,10 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
         ea = blocks(net.e)[adds]
         reg[adds] = np.einsum("bita,bij,bjtc->btac", ea, q, ea)
     cov6 = net.n_inv[confs] + reg
-    only = allowed & feats[None]
     use = ~net.broken[confs]
     use[:, -1] &= allowed[cands][:, feats].any(axis=1)                          # the candidate's own pairs
     bi, ti = np.nonzero(use)
-    st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], only)
+    st, f, u = _pair_u95(prob.cache, confs[bi, ti], cov6[bi, ti], net.centroid[confs][bi, ti], allowed, feats)
     prob.work += u.size
     out = np.full((len(cands), int(feats.sum())), np.inf)
     np.minimum.at(out, (bi[st], (np.cumsum(feats) - 1)[f]), u)
@@ -258,11 +296,17 @@ def _with_candidates(prob: _Problem, screen: _Screen, order: IntArray, cands: In
 def _scores(prob: _Problem, got: FloatArray, cols: IntArray) -> tuple[IntArray, FloatArray]:
     """:meth:`_Problem.score` of programs whose best u95 are ``got`` (B, f) on the failing
     features ``cols`` (f,) and the program's elsewhere (within their target, or not held):
-    the same figures, the excess summed over every feature as there (bit for bit)."""
+    the same figures, the excess summed over every feature as there (bit for bit), a block
+    of CANDIDATE_CHUNK programs at a time in one reused (rows, F) buffer (zero off ``cols``)."""
     over = got > prob.budget[cols][None]                                        # held: they fail now
-    excess = np.zeros((len(got), len(prob.budget)))
-    excess[:, cols] = np.where(over, got - prob.budget[cols][None], 0.0)
-    out: FloatArray = excess.sum(axis=-1)
+    diff = np.where(over, got - prob.budget[cols][None], 0.0)
+    out = np.empty(len(got))
+    buf = np.zeros((min(len(got), CANDIDATE_CHUNK), len(prob.budget)))
+    for a in range(0, len(got), CANDIDATE_CHUNK):
+        part = diff[a:a + CANDIDATE_CHUNK]
+        rows = buf[:len(part)]
+        rows[:, cols] = part
+        out[a:a + len(part)] = rows.sum(axis=-1)
     return over.sum(axis=-1), out
 
 
