@@ -118,3 +118,22 @@ def test_the_cycle_search_keeps_a_guided_set_only_when_shorter(monkeypatch: pyte
         assert with_guided.cycle_time_s <= without.cycle_time_s + 1e-9
         guided_ran += "guided_cycles_s" in with_guided.stats["cycle"]
     assert guided_ran >= 3
+
+
+def test_the_guided_sets_beyond_held_karps_range_run_only_where_the_gap_is_over_one_percent() -> None:
+    """cycle._guided_worth_it: within Held-Karp's range always; beyond it while the proven gap
+    (cycle − bound) / cycle is over GUIDED_LARGE_GAP, up to GUIDED_LARGE_MAX_STATIONS."""
+    import numpy as np
+
+    from lrplan.solve import cycle
+
+    def state(cycle_s: float, bound_s: float) -> cycle.CycleResult:
+        best = cycle.Priced(np.arange(3), cycle_s - 20.0, 0.0, False, 10.0, 10.0)
+        return cycle.CycleResult(best, bound_s, False)
+
+    wide, narrow = state(1000.0, 980.0), state(1000.0, 995.0)      # gaps 2 % and 0.5 %
+    assert cycle._guided_worth_it(narrow, cycle.GUIDED_MAX_STATIONS)
+    assert not cycle._guided_worth_it(narrow, cycle.GUIDED_MAX_STATIONS + 1)
+    assert cycle._guided_worth_it(wide, cycle.GUIDED_MAX_STATIONS + 1)
+    assert cycle._guided_worth_it(wide, cycle.GUIDED_LARGE_MAX_STATIONS)
+    assert not cycle._guided_worth_it(wide, cycle.GUIDED_LARGE_MAX_STATIONS + 1)

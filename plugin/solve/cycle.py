@@ -28,7 +28,8 @@ order (node cost = calibration). Order and replacements alternate until neither 
 then (≤ ``MAX_SWAP_ROWS`` candidates) a station may be swapped for a row that sees the
 features only it covers, the new set ordered exactly; all of it stops once the proven
 bound is met. Once the N_s-rule tour bound has run (up to ``GUIDED_MAX_STATIONS``
-stations), its shortest path guides one more candidate set or two
+stations, or ``GUIDED_LARGE_MAX_STATIONS`` while the gap is over ``GUIDED_LARGE_GAP``),
+its shortest path guides one more candidate set or two
 (:mod:`lrplan.solve.guided`: m stations of least calibration plus detour from that
 path), improved the same way.
 
@@ -74,12 +75,17 @@ MAX_SWAP_ROWS = 2000
 SEARCH_ORDERS_PER_M3 = 600
 POLISH_ORDERS_PER_M3 = 30
 SCREEN_EXACT_STATES = 12 << 12   # candidate sets of ≤ 12 stations are ordered exactly (Held-Karp)
-# candidate sets along the tour bound's path (cycle._guided) up to this many stations.
-# Beyond Held-Karp's range (20) each set costs a polish and the final one a full local
-# search: 0.1-0.5 s CPU a cell on the family's 21-28-station cells of seeds 0-3, for
-# programs 1.5-25.5 s shorter a cycle (seed 2 rib bay, 21 stations: 1365.75 -> 1340.25 s,
-# gap 2.51 -> 0.65 %; seed 0 nacelle, 26: 1446.5 -> 1433.25 s). 20 until 2026-12-22.
-GUIDED_MAX_STATIONS = 32
+# candidate sets along the tour bound's path (cycle._guided): up to GUIDED_MAX_STATIONS
+# stations (Held-Karp's range, where the set it ends with is ordered exactly) always; up to
+# GUIDED_LARGE_MAX_STATIONS only while the proven cycle gap is over GUIDED_LARGE_GAP: beyond
+# Held-Karp's range each set costs a polish and the final one a full local search, 0.2-0.4 s
+# on the family's 27-28-station nacelles for 1.5-2.5 s shorter cycles (gaps 0.35 and 0.92 %),
+# where the 21-station rib bay of seed 2 goes 1365.75 -> 1340.25 s (gap 2.51 -> 0.65 %) and
+# the 26-station nacelle of seed 0 1446.5 -> 1433.25 s (1.05 -> 0.14 %). The gap decides, a
+# proven figure of the instance, never a clock. (Until 2026-12-22: 20 stations, no gap rule.)
+GUIDED_MAX_STATIONS = 20
+GUIDED_LARGE_MAX_STATIONS = 32
+GUIDED_LARGE_GAP = 0.01
 # the bound split by calibration runs a second tour bound, on fewer rows, with this many
 # times the work of one (chainfloor.work_limit of its rows): on the fine rib bay 1 gives
 # 136.725 s, 2 gives 138.825 s (the gap 2.05 % -> 1.88 %)
@@ -855,12 +861,23 @@ def shortest_cycle(cov: BoolArray, sph: BoolArray, conf: IntArray, n_s: int, mot
     if not quick and not _met(state):
         known = [r.rows_of(state.best.stations)] + ([] if calib_set is None else [calib_set])
         skeleton = _chain_bound(r, n_s, state, measuring_s, calib_lb, check, known)
-        if skeleton is not None and m <= GUIDED_MAX_STATIONS and not _met(state):
+        if skeleton is not None and _guided_worth_it(state, m) and not _met(state):
             _guided(r, n_s, state, measuring_s, skeleton, check, effort, orderer, time_left)
     if r.conf.size <= MAX_ENUM_ROWS and r.sph.shape[1] <= 64 and not _met(state):
         _exact_small(r, n_s, m, state, orderer, measuring_s, check)
     state.lower_bound_s = min(state.lower_bound_s, state.best.cycle_s)
     state.proven = _met(state)
+
+
+def _guided_worth_it(state: CycleResult, m: int) -> bool:
+    """Whether the candidate sets along the tour bound's path are tried for a program of m
+    stations: within Held-Karp's range always, up to GUIDED_LARGE_MAX_STATIONS while the
+    proven gap (cycle − bound) / cycle is over GUIDED_LARGE_GAP."""
+    if m <= GUIDED_MAX_STATIONS:
+        return True
+    best = state.best.cycle_s
+    gap = (best - state.lower_bound_s) / best if best > 0 else 0.0
+    return m <= GUIDED_LARGE_MAX_STATIONS and gap > GUIDED_LARGE_GAP
 
 
 def _final_order(r: _Rows, state: CycleResult, n_s: int, orderer: Orderer) -> None:
