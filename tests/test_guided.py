@@ -124,7 +124,6 @@ def test_the_guided_sets_beyond_held_karps_range_run_only_where_the_gap_is_over_
     """cycle._guided_worth_it: within Held-Karp's range always; beyond it while the proven gap
     (cycle − bound) / cycle is over GUIDED_LARGE_GAP, up to GUIDED_LARGE_MAX_STATIONS."""
     import numpy as np
-
     from lrplan.solve import cycle
 
     def state(cycle_s: float, bound_s: float) -> cycle.CycleResult:
