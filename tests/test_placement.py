@@ -160,3 +160,52 @@ def test_the_normals_of_a_few_faces_are_those_of_all_faces_bit_for_bit() -> None
     whole = MeshSurface(vertices, faces)
     assert np.array_equal(few, whole.face_normals[picked]) and not few[1].any()
     assert np.array_equal(whole.normals_of(picked), few)   # after: read from it
+
+
+def _tent() -> tuple[np.ndarray, np.ndarray]:
+    """A prism 200 mm long whose two roof faces (normals 30° either side of +z) meet at a
+    ridge along x at z = 50 mm: (vertices, faces), each roof face split in many triangles."""
+    import trimesh
+
+    pts = np.array([[x, y, z] for x in (-100.0, 100.0) for y, z in ((-86.6, 0.0), (86.6, 0.0), (0.0, 50.0))])
+    hull = trimesh.convex.convex_hull(pts)
+    fine = hull.subdivide().subdivide().subdivide()
+    return np.asarray(fine.vertices), np.asarray(fine.faces, dtype=np.int64)
+
+
+def test_a_target_on_an_edge_is_on_the_part_whichever_face_its_ray_meets() -> None:
+    """Targets on the ridge between two faces: a target's own ray meets both faces at one
+    distance and the intersector returns one of them; probed again from points beside it,
+    every target with either face's normal is on the part. Off the part stays off."""
+    from lrplan.visibility import onpart
+    from lrplan.visibility.surface import MeshSurface
+
+    v, f = _tent()
+    surface = [MeshSurface(v, f)]
+    xs = np.linspace(-90.0, 90.0, 37)
+    ridge = np.column_stack([xs, np.zeros_like(xs), np.full_like(xs, 50.0)])
+    left, right = np.array([0.0, -0.5, 0.866]), np.array([0.0, 0.5, 0.866])
+    for normal in (left, right):
+        normals = np.repeat((normal / np.linalg.norm(normal))[None], len(xs), axis=0)
+        res = onpart.probe_points(surface, ridge, normals, 0.1)
+        assert res.ok.all() and (res.distance_mm <= 0.1).all() and (res.angle_deg <= 10.0).all()
+        assert not onpart.probe_points(surface, ridge + 0.5 * normals, normals, 0.1).ok.any()  # in the air
+        assert not onpart.probe_points(surface, ridge, -normals, 0.1).ok.any()   # facing into the part
+
+
+def test_without_the_second_probe_some_ridge_targets_would_be_off_the_part(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The case the second probe is for exists: with it off, the intersector's choice at the
+    ridge puts some of those targets off the part."""
+    from lrplan.visibility import onpart
+    from lrplan.visibility.surface import MeshSurface
+
+    v, f = _tent()
+    xs = np.linspace(-90.0, 90.0, 37)
+    ridge = np.column_stack([xs, np.zeros_like(xs), np.full_like(xs, 50.0)])
+    monkeypatch.setattr(onpart, "EDGE_OFFSET", 0.0)
+    off = 0
+    for normal in (np.array([0.0, -0.5, 0.866]), np.array([0.0, 0.5, 0.866])):
+        normals = np.repeat((normal / np.linalg.norm(normal))[None], len(xs), axis=0)
+        off += int((~onpart.probe_points([MeshSurface(v, f)], ridge, normals, 0.1).ok).sum())
+    assert off > 0   # Embree here: all 37 with one face's normal (it returns the other face)

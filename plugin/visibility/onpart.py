@@ -7,7 +7,10 @@ the visibility tests allow at a target) whose normal is within ``max_angle_deg``
 (``ON_PART_ANGLE_DEG``) of n, on one of the meshes (each mesh is probed on its own: a
 part's face lying on its fixture's coincides with it). A target in the air meets nothing there (or a
 surface farther down); a target inside the material meets the surface before it, or
-from inside (a triangle facing away). Vectorised: one batch of rays for all targets
+from inside (a triangle facing away). A target on an edge between two faces, whose own
+ray meets the other face first (or grazes it and is dropped), is probed again from four
+points ``EDGE_OFFSET`` × the tolerance to its sides: on the part when one of them is.
+Vectorised: one batch of rays for all targets (and one for those probed again)
 (Embree through embreex, :mod:`.surface`: what trimesh's embreex intersector computes,
 without importing trimesh; trimesh's own triangle intersector without embreex or in a
 process that carries another Embree).
@@ -37,6 +40,9 @@ log = logging.getLogger(__name__)
 
 PROBE_HEIGHT_MM = 1.0
 ON_PART_ANGLE_DEG = 10.0
+#: a target the probe finds off the part is probed again from points this fraction of the
+#: tolerance to its sides (:func:`probe_points`: a target on an edge between two faces)
+EDGE_OFFSET = 0.25
 
 
 @dataclass(frozen=True)
@@ -74,8 +80,36 @@ def probe_points(
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    meshes = surface if isinstance(surface, list) else [] if surface is None else [surface]
+    best = _on_any(meshes, p, n, tolerance_mm, max_angle_deg)
+    again = np.flatnonzero(~best.ok)
+    if not again.size or tolerance_mm <= 0:
+        return best
+    # off every mesh: probed again from four points beside it (a target on an edge, whose
+    # own ray meets the neighbouring face first or grazes it, whichever of two triangles
+    # met at one distance the intersector returns); on the part when one of them is
+    u, v = _across(n[again])
+    offsets = EDGE_OFFSET * tolerance_mm * np.concatenate([u, -u, v, -v])
+    side = _on_any(meshes, np.tile(p[again], (4, 1)) + offsets, np.tile(n[again], (4, 1)),
+                   tolerance_mm, max_angle_deg)
+    ok4 = side.ok.reshape(4, again.size)
+    found = ok4.any(axis=0)
+    if not found.any():
+        return best
+    pick = np.where(ok4, side.distance_mm.reshape(4, -1), np.inf).argmin(axis=0)[found]
+    idx, cols = again[found], np.flatnonzero(found)
+    ok, dist, angle = best.ok.copy(), best.distance_mm.copy(), best.angle_deg.copy()
+    ok[idx] = True
+    dist[idx] = side.distance_mm.reshape(4, -1)[pick, cols]
+    angle[idx] = side.angle_deg.reshape(4, -1)[pick, cols]
+    return OnPart(ok, dist, angle)
+
+
+def _on_any(meshes: list[Any], p: FloatArray, n: FloatArray, tolerance_mm: float,
+            max_angle_deg: float) -> OnPart:
+    """Each target's probe on each mesh: on the part when on one; else the nearest miss."""
     best = OnPart(np.zeros(len(p), dtype=bool), np.full(len(p), np.inf), np.full(len(p), 180.0))
-    for mesh in surface if isinstance(surface, list) else [] if surface is None else [surface]:
+    for mesh in meshes:
         res = _probe_one(mesh, p, n, tolerance_mm, max_angle_deg)
         better = (res.ok & ~best.ok) | ((res.ok == best.ok) & (res.distance_mm < best.distance_mm))
         best = OnPart(best.ok | res.ok, np.where(better, res.distance_mm, best.distance_mm),
@@ -109,6 +143,14 @@ def _first_hits(mesh: Any, origins: FloatArray,
         ray = RayMeshIntersector(mesh)
     locs, rays, tris = ray.intersects_location(origins, directions, multiple_hits=False)
     return locs, rays, tris
+
+
+def _across(n: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Two unit directions (k, 3) across each unit normal, perpendicular to it and to each other."""
+    ref = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, ref)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u, np.cross(n, u)
 
 
 def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: float,
