@@ -180,10 +180,7 @@ def test_completion_screens_exactly_and_meets_what_the_network_can(small: tuple)
     assert fin.any()
     assert np.allclose(got[fin], full[:, fail][fin], rtol=1e-9)
     # on the datum's complement (the completion's way; a candidate adding a sphere as above)
-    from lrplan.accuracy.network import StationTerms, reduced_matrix
-    terms = StationTerms(screen.n_inv[start][None], screen.k[start][None], screen.red[start][None],
-                         screen.centroid[start][None])
-    red = _Reduced(screen, reduced_matrix(terms, screen.js[start][None], len(prob.centres), screen.cal_w)[0])
+    red = _Reduced(screen, start)
     assert red.v.shape[1] < red.v.shape[0]                                  # a datum: free spheres
     keeps = ~(vis.spheres[cands] & ~vis.spheres[start].any(axis=0)[None]).any(axis=1)
     assert keeps.any()                                                      # adding no sphere

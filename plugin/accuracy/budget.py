@@ -217,7 +217,7 @@ class _Rounds:
 
     def play(self, max_rounds: int) -> None:
         """Rounds until one stops the plan or ``max_rounds`` were played."""
-        prob, best_run = self.prob, self.best_run
+        prob = self.prob
         while self.rounds < max_rounds:
             self.rounds += 1
             best_run = self.best_run

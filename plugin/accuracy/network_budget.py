@@ -184,8 +184,8 @@ class _Reduced:
     basis of it, every configuration's block Vᵀ B_c V (N, r, r) and Vᵀ E_c (N, r, 6). For a
     candidate adding no sphere Q = V (Vᵀ N_red V)⁻¹ Vᵀ, so E_tᵀ Q E_t is an r × r system."""
 
-    def __init__(self, screen: _Screen, m0: FloatArray) -> None:
-        lam, vec = np.linalg.eigh(m0)
+    def __init__(self, screen: _Screen, order: IntArray) -> None:
+        _, lam, vec = screen.base(order)             # N_red's eigendecomposition (kept by the screen)
         self.v = vec[:, lam > DATUM_RTOL * max(float(lam[-1]), 1e-300)]         # (3S, r)
         n_c, dim, _ = screen.block.shape
         r = self.v.shape[1]
@@ -333,10 +333,7 @@ def network_complete(prob: _Problem, order: IntArray, allowed: BoolArray,
     if prob.screen is None:  # every configuration's terms, once for the plan
         prob.screen = _Screen(prob)
     screen = prob.screen
-    terms = StationTerms(screen.n_inv[order][None], screen.k[order][None], screen.red[order][None],
-                         screen.centroid[order][None])
-    reduced = _Reduced(screen, reduced_matrix(terms, screen.js[order][None], len(prob.centres),
-                                              screen.cal_w)[0])  # the datum stays: no sphere added
+    reduced = _Reduced(screen, order)  # the datum stays: the pool adds no sphere
     every, step = pool, 0
     start, kept = len(order), len(order)
     limit = np.inf if max_added is None else start + max_added
