@@ -40,7 +40,9 @@ class CoverResult:
         return int(math.ceil(self.best_bound - 1e-6)) if np.isfinite(self.best_bound) else 0
 
 
-def _cover_mip(coverage: BoolArray, cost: FloatArray, integer: bool) -> Mip:
+def cover_mip(coverage: BoolArray, cost: FloatArray, integer: bool) -> Mip:
+    """The set cover's model: min Σ cost_i x_i, every column of ``coverage`` (N, F) covered
+    by a row chosen, 0 ≤ x ≤ 1 (binary when ``integer``, else its LP relaxation)."""
     n = coverage.shape[0]
     mip = Mip(cost, np.zeros(n), np.ones(n), np.ones(n, dtype=bool) if integer else None)
     mip.add_bool_rows(np.ascontiguousarray(coverage.T), 1.0, INF)
@@ -56,7 +58,7 @@ def lp_bound(coverage: BoolArray, *, cost: FloatArray | None = None,
     if not coverage.any(axis=0).all():
         return INF
     c = np.ones(coverage.shape[0]) if cost is None else np.asarray(cost, dtype=np.float64)
-    res = _cover_mip(coverage, c, integer=False).solve(time_limit_s)
+    res = cover_mip(coverage, c, integer=False).solve(time_limit_s)
     return res.value if res.status == "optimal" else 0.0
 
 
@@ -77,7 +79,7 @@ def set_cover(coverage: BoolArray, *, time_limit_s: float = 60.0,
     c = np.ones(n) if cost is None else np.asarray(cost, dtype=np.float64)
     lp = lp_bound(coverage, cost=c, time_limit_s=time_limit_s) if lp_first else 0.0
     integral = bool(np.all(c == np.round(c)))
-    res = _cover_mip(coverage, c, integer=True).solve(max(time_limit_s - (time.perf_counter() - t0),
+    res = cover_mip(coverage, c, integer=True).solve(max(time_limit_s - (time.perf_counter() - t0),
                                                           0.01))
     if res.x is None:
         # no incumbent within the limit: fall back to a greedy cover

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from ..arrays import BoolArray, FloatArray, IntArray
 from .bits import pack_rows
+from .bounds import cover_mip
 from .mip import Mip
 
 TESTS_PER_STATION = 3     # set-cover MIPs per station of the minimal program (see test_limit)
@@ -110,9 +111,7 @@ def cover_lp(cov: BoolArray) -> float:
     if cov.shape[1] == 0:
         return 0.0
     rows = np.flatnonzero(cov.any(axis=1))
-    n = rows.size
-    lp = Mip(np.ones(n), np.zeros(n), np.ones(n))
-    lp.add_bool_rows(np.ascontiguousarray(cov[rows].T), 1.0, np.inf)
+    lp = cover_mip(cov[rows], np.ones(rows.size), integer=False)
     res = lp.solve(3600.0)   # an LP of a few hundred columns: the time is only a stop
     if res.status == "interrupted":
         raise KeyboardInterrupt
@@ -141,8 +140,7 @@ def cover_within(cov: BoolArray, size: int, lp_first: bool = False
         return False, None
     rows = np.flatnonzero(cov.any(axis=1))    # HiGHS's presolve drops dominated, equal ones
     n = rows.size
-    mip = Mip(np.ones(n), np.zeros(n), np.ones(n), np.ones(n, dtype=bool))
-    mip.add_bool_rows(np.ascontiguousarray(cov[rows].T), 1.0, np.inf)
+    mip = cover_mip(cov[rows], np.ones(n), integer=True)
     mip.add_bool_rows(np.ones((1, n), dtype=bool), 0.0, float(size))
     mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
     mip.h.setOptionValue("mip_max_improving_sols", 1)     # any cover within size will do
@@ -266,8 +264,7 @@ def _fewest_cover(types: BoolArray, fewest: IntArray, rest: BoolArray, size: int
         return float(low * size)
     rows = np.flatnonzero(types[:, rest].any(axis=1))
     k = rows.size
-    mip = Mip((fewest[rows] - low).astype(np.float64), np.zeros(k), np.ones(k), np.ones(k, dtype=bool))
-    mip.add_bool_rows(np.ascontiguousarray(types[rows][:, rest].T), 1.0, np.inf)
+    mip = cover_mip(types[rows][:, rest], (fewest[rows] - low).astype(np.float64), integer=True)
     mip.add_bool_rows(np.ones((1, k), dtype=bool), 0.0, float(size))
     mip.h.setOptionValue("mip_max_nodes", MIP_NODES)
     res = mip.solve(3600.0)   # the node limit bounds it; the time is only a stop
