@@ -955,6 +955,14 @@ def _level_spheres(calib_lb: float, per_sphere_s: float) -> int:
     return int(np.ceil(calib_lb / per_sphere_s - 1e-9))
 
 
+def _split_can_raise(k: int, per_sphere_s: float, travel_s: float, measuring_s: float,
+                     lower_bound_s: float) -> bool:
+    """Whether the bound split by calibration (:func:`_level_bound`) can raise ``lower_bound_s``:
+    its value is at most the case with more than K spheres, (K + 1) spheres + the tour bound
+    ``travel_s`` + measuring."""
+    return (k + 1) * per_sphere_s + travel_s + measuring_s > lower_bound_s
+
+
 def _floor_beside_fewest(r: _Rows, state: CycleResult, measuring_s: float, calib_lb: float,
                          keep: BoolArray, m: int,
                          floor: Callable[[Check, Callable[[float], None]], ChainFloor], check: Check,
@@ -1002,7 +1010,7 @@ def _floor_beside_fewest(r: _Rows, state: CycleResult, measuring_s: float, calib
         while not first.wait(0.1):
             pass
         # the tour bound only rises from its first value: this split is not skipped then
-        if bounds and (k + 1) * per + bounds[0] + measuring_s > before:
+        if bounds and _split_can_raise(k, per, bounds[0], measuring_s, before):
             fewest = fewest_spheres(r.cov, r.sph.sum(axis=1), keep, m)
     except BaseException:
         stop.set()
@@ -1069,9 +1077,8 @@ def _level_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
         return
     m = len(state.best.stations)
     k = _level_spheres(calib_lb, per)
-    if (k + 1) * per + travel_s + measuring_s <= state.lower_bound_s:
-        # the bound below is at most this (the case with more spheres): it cannot raise
-        # the bound proven already (the industrial example: no tour bound, per < travel floor)
+    if not _split_can_raise(k, per, travel_s, measuring_s, state.lower_bound_s):
+        # the industrial example: no tour bound, the time per sphere below the travel floor's
         state.stats["level_bound"] = "cannot raise"
         return
     # computed beside the tour bound (_floor_beside_fewest), or here
