@@ -193,6 +193,66 @@ def test_a_target_on_an_edge_is_on_the_part_whichever_face_its_ray_meets() -> No
         assert not onpart.probe_points(surface, ridge, -normals, 0.1).ok.any()   # facing into the part
 
 
+def test_faces_near_keeps_every_triangle_whose_box_meets_a_segment() -> None:
+    """MeshSurface.faces_near against brute force: every triangle whose box meets a
+    segment's box is kept (random triangles of many sizes, three very large, and random
+    segments), and most of the others are not."""
+    from lrplan.visibility.surface import MeshSurface
+
+    rng = np.random.default_rng(11)
+    centres = rng.uniform(-500.0, 500.0, size=(6_000, 3))
+    size = rng.uniform(0.5, 8.0, 6_000)
+    size[[7, 2_000, 4_321]] = 300.0                        # a few large ones: always kept
+    vertices = (centres[:, None, :] + rng.normal(size=(6_000, 3, 3)) * size[:, None, None] / 3).reshape(-1, 3)
+    faces = np.arange(18_000, dtype=np.int64).reshape(-1, 3)
+    mesh = MeshSurface(vertices, faces)
+    origins = rng.uniform(-500.0, 500.0, size=(300, 3))
+    directions = rng.normal(size=(300, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    for reach in (2.0, 25.0):
+        kept = np.zeros(len(faces), dtype=bool)
+        kept[mesh.faces_near(origins, directions, reach)] = True
+        tri = vertices[faces]
+        lo, hi = tri.min(axis=1), tri.max(axis=1)
+        ends = origins + reach * directions
+        qlo, qhi = np.minimum(origins, ends), np.maximum(origins, ends)
+        meets = ((lo[:, None, :] <= qhi[None]) & (hi[:, None, :] >= qlo[None])).all(axis=2).any(axis=1)
+        assert meets.any() and not (meets & ~kept).any()
+        assert kept.mean() < 0.5
+
+
+def test_a_large_mesh_probed_near_its_rays_gives_what_its_whole_scene_gives(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The local scene (the triangles near the probe's rays, surface.LOCAL_MIN_FACES
+    triangles and more) against one scene of every triangle: the same ok, distances and
+    angles, bit for bit, on the demo cell's targets moved off the part and tilted and on
+    the tent's ridge (two faces met at one distance)."""
+    from lrplan.app.example import example_cell
+    from lrplan.visibility import surface as surface_module
+    from lrplan.visibility.surface import MeshSurface
+
+    cell = example_cell()
+    pts = np.concatenate([f.points_mm for f in cell.features])
+    nrm = np.concatenate([f.normals for f in cell.features])
+    rng = np.random.default_rng(5)
+    p = np.concatenate([pts, pts + rng.normal(0, 0.3, pts.shape), pts + rng.normal(0, 2, pts.shape)])
+    n = np.concatenate([nrm, nrm, nrm + rng.normal(0, 0.3, nrm.shape)])
+    v, f = _tent()
+    xs = np.linspace(-90.0, 90.0, 37)
+    ridge = np.column_stack([xs, np.zeros_like(xs), np.full_like(xs, 50.0)])
+    normal = np.array([0.0, -0.5, 0.866]) / np.linalg.norm([0.0, -0.5, 0.866])
+    cases = [(lambda: surface_of(cell.meshes), p, n),
+             (lambda: [MeshSurface(v, f)], ridge, np.repeat(normal[None], len(xs), axis=0))]
+    for make, points, normals in cases:
+        monkeypatch.setattr(surface_module, "LOCAL_MIN_FACES", 10**12)
+        whole = probe_points(make(), points, normals, 0.1)
+        monkeypatch.setattr(surface_module, "LOCAL_MIN_FACES", 0)
+        local = probe_points(make(), points, normals, 0.1)
+        assert whole.ok.any()
+        for name in ("ok", "distance_mm", "angle_deg"):
+            assert np.array_equal(getattr(whole, name), getattr(local, name)), name
+
+
 def test_without_the_second_probe_some_ridge_targets_would_be_off_the_part(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The case the second probe is for exists: with it off, the intersector's choice at the

@@ -117,12 +117,14 @@ def _on_any(meshes: list[Any], p: FloatArray, n: FloatArray, tolerance_mm: float
     return best
 
 
-def _first_hits(mesh: Any, origins: FloatArray,
-                directions: FloatArray) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+def _first_hits(mesh: Any, origins: FloatArray, directions: FloatArray, reach: float
+                ) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
     """(locations, ray index, triangle index) of each ray's first hit on ``mesh`` (a
-    MeshSurface or a trimesh): Embree through embreex (a MeshSurface's own, or trimesh's
-    default intersector), except in a process that already carries another Embree (a host
-    such as Debian's Blender, :func:`lrplan.visibility.raycast.foreign_embree`), where
+    MeshSurface or a trimesh; ``reach``: the caller keeps hits within it only, and a large
+    MeshSurface casts on its triangles near the rays only): Embree through embreex (a
+    MeshSurface's own, or trimesh's default intersector), except in a process that already
+    carries another Embree (a host such as Debian's Blender,
+    :func:`lrplan.visibility.raycast.foreign_embree`), where
     embreex's calls would bind to that library and crash: there trimesh's own triangle
     intersector."""
     from .raycast import embree_available, foreign_embree
@@ -130,7 +132,7 @@ def _first_hits(mesh: Any, origins: FloatArray,
 
     native = foreign_embree() is None and embree_available()
     if isinstance(mesh, MeshSurface) and native:
-        return mesh.first_hits(origins, directions)
+        return mesh.first_hits(origins, directions, reach)
     if isinstance(mesh, MeshSurface):
         import trimesh
 
@@ -162,7 +164,7 @@ def _probe_one(surface: object, p: FloatArray, n: FloatArray, tolerance_mm: floa
     ok = np.zeros(len(p), dtype=bool)
     if len(p):
         origins = p + PROBE_HEIGHT_MM * n
-        locs, rays, tris = _first_hits(surface, origins, -n)
+        locs, rays, tris = _first_hits(surface, origins, -n, 2 * PROBE_HEIGHT_MM)
         locs = np.asarray(locs, dtype=np.float64).reshape(-1, 3)  # trimesh's own gives (0,) for no hit
         rays, tris = np.asarray(rays, dtype=np.int64), np.asarray(tris, dtype=np.int64)
         t = np.linalg.norm(locs - origins[rays], axis=1)
