@@ -98,6 +98,60 @@ def test_cover_within_against_brute_force() -> None:
                     assert rows is not None and rows.size <= size and cov[rows].any(axis=0).all()
 
 
+def test_cover_duals_bound_every_subsets_cover_from_below() -> None:
+    """cover_duals' y is dual-feasible (y ≥ 0, every row's load ≤ 1), sums to the LP's
+    value, and Σ y over any subset of the columns is never above that subset's cover
+    number (brute force)."""
+    from lrplan.solve.coverrows import cover_duals
+
+    rng = np.random.default_rng(8)
+    checked = 0
+    for _ in range(25):
+        cov = rng.random((int(rng.integers(4, 10)), int(rng.integers(3, 8)))) < 0.35
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1] == 0:
+            continue
+        value, y = cover_duals(cov)
+        assert y is not None and value == cover_lp(cov)
+        assert (y >= 0).all() and (cov.astype(float) @ y).max() <= 1.0
+        assert y.sum() == pytest.approx(value, abs=1e-6)
+        for _ in range(4):
+            keep = rng.random(cov.shape[1]) < 0.6
+            if keep.any():
+                assert y[keep].sum() <= _cover_number(cov[:, keep]) + 1e-9
+                checked += 1
+    assert checked > 40
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_duals_decide_tests_without_changing_the_rows_kept(seed: int,
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """minimal_cover_rows with the whole LP's duals deciding some tests keeps exactly the
+    rows it keeps without them (every test an LP or MIP), with as many tests, on random
+    instances where the LP leaves under a row of room (the duals' case) and a small test
+    limit (the order matters)."""
+    from lrplan.solve import coverrows
+
+    real = coverrows.cover_duals
+    rng = np.random.default_rng(seed)
+    decided = 0
+    for _ in range(30):
+        n, f = int(rng.integers(12, 40)), int(rng.integers(8, 20))
+        cov = rng.random((n, f)) < rng.uniform(0.1, 0.3)
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1] == 0:
+            continue
+        m = int(np.ceil(cover_lp(cov) - 1e-6))
+        for limit in (3, 50):
+            with_duals = minimal_cover_rows(cov, m, [], max_tests=limit)
+            with monkeypatch.context() as patch:
+                patch.setattr(coverrows, "cover_duals", lambda c: (real(c)[0], None))   # no duals
+                without = minimal_cover_rows(cov, m, [], max_tests=limit)
+            assert np.array_equal(with_duals.keep, without.keep) and with_duals.tests == without.tests
+            assert without.by_duals == 0
+            decided += with_duals.by_duals
+    assert decided > 0
+
 def test_tour_bound_on_kept_rows_never_above_a_minimal_program() -> None:
     """The N_s-rule tour bound on the rows kept never exceeds the shortest tour of any
     minimal program (every covering, rule-abiding set of m stations, every order)."""

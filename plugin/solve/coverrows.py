@@ -60,6 +60,7 @@ class CoverRows:
     types: int
     tests: int
     dropped: int
+    by_duals: int = 0     # of the tests, those the whole LP's duals decided (no LP or MIP)
 
 
 def _contains(words: NDArray[np.uint64], need: NDArray[np.uint64]) -> BoolArray:
@@ -105,19 +106,38 @@ def greedy_words(words: NDArray[np.uint64], todo: NDArray[np.uint64]) -> IntArra
     return np.sort(sel[keep])
 
 
-def cover_lp(cov: BoolArray) -> float:
-    """The LP relaxation of the set cover of the columns of ``cov`` (each seen by some
-    row): a lower bound on the rows of every cover (∞ when HiGHS proves none)."""
+def cover_duals(cov: BoolArray) -> tuple[float, FloatArray | None]:
+    """:func:`cover_lp`'s value and a feasible solution y (F,) of the LP's dual: y ≥ 0
+    and Σ_{f ∈ r} y_f ≤ 1 for every row r of ``cov`` (n, F), so that for any subset S of
+    the columns Σ_{f ∈ S} y_f bounds the rows of every cover of S from below (weak
+    duality: y restricted to S is feasible for S's LP). y: HiGHS's row duals, clipped at 0
+    and scaled down until every row's load is ≤ 1 in float arithmetic (HiGHS's
+    tolerances leave ~1e-9 over); None when the LP is not solved to optimality."""
     if cov.shape[1] == 0:
-        return 0.0
+        return 0.0, np.zeros(0)
     rows = np.flatnonzero(cov.any(axis=1))
     lp = cover_mip(cov[rows], np.ones(rows.size), integer=False)
     res = lp.solve(3600.0)   # an LP of a few hundred columns: the time is only a stop
     if res.status == "interrupted":
         raise KeyboardInterrupt
     if res.status == "infeasible":
-        return np.inf
-    return float(res.value) if res.status == "optimal" else 0.0
+        return np.inf, None
+    if res.status != "optimal":
+        return 0.0, None
+    sol = lp.h.getSolution()
+    y = np.clip(np.asarray(sol.row_dual, dtype=np.float64), 0.0, None)
+    if not sol.dual_valid or y.shape != (cov.shape[1],):
+        return float(res.value), None
+    load = float((cov[rows].astype(np.float64) @ y).max(initial=0.0))
+    if load > 1.0:
+        y = y / (load * (1.0 + 1e-12))
+    return float(res.value), y
+
+
+def cover_lp(cov: BoolArray) -> float:
+    """The LP relaxation of the set cover of the columns of ``cov`` (each seen by some
+    row): a lower bound on the rows of every cover (∞ when HiGHS proves none)."""
+    return cover_duals(cov)[0]
 
 
 # an LP value above size + this proves no cover of ≤ size rows: well above HiGHS's LP
@@ -184,8 +204,16 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
     # a type's remainder has an LP of at least the whole one's − 1 (the type covers the
     # rest at x = 1): where the whole LP leaves less than one row of room below m, the LP
     # often proves a remainder needs ≥ m rows alone (the industrial example: 30 of 33
-    # tests), so each test tries it first; elsewhere it never can and is not tried
-    lp_first = cover_lp(types[maximal]) > m - 1 + LP_MARGIN
+    # tests), so each test tries it first; elsewhere it never can and is not tried.
+    # The whole LP's duals y decide many of those tests with no LP or MIP of their own:
+    # the remainder of type t needs ≥ Σ_{f ∉ t} y_f rows (y is feasible for its LP too), a
+    # bound under the remainder's own LP, so a type it puts out is one that test puts out
+    # (counted as a test: the same tests in the same order, the same rows kept)
+    whole, y = cover_duals(types[maximal])
+    lp_first = whole > m - 1 + LP_MARGIN
+    rest_lp = (float(y.sum()) - types.astype(np.float64) @ y if y is not None and lp_first
+               else np.zeros(k))
+    by_duals = 0
     # the fewest features first (the row that sees nothing decides everything when the
     # plain set cover needs fewer than m rows), then the most
     order = np.argsort(types.sum(axis=1), kind="stable")
@@ -198,6 +226,10 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
         if cover.size <= m - 1:
             out: bool | None = False
             found = np.union1d(cover, [t])
+        elif tests < limit and rest_lp[t] > m - 1 + LP_MARGIN:
+            tests += 1
+            by_duals += 1
+            out = True
         elif tests < limit:
             tests += 1
             within, got = cover_within(types[maximal][:, rest], m - 1, lp_first)
@@ -213,7 +245,7 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
             if found is not None:
                 state[_replaceable(words, types, found) & (state == 0)] = 1
     keep = (state >= 0)[inv]
-    return CoverRows(keep, int(k), tests, int(n - keep.sum()))
+    return CoverRows(keep, int(k), tests, int(n - keep.sum()), by_duals)
 
 
 def fewest_spheres(cov: BoolArray, spheres: IntArray, keep: BoolArray, m: int,
