@@ -218,6 +218,8 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
     # plain set cover needs fewer than m rows), then the most
     order = np.argsort(types.sum(axis=1), kind="stable")
     for t in np.concatenate([order[:1], order[1:][::-1]]).tolist():
+        if tests >= limit:
+            break     # untested and in are both kept: a certificate now changes no row kept
         if state[t] != 0:
             continue
         rest = ~types[t]
@@ -226,18 +228,16 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
         if cover.size <= m - 1:
             out: bool | None = False
             found = np.union1d(cover, [t])
-        elif tests < limit and rest_lp[t] > m - 1 + LP_MARGIN:
+        elif rest_lp[t] > m - 1 + LP_MARGIN:
             tests += 1
             by_duals += 1
             out = True
-        elif tests < limit:
+        else:
             tests += 1
             within, got = cover_within(types[maximal][:, rest], m - 1, lp_first)
             out = None if within is None else not within
             if got is not None:
                 found = np.union1d(maximal[got], [t])
-        else:
-            continue
         if out is True:
             state[inside[:, t] & (state == 0)] = -1        # its subsets: out too
         elif out is False:
