@@ -328,6 +328,44 @@ def test_assignment_bound_is_the_least_derangement() -> None:
             assert assignment_bound(d) == pytest.approx(best, abs=1e-9)
 
 
+def test_assignment_bound_ends_on_the_travel_scipys_matching_loops_on() -> None:
+    """The 22 × 22 travel of a planned cell (family seed 2, nacelle, 10 mm × 9°) on which
+    scipy's min_weight_full_bipartite_matching (this bound's solver before) never returns:
+    the bound ends (in a child process, stopped after 60 s) and is scipy's dense solver's
+    least derangement (linear_sum_assignment, the diagonal priced out)."""
+    import subprocess
+    import sys
+
+    from scipy.optimize import linear_sum_assignment
+
+    path = Path(__file__).parent / "data" / "solve" / "assignment_22.csv"
+    d = np.loadtxt(path, delimiter=",")
+    code = ("import sys, numpy as np; from lrplan.solve.sequence import assignment_bound; "
+            f"print(repr(assignment_bound(np.loadtxt({str(path)!r}, delimiter=','))))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          check=True)
+    w = d.copy()
+    np.fill_diagonal(w, 1e9)
+    rows, cols = linear_sum_assignment(w)
+    assert float(done.stdout) == pytest.approx(float(d[rows, cols].sum()), abs=1e-9)
+
+
+def test_min_cost_assignment_against_scipys_dense_solver() -> None:
+    """The Hungarian method against scipy.optimize.linear_sum_assignment: the same least
+    cost on random square matrices up to 40 × 40, ties (rounded entries) included, and a
+    permutation each time."""
+    from lrplan.solve.sequence import min_cost_assignment
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(21)
+    for n in (1, 2, 3, 9, 22, 40):
+        for k in range(4):
+            c = rng.random((n, n)) * 100 if k % 2 else np.round(rng.random((n, n)) * 4)
+            cols = min_cost_assignment(c)
+            assert sorted(cols.tolist()) == list(range(n))
+            r, q = linear_sum_assignment(c)
+            assert c[np.arange(n), cols].sum() == pytest.approx(c[r, q].sum(), abs=1e-9)
+
 def test_held_karp_bounded_by_a_known_order_gives_the_same_order() -> None:
     """A known feasible order's travel (``upper_s``) only drops states: on cell-like
     (metric) travel, ties included (integer grid positions), and on non-metric matrices

@@ -320,21 +320,61 @@ class _HeldKarp:
 def assignment_bound(travel: FloatArray) -> float:
     """Assignment-problem lower bound (s) on any home-to-home tour through all nodes.
 
-    No node is assigned to itself (the diagonal is no edge). scipy's sparse matching, not
-    ``scipy.optimize`` (whose import alone takes ~0.65 s more in a fresh process; csgraph
-    is loaded for the 1-tree bound anyway). Sparse entries must be non-zero, so every edge
-    is shifted by one constant (each assignment has n edges: same argmin).
+    No node is assigned to itself (the diagonal is no edge): the least-cost derangement,
+    by :func:`min_cost_assignment` with the diagonal priced above any derangement.
+    (scipy's ``min_weight_full_bipartite_matching``, used here before, loops forever on
+    some feasible 22 × 22 instances, not even stopped by Ctrl-C: scipy issue 17269's
+    kind, seen here on 2026-12-22 with scipy 1.17.1.)
     """
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import min_weight_full_bipartite_matching
-
     d = np.array(travel, dtype=np.float64)
-    if d.shape[0] < 2:
+    n = d.shape[0]
+    if n < 2:
         return 0.0
-    w = d + (1.0 - float(d.min()))
-    np.fill_diagonal(w, 0.0)                     # dropped by csr_matrix: no self-assignment
-    r, c = min_weight_full_bipartite_matching(csr_matrix(w))
-    return float(d[r, c].sum())
+    w = d.copy()
+    np.fill_diagonal(w, (float(np.abs(d).max()) + 1.0) * (n + 1))   # above any derangement
+    cols = min_cost_assignment(w)
+    return float(d[np.arange(n), cols].sum())
+
+
+def min_cost_assignment(cost: FloatArray) -> IntArray:
+    """The column assigned to each row (n,) by a least-cost perfect assignment of the square
+    matrix ``cost`` (finite): the Hungarian method with shortest augmenting paths (Kuhn,
+    Munkres; Jonker and Volgenant's form), O(n³), each augmentation's scan one numpy step
+    over the columns. Terminates on every input: each step of an augmentation marks one
+    more column, at most n of them."""
+    a = np.asarray(cost, dtype=np.float64)
+    n = a.shape[0]
+    u, v = np.zeros(n + 1), np.zeros(n + 1)
+    p = np.zeros(n + 1, dtype=np.int64)          # p[j]: the row (1-based) on column j; 0 free
+    way = np.zeros(n + 1, dtype=np.int64)
+    for i in range(1, n + 1):
+        p[0], j0 = i, 0
+        minv = np.full(n + 1, np.inf)
+        used = np.zeros(n + 1, dtype=bool)
+        while True:
+            used[j0] = True
+            i0 = p[j0]
+            free = ~used
+            free[0] = False
+            cur = a[i0 - 1] - u[i0] - v[1:]
+            better = free[1:] & (cur < minv[1:])
+            minv[1:][better] = cur[better]
+            way[1:][better] = j0
+            j1 = int(np.argmin(np.where(free, minv, np.inf)))
+            delta = minv[j1]
+            u[p[used]] += delta
+            v[used] -= delta
+            minv[free] -= delta
+            j0 = j1
+            if p[j0] == 0:
+                break
+        while j0:
+            j1 = way[j0]
+            p[j0] = p[j1]
+            j0 = j1
+    out = np.empty(n, dtype=np.int64)
+    out[p[1:] - 1] = np.arange(n)
+    return out
 
 
 def _one_tree(cost: FloatArray) -> tuple[float, IntArray]:
