@@ -152,6 +152,30 @@ def test_the_duals_decide_tests_without_changing_the_rows_kept(seed: int,
             decided += with_duals.by_duals
     assert decided > 0
 
+def test_tests_that_cannot_bring_the_rows_under_the_useful_count_stop() -> None:
+    """useful_rows: with a count every instance is under, the same rows and tests as
+    without; with one none can reach (0 rows), the tests stop once a quarter of them are
+    done, on some instances, and the rows kept are those the first tests keep: all the full
+    tests keep and more (the same order: a prefix of the tests), so still valid."""
+    rng = np.random.default_rng(4)
+    checked = stopped = 0
+    for _ in range(30):
+        n, f = int(rng.integers(20, 40)), int(rng.integers(10, 20))
+        cov = rng.random((n, f)) < rng.uniform(0.1, 0.3)
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1] == 0:
+            continue
+        m = int(np.ceil(cover_lp(cov) - 1e-6))
+        plain = minimal_cover_rows(cov, m, [], max_tests=12)
+        same = minimal_cover_rows(cov, m, [], max_tests=12, useful_rows=n)
+        assert np.array_equal(same.keep, plain.keep) and same.tests == plain.tests
+        early = minimal_cover_rows(cov, m, [], max_tests=12, useful_rows=0)
+        assert (early.keep | ~plain.keep).all() and early.tests <= plain.tests
+        assert early.tests >= min(3, plain.tests)
+        stopped += early.tests < plain.tests
+        checked += 1
+    assert checked >= 25 and stopped > 0
+
 def test_tour_bound_on_kept_rows_never_above_a_minimal_program() -> None:
     """The N_s-rule tour bound on the rows kept never exceeds the shortest tour of any
     minimal program (every covering, rule-abiding set of m stations, every order)."""

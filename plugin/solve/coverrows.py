@@ -174,13 +174,23 @@ def cover_within(cov: BoolArray, size: int, lp_first: bool = False
     return None, None
 
 
+#: with ``useful_rows``, the forecast's margin: the tests go on while the rows kept could get
+#: under it dropping this many times as many rows a test as they have so far (see below)
+FORECAST_RATE = 2.0
+
+
 def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
-                       max_tests: int | None = None) -> CoverRows:
+                       max_tests: int | None = None, useful_rows: int | None = None) -> CoverRows:
     """The rows of ``cov`` (n, F) that may be a station of a covering set of m rows.
 
     ``known``: covering sets of m rows (row indices), each a certificate that the rows
     able to replace one of its stations are in. ``max_tests``: set-cover MIPs at most
-    (default :func:`test_limit`).
+    (default :func:`test_limit`). ``useful_rows``: the most rows the caller can use (the
+    tour bound runs on at most ``chainfloor.WORK_PER_NODE``): once a quarter of the tests
+    are done, they stop when the rows kept, dropping ``FORECAST_RATE`` × as many rows a test
+    as the tests so far have, could not get under it with the tests left (a forecast of
+    effort only: a row untested stays in, so the rows kept stay valid; the same input, the
+    same rows).
     """
     n = cov.shape[0]
     if cov.shape[1] == 0 or n == 0:              # nothing to cover: any row may be a station
@@ -217,9 +227,14 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
     # the fewest features first (the row that sees nothing decides everything when the
     # plain set cover needs fewer than m rows), then the most
     order = np.argsort(types.sum(axis=1), kind="stable")
+    kept = n
     for t in np.concatenate([order[:1], order[1:][::-1]]).tolist():
         if tests >= limit:
             break     # untested and in are both kept: a certificate now changes no row kept
+        if useful_rows is not None and kept > useful_rows and 4 * tests >= limit:
+            kept = int((state >= 0)[inv].sum())
+            if kept - FORECAST_RATE * (n - kept) / tests * (limit - tests) > useful_rows:
+                break
         if state[t] != 0:
             continue
         rest = ~types[t]

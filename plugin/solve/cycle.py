@@ -54,7 +54,15 @@ from numpy.typing import NDArray
 from ..arrays import BoolArray, FloatArray, IntArray
 from ..motion import GridTravel, Motion, pairwise_travel, theta_distance_deg
 from .bits import bit_count, pack_rows, subset_or
-from .chainfloor import MAX_BLOCK_NODES, MAX_SPHERES, Blocks, ChainFloor, chain_floor, work_limit
+from .chainfloor import (
+    MAX_BLOCK_NODES,
+    MAX_SPHERES,
+    WORK_PER_NODE,
+    Blocks,
+    ChainFloor,
+    chain_floor,
+    work_limit,
+)
 from .chainfloor import MAX_NODES as MAX_CHAIN_NODES
 from .coverrows import chain_rows, fewest_spheres, minimal_cover_rows
 from .reduce import dominated_rows
@@ -916,7 +924,15 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
         if r.z.size <= MAX_BLOCK_NODES and r.sph.shape[1] <= MAX_SPHERES:
             state.stats["chain_floor"] = "stopped"       # until it ends by itself
             m = len(state.best.stations)
-            can = minimal_cover_rows(r.cov, m, known)
+            # the tour bound starts on at most WORK_PER_NODE rows (chainfloor: beyond, one
+            # state's expansion can pass its work limit), the split by calibration on
+            # LEVEL_WORK_FACTOR × as many (where it can raise the bound with no tour bound
+            # beside it): tests that cannot get there stop
+            per = r.motion.time_per_sphere_s
+            level = per > 0.0 and _split_can_raise(_level_spheres(calib_lb, per), per, 0.0, measuring_s,
+                                                   state.lower_bound_s)
+            useful = WORK_PER_NODE * (LEVEL_WORK_FACTOR if level else 1)
+            can = minimal_cover_rows(r.cov, m, known, useful_rows=useful)
             keep, sphere_tests = can.keep, 0
             if can.dropped == 0:     # the plain set cover has room: the N_s rule decides the rows
                 ruled = chain_rows(r.cov, r.sph, n_s, m, can.keep, known)
