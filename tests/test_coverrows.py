@@ -353,6 +353,30 @@ def test_chain_rows_are_exactly_those_in_some_rule_abiding_program(seed: int) ->
     assert checked >= 20 and beyond >= 3
 
 
+def test_chain_row_tests_that_cannot_bring_the_rows_under_the_useful_count_stop() -> None:
+    """chain_rows with useful_rows: a count every instance is under changes nothing; with
+    0 rows the tests stop once a quarter are done on some instances, keeping every row
+    the full tests keep (a prefix of the same tests) and at least the plain test's rows
+    kept by brute force (still valid)."""
+    rng = np.random.default_rng(90)
+    checked = stopped = 0
+    for _ in range(40):
+        cov, sph, n_s = _sphere_instance(rng)
+        found = minimal_instance(cov, sph, n_s)
+        if found is None:
+            continue
+        cov, m = found
+        plain = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
+        full = chain_rows(cov, sph, n_s, m, plain, [], max_tests=8)
+        same = chain_rows(cov, sph, n_s, m, plain, [], max_tests=8, useful_rows=cov.shape[0])
+        assert np.array_equal(same.keep, full.keep) and same.tests == full.tests
+        early = chain_rows(cov, sph, n_s, m, plain, [], max_tests=8, useful_rows=0)
+        assert (early.keep | ~full.keep).all() and early.tests <= full.tests
+        assert (early.keep | ~_in_some_program(cov, sph, n_s, m)).all()
+        stopped += early.tests < full.tests
+        checked += 1
+    assert checked >= 20 and stopped > 0
+
 def test_a_known_program_certifies_without_a_test() -> None:
     """Three features, spheres 0–3 (N_s 3): rows 0 → 1 → 2 are a program (row 1 shares
     spheres 1–3 with row 0, row 2 shares 0, 2, 3); row 3 holds row 2's private feature

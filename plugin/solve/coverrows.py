@@ -179,6 +179,13 @@ def cover_within(cov: BoolArray, size: int, lp_first: bool = False
 FORECAST_RATE = 2.0
 
 
+def _hopeless(start: int, kept: int, tests: int, limit: int, useful_rows: int) -> bool:
+    """Whether the tests left (of ``limit``, ``tests`` done, ≥ 1), each dropping
+    ``FORECAST_RATE`` × the rows a test has dropped so far (from ``start`` to ``kept``),
+    could not bring the rows kept to ``useful_rows``."""
+    return kept - FORECAST_RATE * (start - kept) / tests * (limit - tests) > useful_rows
+
+
 def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
                        max_tests: int | None = None, useful_rows: int | None = None) -> CoverRows:
     """The rows of ``cov`` (n, F) that may be a station of a covering set of m rows.
@@ -233,7 +240,7 @@ def minimal_cover_rows(cov: BoolArray, m: int, known: list[IntArray],
             break     # untested and in are both kept: a certificate now changes no row kept
         if useful_rows is not None and kept > useful_rows and 4 * tests >= limit:
             kept = int((state >= 0)[inv].sum())
-            if kept - FORECAST_RATE * (n - kept) / tests * (limit - tests) > useful_rows:
+            if _hopeless(n, kept, tests, limit, useful_rows):
                 break
         if state[t] != 0:
             continue
@@ -324,7 +331,8 @@ def _fewest_cover(types: BoolArray, fewest: IntArray, rest: BoolArray, size: int
 
 
 def chain_rows(cov: BoolArray, sph: BoolArray, n_s: int, m: int, keep: BoolArray,
-               known: list[IntArray], max_tests: int | None = None) -> CoverRows:
+               known: list[IntArray], max_tests: int | None = None,
+               useful_rows: int | None = None) -> CoverRows:
     """The rows of ``keep`` that may be a station of an N_s-feasible covering set of ≤ m
     rows: the set cover test of :func:`minimal_cover_rows` with the sphere rule kept.
 
@@ -337,7 +345,8 @@ def chain_rows(cov: BoolArray, sph: BoolArray, n_s: int, m: int, keep: BoolArray
     ``known``, puts in each type that holds a member's spheres and its private features.
     At most ``max_tests`` MIPs (default :func:`test_limit`), most features first, each
     ≤ ``MIP_NODES`` nodes; a type untested or stopped stays in. With too many spheres
-    for the cuts up front, no test: ``keep`` as given.
+    for the cuts up front, no test: ``keep`` as given. ``useful_rows``: the tests stop on
+    the forecast of :func:`minimal_cover_rows`.
     """
     from .methods.chains import MAX_UPFRONT_CUTS, all_sphere_sets
     from .reduce import dominated_rows
@@ -360,9 +369,14 @@ def chain_rows(cov: BoolArray, sph: BoolArray, n_s: int, m: int, keep: BoolArray
     tests = 0
     # the most features first: an infeasible one puts out every type inside it
     order = np.argsort(-cov[first].sum(axis=1), kind="stable")
+    start = kept_now = int(keep.sum())
     for t in order.tolist():
         if tests >= limit:
             break
+        if useful_rows is not None and kept_now > useful_rows and 4 * tests >= limit:
+            kept_now = int((keep & (state >= 0)[inv]).sum())
+            if _hopeless(start, kept_now, tests, limit, useful_rows):
+                break
         if state[t] != 0:
             continue
         tests += 1

@@ -935,7 +935,8 @@ def _chain_bound(r: _Rows, n_s: int, state: CycleResult, measuring_s: float, cal
             can = minimal_cover_rows(r.cov, m, known, useful_rows=useful)
             keep, sphere_tests = can.keep, 0
             if can.dropped == 0:     # the plain set cover has room: the N_s rule decides the rows
-                ruled = chain_rows(r.cov, r.sph, n_s, m, can.keep, known)
+                # (no split by calibration here: it runs only where the plain cover drops rows)
+                ruled = chain_rows(r.cov, r.sph, n_s, m, can.keep, known, useful_rows=WORK_PER_NODE)
                 keep, sphere_tests = ruled.keep, ruled.tests
             rows = np.flatnonzero(keep).astype(np.int64)
             state.stats.update({"chain_floor_rows": int(rows.size), "cover_row_tests": can.tests,
