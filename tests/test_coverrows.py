@@ -98,6 +98,20 @@ def test_cover_within_against_brute_force() -> None:
                     assert rows is not None and rows.size <= size and cov[rows].any(axis=0).all()
 
 
+def _lp_tight_instances(rng: np.random.Generator, count: int, rows: tuple[int, int],
+                        cols: tuple[int, int]) -> list[tuple[np.ndarray, int]]:
+    """Random coverages (n, f) with every column seen and m the ceiling of their set
+    cover's LP (the whole LP leaves under a row of room: the row tests' hard case)."""
+    out = []
+    for _ in range(count):
+        n, f = int(rng.integers(*rows)), int(rng.integers(*cols))
+        cov = rng.random((n, f)) < rng.uniform(0.1, 0.3)
+        cov = cov[:, cov.any(axis=0)]
+        if cov.shape[1]:
+            out.append((cov, int(np.ceil(cover_lp(cov) - 1e-6))))
+    return out
+
+
 def test_cover_duals_bound_every_subsets_cover_from_below() -> None:
     """cover_duals' y is dual-feasible (y ≥ 0, every row's load ≤ 1), sums to the LP's
     value, and Σ y over any subset of the columns is never above that subset's cover
@@ -133,15 +147,8 @@ def test_the_duals_decide_tests_without_changing_the_rows_kept(seed: int,
     from lrplan.solve import coverrows
 
     real = coverrows.cover_duals
-    rng = np.random.default_rng(seed)
     decided = 0
-    for _ in range(30):
-        n, f = int(rng.integers(12, 40)), int(rng.integers(8, 20))
-        cov = rng.random((n, f)) < rng.uniform(0.1, 0.3)
-        cov = cov[:, cov.any(axis=0)]
-        if cov.shape[1] == 0:
-            continue
-        m = int(np.ceil(cover_lp(cov) - 1e-6))
+    for cov, m in _lp_tight_instances(np.random.default_rng(seed), 30, (12, 40), (8, 20)):
         for limit in (3, 50):
             with_duals = minimal_cover_rows(cov, m, [], max_tests=limit)
             with monkeypatch.context() as patch:
@@ -157,17 +164,10 @@ def test_tests_that_cannot_bring_the_rows_under_the_useful_count_stop() -> None:
     without; with one none can reach (0 rows), the tests stop once a quarter of them are
     done, on some instances, and the rows kept are those the first tests keep: all the full
     tests keep and more (the same order: a prefix of the tests), so still valid."""
-    rng = np.random.default_rng(4)
     checked = stopped = 0
-    for _ in range(30):
-        n, f = int(rng.integers(20, 40)), int(rng.integers(10, 20))
-        cov = rng.random((n, f)) < rng.uniform(0.1, 0.3)
-        cov = cov[:, cov.any(axis=0)]
-        if cov.shape[1] == 0:
-            continue
-        m = int(np.ceil(cover_lp(cov) - 1e-6))
+    for cov, m in _lp_tight_instances(np.random.default_rng(4), 30, (20, 40), (10, 20)):
         plain = minimal_cover_rows(cov, m, [], max_tests=12)
-        same = minimal_cover_rows(cov, m, [], max_tests=12, useful_rows=n)
+        same = minimal_cover_rows(cov, m, [], max_tests=12, useful_rows=cov.shape[0])
         assert np.array_equal(same.keep, plain.keep) and same.tests == plain.tests
         early = minimal_cover_rows(cov, m, [], max_tests=12, useful_rows=0)
         assert (early.keep | ~plain.keep).all() and early.tests <= plain.tests
@@ -323,20 +323,27 @@ def _sphere_instance(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, 
     return cov, sph, int(rng.integers(2, 4))
 
 
+def _minimal_sphere_instances(rng: np.random.Generator, count: int
+                              ) -> list[tuple[np.ndarray, np.ndarray, int, int]]:
+    """Of ``count`` :func:`_sphere_instance` draws, those with a feasible program:
+    (coverable columns, spheres, N_s, the fewest stations)."""
+    out = []
+    for _ in range(count):
+        cov, sph, n_s = _sphere_instance(rng)
+        found = minimal_instance(cov, sph, n_s)
+        if found is not None:
+            out.append((found[0], sph, n_s, found[1]))
+    return out
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_chain_rows_are_exactly_those_in_some_rule_abiding_program(seed: int) -> None:
     """With tests enough, the rows the sphere-rule test keeps are exactly those brute force
     puts in some N_s-feasible covering set of ≤ m rows (m the fewest, and one more),
     certificates or none; with no tests every such row stays; and the test leaves out rows
     the plain set-cover test keeps."""
-    rng = np.random.default_rng(60 + seed)
     checked = beyond = 0
-    for _ in range(25):
-        cov, sph, n_s = _sphere_instance(rng)
-        found = minimal_instance(cov, sph, n_s)
-        if found is None:
-            continue
-        cov, k = found
+    for cov, sph, n_s, k in _minimal_sphere_instances(np.random.default_rng(60 + seed), 25):
         for m in (k, k + 1):
             brute = _in_some_program(cov, sph, n_s, m)
             plain = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
@@ -358,14 +365,8 @@ def test_chain_row_tests_that_cannot_bring_the_rows_under_the_useful_count_stop(
     0 rows the tests stop once a quarter are done on some instances, keeping every row
     the full tests keep (a prefix of the same tests) and at least the plain test's rows
     kept by brute force (still valid)."""
-    rng = np.random.default_rng(90)
     checked = stopped = 0
-    for _ in range(40):
-        cov, sph, n_s = _sphere_instance(rng)
-        found = minimal_instance(cov, sph, n_s)
-        if found is None:
-            continue
-        cov, m = found
+    for cov, sph, n_s, m in _minimal_sphere_instances(np.random.default_rng(90), 40):
         plain = minimal_cover_rows(cov, m, [], max_tests=10_000).keep
         full = chain_rows(cov, sph, n_s, m, plain, [], max_tests=8)
         same = chain_rows(cov, sph, n_s, m, plain, [], max_tests=8, useful_rows=cov.shape[0])

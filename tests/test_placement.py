@@ -122,19 +122,27 @@ def test_the_cell_files_placement_block_places_the_part(tmp_path: Path) -> None:
     assert _on_part(cell) == 1.0
 
 
-def test_the_on_part_test_without_trimesh_is_bit_identical_to_trimeshs() -> None:
-    """surface_of's meshes (numpy + embreex, no trimesh import) give the distances, angles,
-    face normals and areas trimesh's Trimesh and embreex intersector give, bit for bit: on
-    the demo cell's targets, the targets moved off the part and with tilted normals."""
-    import trimesh
+def _demo_probes(seed: int):  # type: ignore[no-untyped-def]
+    """The demo cell and its targets three times: as planned, moved off the part (0.3 mm
+    and 2 mm of noise) and with tilted normals: (cell, points, normals)."""
     from lrplan.app.example import example_cell
 
     cell = example_cell()
     pts = np.concatenate([f.points_mm for f in cell.features])
     nrm = np.concatenate([f.normals for f in cell.features])
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     p = np.concatenate([pts, pts + rng.normal(0, 0.3, pts.shape), pts + rng.normal(0, 2, pts.shape)])
     n = np.concatenate([nrm, nrm, nrm + rng.normal(0, 0.3, nrm.shape)])
+    return cell, p, n
+
+
+def test_the_on_part_test_without_trimesh_is_bit_identical_to_trimeshs() -> None:
+    """surface_of's meshes (numpy + embreex, no trimesh import) give the distances, angles,
+    face normals and areas trimesh's Trimesh and embreex intersector give, bit for bit: on
+    the demo cell's targets, the targets moved off the part and with tilted normals."""
+    import trimesh
+
+    cell, p, n = _demo_probes(3)
     ours = surface_of(cell.meshes)
     assert isinstance(ours, list) and "trimesh" not in type(ours[0]).__module__
     theirs = [trimesh.Trimesh(m.vertices, m.faces, process=False) for m in ours]
@@ -227,16 +235,10 @@ def test_a_large_mesh_probed_near_its_rays_gives_what_its_whole_scene_gives(
     triangles and more) against one scene of every triangle: the same ok, distances and
     angles, bit for bit, on the demo cell's targets moved off the part and tilted and on
     the tent's ridge (two faces met at one distance)."""
-    from lrplan.app.example import example_cell
     from lrplan.visibility import surface as surface_module
     from lrplan.visibility.surface import MeshSurface
 
-    cell = example_cell()
-    pts = np.concatenate([f.points_mm for f in cell.features])
-    nrm = np.concatenate([f.normals for f in cell.features])
-    rng = np.random.default_rng(5)
-    p = np.concatenate([pts, pts + rng.normal(0, 0.3, pts.shape), pts + rng.normal(0, 2, pts.shape)])
-    n = np.concatenate([nrm, nrm, nrm + rng.normal(0, 0.3, nrm.shape)])
+    cell, p, n = _demo_probes(5)
     v, f = _tent()
     xs = np.linspace(-90.0, 90.0, 37)
     ridge = np.column_stack([xs, np.zeros_like(xs), np.full_like(xs, 50.0)])
