@@ -18,7 +18,7 @@ A probe's rays are short (the on-part test keeps hits within 2 mm): on a mesh of
 builds its scene on the triangles whose boxes come near the rays' segments only (the same
 float32 vertices, the same factor: the same intersections), not on all of them. The
 industrial example's skin panel (717k triangles) takes ~0.22 s to build whole; its 1,687
-targets meet ~1 % of it (:meth:`MeshSurface.faces_near`, one grid pass over the triangles).
+targets come near ~4 % of it (:meth:`MeshSurface.faces_near`, one grid pass over the triangles).
 """
 
 from __future__ import annotations
