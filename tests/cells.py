@@ -72,3 +72,21 @@ def small_case(n_z: int = 1, n_theta: int = 8) -> tuple[Cell, object, object]:
     cell = validate_cell(simple_cell())
     conf = grid(cell, n_z=n_z, n_theta=n_theta)
     return cell, conf, compute_visibility(cell, conf)
+
+
+def budget_problem(cell: Cell, conf: object, vis: object, inst: object, strategy: str,
+                   calibration_um: float | None = None) -> tuple[Cell, object, object]:
+    """(a copy of ``cell`` registered by ``strategy``, its u95 floor, the budget planner's
+    ``_Problem`` with no target held): what the budget tests evaluate programs with."""
+    import copy
+
+    from lrplan.accuracy.budget import _NoiseCache, _Problem, floor_u95
+    from lrplan.model.instrument import Registration
+
+    cell = copy.deepcopy(cell)
+    cell.registration = Registration(strategy, calibration_um)
+    n_f = len(cell.features)
+    floor = floor_u95(cell, inst, conf, vis.coverage, vis.spheres, cell.registration)  # type: ignore[attr-defined]
+    prob = _Problem(cell, inst, conf, vis, np.full(n_f, np.inf), floor, np.zeros(n_f, dtype=bool),
+                    _NoiseCache(cell, inst, conf))
+    return cell, floor, prob

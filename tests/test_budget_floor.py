@@ -14,21 +14,16 @@ enumerated and evaluated (linearised, every station, every feature, batched):
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 from _brute import rule_programs
-from cells import small_case
+from cells import budget_problem, small_case
 from lrplan.accuracy.budget import (
-    _NoiseCache,
     _pair_figures,
-    _Problem,
     first_station_registration,
-    floor_u95,
     plan_with_budget,
 )
-from lrplan.model.instrument import Instrument, Registration
+from lrplan.model.instrument import Instrument
 from lrplan.model.kinematics import motion_of
 from lrplan.solve.flow import solve
 
@@ -42,12 +37,7 @@ def small() -> tuple:
 
 def _every_program(cell, conf, vis, strategy: str):  # type: ignore[no-untyped-def]
     """(prob, floor, per m: programs (B, m) and their (B, m, F) u95)."""
-    cell = copy.deepcopy(cell)
-    cell.registration = Registration(strategy)
-    n_f = len(cell.features)
-    floor = floor_u95(cell, INST, conf, vis.coverage, vis.spheres, cell.registration)
-    prob = _Problem(cell, INST, conf, vis, np.full(n_f, np.inf), floor, np.zeros(n_f, dtype=bool),
-                    _NoiseCache(cell, INST, conf))
+    cell, floor, prob = budget_problem(cell, conf, vis, INST, strategy)
     out = []
     for m in (1, 2, 3, 4):
         orders = rule_programs(vis.spheres, cell.n_s, m)

@@ -13,13 +13,11 @@
 
 from __future__ import annotations
 
-import copy
-
 import numpy as np
 import pytest
 from _brute import rule_programs
-from cells import small_case
-from lrplan.accuracy.budget import _NoiseCache, _pair_figures, _pair_u95, _Problem, floor_u95
+from cells import budget_problem, small_case
+from lrplan.accuracy.budget import _pair_figures, _pair_u95
 from lrplan.accuracy.budget_floor import TABLE_SLACK, pair_values
 from lrplan.accuracy.network_budget import (
     _cholesky_gram,
@@ -33,7 +31,7 @@ from lrplan.accuracy.registration import (
     chain_prefix_states,
     registrations,
 )
-from lrplan.model.instrument import Instrument, Registration
+from lrplan.model.instrument import Instrument
 
 INST = Instrument(points_per_sphere=6)
 
@@ -44,13 +42,7 @@ def small() -> tuple:
 
 
 def _problem(cell, conf, vis, strategy: str, calibration_um: float | None = None):  # type: ignore[no-untyped-def]
-    cell = copy.deepcopy(cell)
-    cell.registration = Registration(strategy, calibration_um)
-    n_f = len(cell.features)
-    floor = floor_u95(cell, INST, conf, vis.coverage, vis.spheres, cell.registration)
-    prob = _Problem(cell, INST, conf, vis, np.full(n_f, np.inf), floor, np.zeros(n_f, dtype=bool),
-                    _NoiseCache(cell, INST, conf))
-    return cell, floor, prob
+    return budget_problem(cell, conf, vis, INST, strategy, calibration_um)
 
 
 def _close(a: np.ndarray, b: np.ndarray, rtol: float) -> bool:
